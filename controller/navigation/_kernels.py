@@ -15,12 +15,12 @@ build), on every platform numpy supports. ``cache=True`` keeps the machine code 
 (measured: about 11 s, 8.5 s of it the neighbour search); later processes load the cache
 in about 0.2 s.
 
-The kernels are serial. Splitting the neighbour search over the 2 cores of the
-development machine (numba ``parallel=True``) gave 1.5–1.7× on that search alone when the
-other core was idle, but made it up to 5× slower when another process held that core, and
-numba's thread pools bring hazards a control service should not carry: the default
-"workqueue" layer aborts on concurrent calls from two Python threads, and the OpenMP one
-is not safe across ``fork``. ``benchmarks/navigation.py`` measures it.
+The kernels are serial loops. Those a navigation update spends most of its time in take a
+row range ``(lo, hi)`` first and have a ``*_split(chunks, n, *args)`` companion that runs
+the range in chunks over threads (numba ``parallel=True`` and ``prange``);
+:mod:`controller.navigation._split` decides per call whether splitting pays and guards
+against numba's thread-pool hazards (a thread-unsafe layer, ``fork``, a busy core).
+Because a robot's row depends only on the inputs, both give the same bits.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from typing import Any, Final, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
+from numba import njit, prange
 
 from controller.hal.types import BoolArray, FloatArray, IntArray
 
@@ -54,6 +54,43 @@ def _compiled(*, inline: bool = False) -> Callable[[_Function], _Function]:
     if inline:
         options["inline"] = "always"
     return cast(Callable[[_Function], _Function], njit(**options))
+
+
+def _split_compiled() -> Callable[[_Function], _Function]:
+    """``numba.njit`` for a ``*_split`` driver: this module's options and ``parallel=True``.
+
+    Compiled at its first call, which :mod:`controller.navigation._split` makes only once a
+    thread-safe threading layer has loaded.
+    """
+    options: dict[str, Any] = {
+        "cache": True,
+        "nogil": True,
+        "error_model": "numpy",
+        "parallel": True,
+    }
+    return cast(Callable[[_Function], _Function], njit(**options))
+
+
+@_compiled(inline=True)
+def _chunk_rows(chunk: int, chunks: int, n: int, align: int) -> tuple[int, int]:
+    """Rows ``[lo, hi)`` of chunk ``chunk`` of ``chunks`` over n rows.
+
+    Chunks are cut at multiples of ``align`` (the block size of a blocked kernel), so a
+    blocked kernel works on the same blocks split or not.
+    """
+    per_chunk = (n + chunks - 1) // chunks
+    per_chunk = (per_chunk + align - 1) // align * align
+    lo = min(n, chunk * per_chunk)
+    return lo, min(n, lo + per_chunk)
+
+
+@_split_compiled()
+def split_probe(chunks: int) -> int:
+    """A trivial parallel loop: its first call starts numba's thread pool (or raises)."""
+    total = 0
+    for chunk in prange(chunks):
+        total += chunk
+    return total
 
 
 # --- neighbour search: a cell list ------------------------------------------------------
@@ -768,21 +805,10 @@ def query_candidates(
     largest_move_m: float,
     skin_m: float,
     slack_m: float,
-    candidate_start: IntArray,
-    candidate: Int32Array,
-    candidate_distance: FloatArray,
-    forward_x: FloatArray,
-    forward_y: FloatArray,
-    limited_view: bool,
-    cos_half_fov: float,
-    active: BoolArray,
-    view_radius_m: float,
     scratch: FloatArray,
     out_moved: FloatArray,
-    out_index: IntArray,
-    out_distance: FloatArray,
 ) -> bool:
-    """The k nearest visible neighbours of every robot from the candidate lists.
+    """Whether the candidate lists still hold every robot's k nearest visible neighbours.
 
     What matters is how far robots moved *relative to each other* since the build. With
     ``Δ_r`` the displacement of robot r, each tile τ (a square of the build's tiling)
@@ -794,7 +820,8 @@ def query_candidates(
     more than ``largest_move_m`` (the caller's tiling is sized for it), and was then
     within ``min(R, d_k + B_i) + B_i`` of i: in i's list while ``B_i`` is at most the
     skin. If any robot moved farther, or some ``B_i`` exceeds the skin (less the slack),
-    nothing else is done (the caller rebuilds). Otherwise each active robot scans its
+    the lists may be stale (the caller rebuilds). Otherwise :func:`scan_candidates`, given
+    the bounds this leaves in ``scratch[:, 3]``, has each active robot scan its
     candidates (its k nearest at the build first) with the visibility tests and
     insertion of :func:`search_cells` (the same arithmetic on the same coordinates, so
     the same distances and order), skipping every candidate whose build distance less
@@ -813,22 +840,11 @@ def query_candidates(
         largest_move_m: Largest displacement the tiling allows, in metres.
         skin_m: The skin the lists were built with, in metres.
         slack_m: More than rounding can make a distance wrong by, in metres.
-        candidate_start: (N + 1,) where each robot's candidates start.
-        candidate: Candidates (robot indices), each robot's k nearest at the build first.
-        candidate_distance: Their distances at the build, in metres.
-        forward_x: (N,) heading unit vectors x (with a limited view).
-        forward_y: (N,) likewise y.
-        limited_view: Whether the field-of-view test applies.
-        cos_half_fov: Cosine of half the field of view.
-        active: (N,) robots that look.
-        view_radius_m: Largest visible distance, in metres.
-        scratch: (tiles, 4) scratch.
+        scratch: (tiles, 4) scratch; column 3 receives each tile's bound ``B``.
         out_moved: (2,) receives the largest displacement and the largest ``B_i``.
-        out_index: (N, k) −1 prefilled; receives neighbour indices, nearest first.
-        out_distance: (N, k) inf prefilled; receives their distances, in metres.
 
     Returns:
-        False when the lists may be stale (outputs untouched but ``out_moved``).
+        False when the lists may be stale.
     """
     n = x.size
     n_tiles = tile_reference.size
@@ -863,17 +879,64 @@ def query_candidates(
         scratch[t, 3] = min(scratch[t, 2] + bound, 2.0 * moved)
         widest = max(widest, scratch[t, 3])
     out_moved[1] = widest
-    if not (moved <= largest_move_m and widest <= skin_m - slack_m):
-        return False
+    return moved <= largest_move_m and widest <= skin_m - slack_m
+
+
+@_compiled()
+def scan_candidates(
+    lo: int,
+    hi: int,
+    x: FloatArray,
+    y: FloatArray,
+    tile: IntArray,
+    tile_bound: FloatArray,
+    slack_m: float,
+    candidate_start: IntArray,
+    candidate: Int32Array,
+    candidate_distance: FloatArray,
+    forward_x: FloatArray,
+    forward_y: FloatArray,
+    limited_view: bool,
+    cos_half_fov: float,
+    active: BoolArray,
+    view_radius_m: float,
+    out_index: IntArray,
+    out_distance: FloatArray,
+) -> None:
+    """The k nearest visible neighbours of robots ``[lo, hi)`` from the candidate lists.
+
+    The scan of :func:`query_candidates` (its docstring says why it is exact), once that
+    has found the lists still valid.
+
+    Args:
+        lo: First robot searched for.
+        hi: One past the last.
+        x: (N,) positions x now, in metres.
+        y: (N,) likewise y.
+        tile: (N,) tile of each robot at the build.
+        tile_bound: (tiles,) each tile's bound ``B`` from :func:`query_candidates`.
+        slack_m: More than rounding can make a distance wrong by, in metres.
+        candidate_start: (N + 1,) where each robot's candidates start.
+        candidate: Candidates (robot indices), each robot's k nearest at the build first.
+        candidate_distance: Their distances at the build, in metres.
+        forward_x: (N,) heading unit vectors x (with a limited view).
+        forward_y: (N,) likewise y.
+        limited_view: Whether the field-of-view test applies.
+        cos_half_fov: Cosine of half the field of view.
+        active: (N,) robots that look.
+        view_radius_m: Largest visible distance, in metres.
+        out_index: (N, k) −1 prefilled; receives neighbour indices, nearest first.
+        out_distance: (N, k) inf prefilled; receives their distances, in metres.
+    """
     k = out_index.shape[1]
     loose = 1.0 + 1e-12
     radius_sq = view_radius_m * view_radius_m * loose
     best_distance = np.empty(k)
     best_index = np.empty(k, dtype=np.intp)
-    for i in range(n):
+    for i in range(lo, hi):
         if not active[i]:
             continue
-        reach_m = scratch[tile[i], 3] + slack_m
+        reach_m = tile_bound[tile[i]] + slack_m
         xi = x[i]
         yi = y[i]
         fxi = forward_x[i]
@@ -921,7 +984,14 @@ def query_candidates(
         for m in range(count):
             out_index[i, m] = best_index[m]
             out_distance[i, m] = best_distance[m]
-    return True
+
+
+@_split_compiled()
+def scan_candidates_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`scan_candidates` over robots ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        scan_candidates(lo, hi, *args)
 
 
 # --- path queries ------------------------------------------------------------------------
@@ -1131,6 +1201,8 @@ def _foot_one(table: FloatArray, j: int, x: float, y: float) -> float:
 
 @_compiled()
 def project(
+    lo: int,
+    hi: int,
     x: FloatArray,
     y: FloatArray,
     start_segment: IntArray,
@@ -1152,8 +1224,9 @@ def project(
     there): step to the neighbouring segment while the point projects off the current
     one's end toward it, stop inside a segment, where steps reverse, at an open path's end
     or after ``max_steps``; then the foot on that segment or the neighbour it leads to.
+    Points ``[lo, hi)`` only.
     """
-    for m in range(x.size):
+    for m in range(lo, hi):
         px = x[m]
         py = y[m]
         j = start_segment[m]
@@ -1195,6 +1268,14 @@ def project(
         out_tangent[m, 0] = tx
         out_tangent[m, 1] = ty
         out_distance[m] = math.sqrt(ox * ox + oy * oy)
+
+
+@_split_compiled()
+def project_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`project` over robots ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        project(lo, hi, *args)
 
 
 # --- herding ----------------------------------------------------------------------------
@@ -1485,6 +1566,8 @@ _HERD_BLOCK: Final = 64
 
 @_compiled()
 def herd_neighbourhood(
+    lo: int,
+    hi: int,
     position: FloatArray,
     velocity: FloatArray,
     found_index: IntArray,
@@ -1502,12 +1585,12 @@ def herd_neighbourhood(
 ) -> None:
     """Everything herding needs per (robot, neighbour), for blocks of robots at once.
 
-    For robot a: drop the hidden neighbours of its row of ``found_index`` and move the
-    others to the front in their order (:func:`_is_hidden`); then, over the kept ones,
-    eq. 3's herding position h with its normalised weights w (:func:`_herd_target`), the
-    position error ``e = h − x_a``, the error rate ``ė = Σ w_i v_i − v_a`` and the plain
-    mean velocity ``v̄`` of the neighbours (velocity matching). A robot without a visible
-    neighbour gets ``h = x_a`` and ``e = ė = v̄ = 0``.
+    For each robot a of ``[lo, hi)``: drop the hidden neighbours of its row of
+    ``found_index`` and move the others to the front in their order (:func:`_is_hidden`);
+    then, over the kept ones, eq. 3's herding position h with its normalised weights w
+    (:func:`_herd_target`), the position error ``e = h − x_a``, the error rate
+    ``ė = Σ w_i v_i − v_a`` and the plain mean velocity ``v̄`` of the neighbours (velocity
+    matching). A robot without a visible neighbour gets ``h = x_a`` and ``e = ė = v̄ = 0``.
 
     The operations are those of :func:`herd_neighbourhood_rows`, one robot at a time, and
     so are the results, to the bit; only their layout differs. The neighbours of a block
@@ -1523,6 +1606,8 @@ def herd_neighbourhood(
     or overflows) is computed by :func:`herd_neighbourhood_rows` instead.
 
     Args:
+        lo: First robot computed.
+        hi: One past the last robot computed.
         position: (N, 2) finite positions, in metres.
         velocity: (N, 2) finite velocities, in m/s.
         found_index: (N, k) neighbours from the search, −1 padded.
@@ -1538,7 +1623,7 @@ def herd_neighbourhood(
         out_mean_velocity: (N, 2) receives v̄, in m/s.
         out_has: (N,) receives whether a robot has a visible neighbour.
     """
-    n, k = found_index.shape
+    k = found_index.shape[1]
     size = _HERD_BLOCK
     rx = np.empty((k, size))
     ry = np.empty((k, size))
@@ -1563,8 +1648,8 @@ def herd_neighbourhood(
     herd_vy = np.empty(size)
     mean_vx = np.empty(size)
     mean_vy = np.empty(size)
-    for first in range(0, n, size):
-        end = min(first + size, n)
+    for first in range(lo, hi, size):
+        end = min(first + size, hi)
         m = end - first
         # Gather: each robot's neighbours, slot by slot (padding: zero offsets).
         for r in range(m):
@@ -1618,9 +1703,22 @@ def herd_neighbourhood(
                     out_index[a, j] = -1
                     out_distance[a, j] = math.inf
             herd_neighbourhood_rows(
-                first, end, position, velocity, found_index, found_distance, spacing_m,
-                floor_m, normal, out_index, out_distance, out_herd, out_error,
-                out_error_rate, out_mean_velocity, out_has,
+                first,
+                end,
+                position,
+                velocity,
+                found_index,
+                found_distance,
+                spacing_m,
+                floor_m,
+                normal,
+                out_index,
+                out_distance,
+                out_herd,
+                out_error,
+                out_error_rate,
+                out_mean_velocity,
+                out_has,
             )
             continue
         for r in range(m):
@@ -1675,6 +1773,14 @@ def herd_neighbourhood(
             out_error_rate[a, 1] = herd_vy[r] - velocity[a, 1] if has else 0.0
             out_mean_velocity[a, 0] = mean_vx[r] if has else 0.0
             out_mean_velocity[a, 1] = mean_vy[r] if has else 0.0
+
+
+@_split_compiled()
+def herd_neighbourhood_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`herd_neighbourhood` over robots ``[0, n)`` in ``chunks`` chunks of blocks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, _HERD_BLOCK)
+        herd_neighbourhood(lo, hi, *args)
 
 
 @_compiled()
@@ -1775,9 +1881,7 @@ def _vote_weight(
 
 
 @_compiled(inline=True)
-def _add_vote(
-    x: float, y: float, w: float, gate: float, gated: bool
-) -> tuple[float, float, float]:
+def _add_vote(x: float, y: float, w: float, gate: float, gated: bool) -> tuple[float, float, float]:
     """One robot's vote as :func:`accumulate_vote` adds it: ``(scale·x, scale·y, w)``."""
     length = math.hypot(x, y)
     counts = math.isfinite(length) and length >= _NO_DIRECTION_NORM
@@ -1796,6 +1900,8 @@ def _add_vote(
 
 @_compiled()
 def herding_vote_sums(
+    lo: int,
+    hi: int,
     path_direction: FloatArray,
     edge_urgency: FloatArray,
     nominal_speed_m_s: float,
@@ -1830,6 +1936,8 @@ def herding_vote_sums(
     terms add theirs to the outputs afterwards.
 
     Args:
+        lo: First robot computed.
+        hi: One past the last robot computed.
         path_direction: (N, 2) the path term's unit directions.
         edge_urgency: (N,) the path term's edge urgency (the gate is ``1 − urgency``).
         nominal_speed_m_s: The nominal speed.
@@ -1853,7 +1961,7 @@ def herding_vote_sums(
         out_speed_sum: (N,) receives the weighted sum of speeds.
         out_speed_weight: (N,) receives the sum of speed weights.
     """
-    for a in range(path_direction.shape[0]):
+    for a in range(lo, hi):
         dx = path_direction[a, 0]
         dy = path_direction[a, 1]
         speed_sum = nominal_speed_m_s
@@ -1888,6 +1996,14 @@ def herding_vote_sums(
         out_dy[a] = dy
         out_speed_sum[a] = speed_sum
         out_speed_weight[a] = speed_weight
+
+
+@_split_compiled()
+def herding_vote_sums_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`herding_vote_sums` over robots ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        herding_vote_sums(lo, hi, *args)
 
 
 # --- the navigation controller's reading checks and projection hints ------------------
@@ -2088,6 +2204,8 @@ def accumulate_vote(
 
 @_compiled()
 def steer_and_clamp(
+    lo: int,
+    hi: int,
     direction: FloatArray,
     dx: FloatArray,
     dy: FloatArray,
@@ -2116,6 +2234,8 @@ def steer_and_clamp(
     enabled (speed 0, heading the wrapped yaw).
 
     Args:
+        lo: First robot computed.
+        hi: One past the last robot computed.
         direction: (N, 2) the path term's unit directions.
         dx: (N,) summed x components of the votes; read only when ``has_terms``.
         dy: (N,) summed y components; read only when ``has_terms``.
@@ -2135,7 +2255,7 @@ def steer_and_clamp(
         out_heading: (N,) receives the desired headings, in [−π, π).
         out_speed: (N,) receives the desired speeds.
     """
-    for a in range(direction.shape[0]):
+    for a in range(lo, hi):
         yaw = yaw_rad[a]
         if not enabled[a]:
             out_heading[a] = _wrap_one(yaw)
@@ -2181,11 +2301,21 @@ def steer_and_clamp(
         out_heading[a] = _wrap_one(reference + change)
 
 
+@_split_compiled()
+def steer_and_clamp_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`steer_and_clamp` over robots ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        steer_and_clamp(lo, hi, *args)
+
+
 # --- path following: from the targets to directions, speeds and track velocities --------
 
 
 @_compiled()
 def follow_path(
+    lo: int,
+    hi: int,
     position: FloatArray,
     velocity: FloatArray,
     s: FloatArray,
@@ -2222,14 +2352,14 @@ def follow_path(
     urgency and whether the robot is outside; the look-ahead point (:func:`point_at`;
     shifted to the robot's lane, by :func:`tangent_at`'s tangent there, with
     ``keep_lane``); its slide toward the return point where the urgency is positive; then
-    :func:`follow_targets`.
+    :func:`follow_targets`. Robots ``[lo, hi)`` only.
 
     Returns:
         False (outputs unusable) if an arc length could not be brought onto the path by
         the fast wrap: the caller then takes the numpy steps, which wrap exactly.
     """
     inner_m = half_width_m - edge_margin_m
-    for a in range(s.size):
+    for a in range(lo, hi):
         offset = lateral[a]
         distance = abs(offset)
         if edge_margin_m == 0.0:
@@ -2262,6 +2392,8 @@ def follow_path(
         out_target[a, 0] = tx
         out_target[a, 1] = ty
     follow_targets(
+        lo,
+        hi,
         out_target,
         position,
         tangent,
@@ -2281,8 +2413,20 @@ def follow_path(
     return True
 
 
+@_split_compiled()
+def follow_path_split(chunks: int, n: int, *args: Any) -> bool:
+    """:func:`follow_path` over robots ``[0, n)`` in ``chunks`` chunks: True if all were."""
+    failed = 0
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        failed += 0 if follow_path(lo, hi, *args) else 1
+    return failed == 0
+
+
 @_compiled()
 def follow_targets(
+    lo: int,
+    hi: int,
     target: FloatArray,
     position: FloatArray,
     tangent: FloatArray,
@@ -2307,6 +2451,8 @@ def follow_targets(
     speed ``min(nominal, limit)``; the velocity's components along and across the tangent.
 
     Args:
+        lo: First robot computed.
+        hi: One past the last robot computed.
         target: (N, 2) each robot's target point.
         position: (N, 2) robot positions.
         tangent: (N, 2) unit path tangents at the projections.
@@ -2323,7 +2469,7 @@ def follow_targets(
         out_along: (N,) receives the along-track velocities.
         out_across: (N,) receives the lateral velocities (positive to the left).
     """
-    for a in range(target.shape[0]):
+    for a in range(lo, hi):
         tx = target[a, 0] - position[a, 0]
         ty = target[a, 1] - position[a, 1]
         distance = math.sqrt(tx**2 + ty**2)

@@ -53,6 +53,7 @@ import numpy.typing as npt
 from controller.hal.errors import SpecError
 from controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
 from controller.navigation import _kernels
+from controller.navigation._split import run_rows
 from controller.navigation.desired import DesiredVelocity
 from controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
 from controller.navigation.path import DEFAULT_HINT_WINDOW_M, CatmullRomPath, PathProjection
@@ -338,7 +339,10 @@ class NavigationController:
         heading = np.empty(n)
         speed = np.empty(n)
         dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
-        _kernels.steer_and_clamp(
+        run_rows(
+            _kernels.steer_and_clamp,
+            _kernels.steer_and_clamp_split,
+            n,
             target.direction_xy,
             dx,
             dy,

@@ -151,6 +151,7 @@ import numpy.typing as npt
 
 from controller.hal.types import BoolArray, FloatArray, IntArray
 from controller.navigation import _kernels
+from controller.navigation._split import run_rows
 from controller.navigation.neighbours import Neighbourhood, NeighbourTracker
 from controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
 
@@ -686,7 +687,10 @@ class HerdingTerm:
         target = context.path_target
         n = state.has_neighbours.shape[0]
         sums = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))
-        _kernels.herding_vote_sums(
+        run_rows(
+            _kernels.herding_vote_sums,
+            _kernels.herding_vote_sums_split,
+            n,
             target.direction_xy,
             target.edge_urgency,
             nominal_speed_m_s,
@@ -738,7 +742,10 @@ class HerdingTerm:
         mean_velocity = np.empty((n, 2))
         has = np.empty(n, dtype=np.bool_)
         spacing_m = self._parameters.spacing_m
-        _kernels.herd_neighbourhood(
+        run_rows(
+            _kernels.herd_neighbourhood,
+            _kernels.herd_neighbourhood_split,
+            n,
             position,
             velocity,
             np.ascontiguousarray(found.index, dtype=np.intp),

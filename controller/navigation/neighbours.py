@@ -47,6 +47,7 @@ import numpy as np
 
 from controller.hal.types import BoolArray, FloatArray, IntArray
 from controller.navigation import _kernels
+from controller.navigation._split import run_rows
 
 _FULL_VIEW_RAD: Final = 2.0 * math.pi
 # A field of view this close to 2π is the full circle (no cone test).
@@ -517,7 +518,12 @@ class NeighbourTracker:
             self._by_robot = np.empty(room, dtype=np.int32)
             self._by_robot_distance = np.empty(room)
         _kernels.candidates_by_robot(
-            order, start, candidate, distance, by_robot_start, self._by_robot,
+            order,
+            start,
+            candidate,
+            distance,
+            by_robot_start,
+            self._by_robot,
             self._by_robot_distance,
         )
         # Tiles twice the widest candidate radius: a robot that is a candidate of i, or can
@@ -585,30 +591,41 @@ class _CandidateLists:
 
     def query(self, query: _Query, moved: FloatArray, result: Neighbourhood) -> bool:
         """Fill ``result`` from the lists; False (``moved`` set) if they may be stale."""
-        return bool(
-            _kernels.query_candidates(
-                query.x,
-                query.y,
-                self.build_x,
-                self.build_y,
-                self.tile,
-                self.tile_reference,
-                self.tile_adjacent,
-                self.largest_move_m,
-                self.skin_m,
-                self.slack_m,
-                self.start,
-                self.candidate,
-                self.distance,
-                query.forward_x,
-                query.forward_y,
-                query.limited_view,
-                query.cos_half_fov,
-                query.active,
-                query.view_radius_m,
-                self._scratch,
-                moved,
-                result.index,
-                result.distance_m,
-            )
+        if not _kernels.query_candidates(
+            query.x,
+            query.y,
+            self.build_x,
+            self.build_y,
+            self.tile,
+            self.tile_reference,
+            self.tile_adjacent,
+            self.largest_move_m,
+            self.skin_m,
+            self.slack_m,
+            self._scratch,
+            moved,
+        ):
+            return False
+        n = self.n_robots
+        run_rows(
+            _kernels.scan_candidates,
+            _kernels.scan_candidates_split,
+            n,
+            query.x,
+            query.y,
+            self.tile,
+            self._scratch[:, 3],
+            self.slack_m,
+            self.start,
+            self.candidate,
+            self.distance,
+            query.forward_x,
+            query.forward_y,
+            query.limited_view,
+            query.cos_half_fov,
+            query.active,
+            query.view_radius_m,
+            result.index,
+            result.distance_m,
         )
+        return True

@@ -69,6 +69,7 @@ from scipy.spatial import cKDTree
 
 from controller.hal.types import FloatArray, IntArray
 from controller.navigation import _kernels
+from controller.navigation._split import run_rows
 
 KNOT_ALPHA: Final = 0.5
 """Catmull-Rom knot exponent: 0.5 is the centripetal parametrisation."""
@@ -777,7 +778,10 @@ class CatmullRomPath:
             tangent_xy=np.empty((n, 2)),
             distance_m=np.empty(n),
         )
-        _kernels.project(
+        run_rows(
+            _kernels.project,
+            _kernels.project_split,
+            n,
             np.ascontiguousarray(x),
             np.ascontiguousarray(y),
             np.ascontiguousarray(start, dtype=np.int64),

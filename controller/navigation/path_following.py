@@ -38,6 +38,7 @@ import numpy.typing as npt
 
 from controller.hal.types import BoolArray, FloatArray
 from controller.navigation import _kernels
+from controller.navigation._split import run_rows
 from controller.navigation.path import CatmullRomPath, PathProjection
 
 
@@ -220,7 +221,10 @@ class PathFollowing:
         # Everything after the projection in one compiled pass (``_kernels.follow_path``),
         # the numpy steps below one robot at a time; those run only where the fast wrap of
         # an arc length gives up (huge or non-finite arc lengths).
-        done = _kernels.follow_path(
+        done = run_rows(
+            _kernels.follow_path,
+            _kernels.follow_path_split,
+            n,
             position,
             velocity,
             s,
@@ -257,6 +261,8 @@ class PathFollowing:
             # end of an open path), braking profile, speed, and the velocity along and
             # across the path.
             _kernels.follow_targets(
+                0,
+                n,
                 target,
                 position,
                 projection.tangent_xy,

@@ -138,7 +138,7 @@ def test_the_blocked_herding_pass_equals_the_per_robot_one(
     expected[1][:] = np.inf
     _kernels.herd_neighbourhood_rows(0, n, *arguments, *expected)
     got = _herd_outputs(n, k)
-    _kernels.herd_neighbourhood(*arguments, *got)
+    _kernels.herd_neighbourhood(0, n, *arguments, *got)
     for a, b in zip(got, expected, strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -160,6 +160,8 @@ def _compiled_steer(
     speed = np.empty(n)
     dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
     _kernels.steer_and_clamp(
+        0,
+        n,
         path_direction,
         dx,
         dy,
@@ -434,7 +436,7 @@ def test_compiled_path_following_matches_numpy(seed: int, n: int, closed: bool) 
     )
     got = tuple(np.empty_like(array) for array in expected)
     _kernels.follow_targets(
-        target, position, tangent, velocity, s, decel, closed, length_m, nominal, *got
+        0, n, target, position, tangent, velocity, s, decel, closed, length_m, nominal, *got
     )
     for a, b in zip(got, expected, strict=True):
         np.testing.assert_allclose(a, b, rtol=TOLERANCE, atol=TOLERANCE)

@@ -1,0 +1,275 @@
+"""Row kernels over both cores: when to split a pass over robots, and by how much.
+
+The navigation kernels (:mod:`controller.navigation._kernels`) are loops over robots in
+which a robot's results depend only on the inputs, never on another robot's results. A
+kernel ``K(lo, hi, *args)`` that computes rows ``[lo, hi)`` can therefore run in chunks on
+several threads and give the same outputs, to the last bit, as one pass over all rows.
+Each such kernel has a companion ``K_split(chunks, n, *args)``, compiled with numba's
+``parallel=True``, which runs its chunks with ``prange``. :func:`run_rows` picks between
+the two per call.
+
+When a call is split
+--------------------
+* Only with a thread-safe numba threading layer (OpenMP or TBB). Numba's own "workqueue"
+  layer aborts the process when two Python threads run parallel kernels at once, which a
+  service with an API thread may do; without a safe layer every call stays serial.
+* Not in a child forked from a process that split calls: the GNU OpenMP runtime does not
+  survive ``fork`` (a child that used it would hang), so a forked child stays serial.
+* Not below :data:`MIN_ROWS_TO_SPLIT` rows: a parallel region costs about 10 µs to start
+  and end on the development machine, more than a small pass saves.
+* Not when measuring says serial is faster. Splitting gains 1.8–1.9× per pass on a
+  2-core machine while the other core is idle, but when another process holds that core
+  the pass waits for a thread that is not running: measured on the development machine
+  with one busy-looping process beside it, a 0.65 ms pass split in two took 0.35 ms at
+  the median, 1.1–1.5 ms on average and 4.5–8 ms at the 95th percentile. So each kernel
+  keeps a running mean of its time per row in both modes, runs in the faster one, and
+  every :data:`PROBE_EVERY` calls tries the other once to follow a change of load.
+* Never when switched off: :func:`set_threads` (``1``), or the environment variable
+  :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
+
+Either way the outputs are the same, so the choice changes the speed of a run and nothing
+else (the tests compare split and serial outputs bit for bit).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+THREADS_ENVIRONMENT_VARIABLE: Final = "HERDSMAN_THREADS"
+"""``auto`` (the default: split where it pays, on every core this process may use) or a
+number of threads (``1``: never split)."""
+
+MIN_ROWS_TO_SPLIT: Final = 2048
+"""Passes over fewer rows always run serially."""
+
+PROBE_EVERY: Final = 64
+"""Calls of a kernel between two tries of the mode it is not using."""
+
+_MEAN_WEIGHT: Final = 1.0 / 8.0
+"""Weight of the newest call in a mode's running mean of time per row."""
+
+_SAFE_LAYERS: Final = frozenset({"omp", "tbb"})
+
+RowKernel = Callable[..., Any]
+"""``K(lo, hi, *args)``: a compiled pass over rows ``[lo, hi)``."""
+SplitKernel = Callable[..., Any]
+"""``K_split(chunks, n, *args)``: the same pass over rows ``[0, n)`` in ``chunks`` chunks."""
+
+
+@dataclass
+class _Timing:
+    """Running means of one kernel's wall time per row, serial and split."""
+
+    serial_s_per_row: float | None = None
+    split_s_per_row: float | None = None
+    calls: int = 0
+    warm_split: bool = False
+
+    def record(self, split: bool, seconds_per_row: float) -> None:
+        """Fold one call's time into its mode's running mean.
+
+        The first split call is not counted: it compiles the split form (or loads it from
+        the cache) and may start the thread pool.
+        """
+        if split and not self.warm_split:
+            self.warm_split = True
+            return
+        if split:
+            old = self.split_s_per_row
+            self.split_s_per_row = (
+                seconds_per_row if old is None else old + _MEAN_WEIGHT * (seconds_per_row - old)
+            )
+        else:
+            old = self.serial_s_per_row
+            self.serial_s_per_row = (
+                seconds_per_row if old is None else old + _MEAN_WEIGHT * (seconds_per_row - old)
+            )
+
+    def prefers_split(self) -> bool:
+        """Whether the next call should be split (measure a mode not yet measured)."""
+        self.calls += 1
+        if self.split_s_per_row is None:
+            return True
+        if self.serial_s_per_row is None:
+            return False
+        faster_split = self.split_s_per_row < self.serial_s_per_row
+        probe = self.calls % PROBE_EVERY == 0
+        return faster_split != probe
+
+
+@dataclass
+class _Splitter:
+    """The process-wide choice of how many threads a row kernel may use."""
+
+    requested: int | None = None  # None: auto
+    adaptive: bool = True  # False: split every large pass (benchmarks, tests)
+    threads: int | None = None  # decided at the first call (1: never split)
+    forked_from_pool: bool = False  # a forked child of a process whose pool ran
+    timings: dict[str, _Timing] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def chunks(self) -> int:
+        """Threads to split a large pass over (1: serial)."""
+        threads = self.threads
+        if threads is None:
+            with self.lock:
+                if self.threads is None:
+                    self.threads = 1 if self.forked_from_pool else _usable_threads(self.requested)
+                threads = self.threads
+        return threads
+
+
+_SPLITTER = _Splitter()
+
+
+def _requested_from_environment() -> int | None:
+    value = os.environ.get(THREADS_ENVIRONMENT_VARIABLE, "auto").strip().lower()
+    if value in ("", "auto"):
+        return None
+    try:
+        threads = int(value)
+    except ValueError:
+        raise ValueError(
+            f"{THREADS_ENVIRONMENT_VARIABLE} must be 'auto' or a whole number of threads, "
+            f"got {value!r}"
+        ) from None
+    if threads < 1:
+        raise ValueError(f"{THREADS_ENVIRONMENT_VARIABLE} must be at least 1, got {threads}")
+    return threads
+
+
+def _usable_threads(requested: int | None) -> int:
+    """How many threads to split over: the request, capped by cores and numba's pool.
+
+    1 when no thread-safe threading layer loads (see the module docstring).
+    """
+    if requested is None:
+        requested = _requested_from_environment()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    wanted = (cores or 1) if requested is None else requested
+    if wanted <= 1:
+        return 1
+    numba = _numba()
+    wanted = min(wanted, int(numba.config.NUMBA_NUM_THREADS))
+    if wanted <= 1 or not _safe_layer_loads():
+        return 1
+    numba.set_num_threads(wanted)
+    return wanted
+
+
+def _numba() -> Any:
+    # numba's config and thread-pool functions carry no type information.
+    return importlib.import_module("numba")
+
+
+def _safe_layer_loads() -> bool:
+    """Start numba's thread pool on a thread-safe layer, if one is installed."""
+    numba = _numba()
+    from controller.navigation import _kernels
+
+    configured = numba.config.THREADING_LAYER
+    if configured == "default" and "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER = "threadsafe"
+    try:
+        _kernels.split_probe(2)
+    except ValueError:  # no layer of the kind asked for could be loaded
+        numba.config.THREADING_LAYER = configured
+        return False
+    return numba.threading_layer() in _SAFE_LAYERS
+
+
+def set_threads(threads: int | None, *, adaptive: bool = True) -> None:
+    """Choose how many threads the navigation kernels may split a pass over.
+
+    Args:
+        threads: A number of threads (1: every pass serial), or None for the default
+            (:data:`THREADS_ENVIRONMENT_VARIABLE`, else every core this process may use).
+        adaptive: Whether each kernel runs in whichever mode measures faster (the
+            default), or splits every pass of :data:`MIN_ROWS_TO_SPLIT` rows or more.
+
+    Raises:
+        ValueError: ``threads`` below 1.
+    """
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be at least 1, got {threads}")
+    with _SPLITTER.lock:
+        _SPLITTER.requested = threads
+        _SPLITTER.adaptive = adaptive
+        _SPLITTER.threads = None
+        _SPLITTER.timings.clear()
+
+
+def split_threads() -> int:
+    """Threads a large pass may be split over in this process (1: never split)."""
+    return _SPLITTER.chunks()
+
+
+def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:
+    """Run a row kernel over rows ``[0, n)``, split over threads where that pays.
+
+    Args:
+        kernel: ``K(lo, hi, *args)``.
+        split: Its ``K_split(chunks, n, *args)``.
+        n: Number of rows.
+        *args: The kernel's arguments after the row range.
+
+    Returns:
+        What the kernel returns (the split form returns the same).
+    """
+    if n < MIN_ROWS_TO_SPLIT:
+        return kernel(0, n, *args)
+    chunks = _SPLITTER.chunks()
+    if chunks <= 1:
+        return kernel(0, n, *args)
+    if not _SPLITTER.adaptive:
+        return split(chunks, n, *args)
+    timing = _SPLITTER.timings.get(kernel.__name__)
+    if timing is None:
+        timing = _SPLITTER.timings.setdefault(kernel.__name__, _Timing())
+    split_now = timing.prefers_split()
+    start = time.perf_counter()
+    result = split(chunks, n, *args) if split_now else kernel(0, n, *args)
+    timing.record(split_now, (time.perf_counter() - start) / n)
+    return result
+
+
+def split_choices() -> dict[str, dict[str, Any]]:
+    """Per kernel run so far: its mean time per 1,000 rows in each mode and the faster one.
+
+    Returns:
+        ``{kernel name: {"serial_us_per_1000_rows", "split_us_per_1000_rows", "split"}}``,
+        the times None where a mode was not measured yet (benchmarks report this).
+    """
+
+    def per_thousand_us(seconds_per_row: float | None) -> float | None:
+        return None if seconds_per_row is None else round(seconds_per_row * 1e9, 2)
+
+    return {
+        name: {
+            "serial_us_per_1000_rows": per_thousand_us(timing.serial_s_per_row),
+            "split_us_per_1000_rows": per_thousand_us(timing.split_s_per_row),
+            "split": timing.split_s_per_row is not None
+            and (
+                timing.serial_s_per_row is None or timing.split_s_per_row < timing.serial_s_per_row
+            ),
+        }
+        for name, timing in list(_SPLITTER.timings.items())
+    }
+
+
+def _after_fork_in_child() -> None:
+    # The child of a process whose thread pool ran must not touch that pool again.
+    if _SPLITTER.threads is not None and _SPLITTER.threads > 1:
+        _SPLITTER.forked_from_pool = True
+        _SPLITTER.threads = 1
+    _SPLITTER.lock = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)

@@ -1,0 +1,214 @@
+"""Navigation kernels split over threads (``controller.navigation._split``).
+
+The split forms must give the serial forms' outputs to the bit, whatever the chunking;
+the choice between them must follow the measurements, switch off where it is unsafe
+(a forked child, a request for one thread) and refuse bad settings.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from benchmarks.reduced_order import build_scene
+from controller.hal.types import PlantState
+from controller.navigation import _kernels, _split
+from controller.navigation.desired import DesiredVelocity
+from controller.navigation.herding import HerdingParameters, herding_terms
+from tests.navigation.test_fused_navigation import _herd_arguments, _herd_outputs
+
+N_ROBOTS = 2 * _split.MIN_ROWS_TO_SPLIT + 37  # above the threshold, not a multiple of 64
+
+
+@pytest.fixture(autouse=True)
+def _default_threads() -> Iterator[None]:
+    yield
+    _split.set_threads(None)
+
+
+def _needs_threads() -> None:
+    _split.set_threads(2, adaptive=False)
+    if _split.split_threads() < 2:
+        pytest.skip("no thread-safe numba threading layer (OpenMP or TBB) on this machine")
+
+
+def _run_group(ticks: int) -> tuple[list[DesiredVelocity], PlantState]:
+    """A herding group on the reduced-order plant: every desired velocity, the last state."""
+    _, plant, navigation, locomotion = build_scene(
+        N_ROBOTS, control_hz=100.0, terms=herding_terms(HerdingParameters())
+    )
+    desired: list[DesiredVelocity] = []
+    with plant:
+        state = plant.read()
+        for _ in range(ticks):
+            wanted = navigation.update(state, period_s=0.01)
+            desired.append(wanted)
+            plant.write(locomotion.commands(state, wanted))
+            plant.advance(state.time_s + 0.01)
+            state = plant.read()
+    return desired, state
+
+
+def test_a_split_group_moves_exactly_as_a_serial_one() -> None:
+    _needs_threads()
+    split_desired, split_state = _run_group(ticks=30)
+    choices = _split.split_choices()
+    assert choices == {}  # not adaptive: nothing timed, every large pass split
+    _split.set_threads(1)
+    serial_desired, serial_state = _run_group(ticks=30)
+    for got, expected in zip(split_desired, serial_desired, strict=True):
+        np.testing.assert_array_equal(got.heading_rad, expected.heading_rad)
+        np.testing.assert_array_equal(got.speed_m_s, expected.speed_m_s)
+    np.testing.assert_array_equal(split_state.position_world_m, serial_state.position_world_m)
+
+
+def test_every_split_kernel_runs_in_the_group_update() -> None:
+    _needs_threads()
+    _split.set_threads(2)  # adaptive: the first calls of each kernel are timed
+    _run_group(ticks=6)
+    assert set(_split.split_choices()) == {
+        "scan_candidates",
+        "herd_neighbourhood",
+        "herding_vote_sums",
+        "steer_and_clamp",
+        "project",
+        "follow_path",
+    }
+    assert all(
+        choice["split_us_per_1000_rows"] is not None for choice in _split.split_choices().values()
+    )
+
+
+@given(
+    n=st.integers(0, 5000),
+    chunks=st.integers(1, 9),
+    align=st.sampled_from([1, 2, 64]),
+)
+def test_chunks_cover_every_row_once_cut_at_the_alignment(n: int, chunks: int, align: int) -> None:
+    bounds = [_kernels._chunk_rows.py_func(c, chunks, n, align) for c in range(chunks)]
+    covered = np.concatenate([np.arange(lo, hi) for lo, hi in bounds])
+    np.testing.assert_array_equal(covered, np.arange(n))
+    assert all(lo % align == 0 or lo == n for lo, _ in bounds)
+
+
+@pytest.mark.parametrize("crowded", [False, True])
+def test_the_blocked_herding_pass_splits_on_block_boundaries(crowded: bool) -> None:
+    _needs_threads()
+    n, k = 3 * 64 + 5, 6
+    # Crowded: coincident robots, whose blocks take the per-robot code.
+    arguments = _herd_arguments(np.random.default_rng(3), n, k, crowded=crowded)
+    serial = _herd_outputs(n, k)
+    _kernels.herd_neighbourhood(0, n, *arguments, *serial)
+    for chunks in (2, 3, 5):
+        split = _herd_outputs(n, k)
+        _kernels.herd_neighbourhood_split(chunks, n, *arguments, *split)
+        for got, expected in zip(split, serial, strict=True):
+            np.testing.assert_array_equal(got, expected)
+
+
+def test_the_faster_mode_is_chosen_and_the_other_probed() -> None:
+    timing = _split._Timing()
+    assert timing.prefers_split()  # first: split (not counted: it compiles)
+    timing.record(True, 1.0)
+    assert timing.split_s_per_row is None
+    assert timing.prefers_split()
+    timing.record(True, 1.0)
+    assert not timing.prefers_split()  # serial not measured yet
+    timing.record(False, 2.0)
+    modes = [timing.prefers_split() for _ in range(2 * _split.PROBE_EVERY)]
+    assert modes.count(False) == 2  # one probe of serial per PROBE_EVERY calls
+    for _ in range(40):  # the other core gets busy: split calls stall
+        timing.record(True, 10.0)
+    modes = [timing.prefers_split() for _ in range(2 * _split.PROBE_EVERY)]
+    assert modes.count(True) == 2  # now serial, with a probe of split per PROBE_EVERY
+
+
+def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+
+    def kernel(lo: int, hi: int, out: list[int]) -> None:
+        calls.append("serial")
+        out.extend(range(lo, hi))
+
+    def split(chunks: int, n: int, out: list[int]) -> None:
+        calls.append("split")
+
+    _split.set_threads(2, adaptive=False)
+    monkeypatch.setattr(_split._SPLITTER, "threads", 2)
+    rows: list[int] = []
+    _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT - 1, rows)
+    assert calls == ["serial"] and len(rows) == _split.MIN_ROWS_TO_SPLIT - 1
+    _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT, rows)
+    assert calls == ["serial", "split"]
+    _split.set_threads(1)
+    _split.run_rows(kernel, split, 10 * _split.MIN_ROWS_TO_SPLIT, rows)
+    assert calls == ["serial", "split", "serial"]
+
+
+@pytest.mark.parametrize(("value", "threads"), [("auto", None), ("", None), ("1", 1), ("3", 3)])
+def test_the_environment_variable_sets_the_threads(
+    monkeypatch: pytest.MonkeyPatch, value: str, threads: int | None
+) -> None:
+    monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
+    assert _split._requested_from_environment() == threads
+
+
+@pytest.mark.parametrize("value", ["two", "0", "-1", "1.5"])
+def test_a_bad_thread_count_is_refused_with_its_name(
+    monkeypatch: pytest.MonkeyPatch, value: str
+) -> None:
+    monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
+    with pytest.raises(ValueError, match=_split.THREADS_ENVIRONMENT_VARIABLE):
+        _split._requested_from_environment()
+    with pytest.raises(ValueError, match="at least 1"):
+        _split.set_threads(0)
+
+
+def test_a_forked_child_navigates_serially() -> None:
+    _needs_threads()
+    _split.set_threads(2)
+    _run_group(ticks=3)  # the thread pool has run in this process
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: must not touch the inherited pool (it would hang)
+        os.close(read)
+        try:
+            threads = _split.split_threads()
+            _run_group(ticks=3)
+            os.write(write, str(threads).encode())
+        finally:
+            os._exit(0)
+    os.close(write)
+    with os.fdopen(read) as pipe:
+        reported = pipe.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert reported == "1"
+
+
+def test_two_threads_may_navigate_at_once() -> None:
+    # With numba's thread-unsafe "workqueue" layer this would abort the process; the
+    # splitter only splits on a thread-safe layer.
+    _needs_threads()
+    results: list[PlantState] = []
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            results.append(_run_group(ticks=5)[1])
+        except BaseException as error:  # reported below, in the test's thread
+            errors.append(error)
+
+    workers = [threading.Thread(target=run) for _ in range(2)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    assert not errors
+    np.testing.assert_array_equal(results[0].position_world_m, results[1].position_world_m)
