@@ -10,8 +10,8 @@ Prints one JSON object per line per measured case:
   numpy reference run in this process (``ratio`` = reference time / compiled time, only
   where the reference fits in time: N ≤ 10,000), whether both give the same answer
   (``agree``, exact equality, also with a limited field of view), and the same compiled
-  search split over 2 threads (numba ``prange``), which the library does not use (see
-  ``parallel_speedup`` and the module docstring of ``controller.navigation.neighbours``);
+  search split over 2 threads (numba ``prange``; ``parallel_speedup``: the library splits
+  the tracker's scan, not this fresh search, see ``controller.navigation._split``);
   and ``tracker``: the neighbour tracker the herding term uses (candidate lists reused
   between updates), over a moving scene at 100 Hz and at 10 Hz, against the fresh search
   on the same positions, with its own agreement check (see :func:`bench_tracker`);
@@ -20,7 +20,14 @@ Prints one JSON object per line per measured case:
   ``nav_every_tick`` (all at 100 Hz), ``nav_10hz`` (control and plant at 100 Hz,
   navigation every 10th tick) and ``all_10hz`` (everything at 10 Hz, one 0.1 s physics
   step per tick); ``cycle_ms`` is the mean wall time per tick, ``parts_ms`` its breakdown,
-  ``real_time_factor`` the tick period over ``cycle_ms``;
+  ``real_time_factor`` the tick period over ``cycle_ms``. ``threads`` is how many threads
+  the navigation kernels may split a pass over (``controller.navigation._split``: the
+  default, every core, each kernel in whichever mode measures faster) and ``split`` which
+  kernels ended up split. ``nav_every_tick`` also runs serially (``threads`` 1) in the
+  same process: ``split_speedup`` is the serial cycle over the default one. With
+  ``--busy-core``, ``nav_every_tick`` at the largest N up to 10,000 runs again, both ways,
+  beside a process that keeps one core busy (``navigation.busy_core``): what the
+  measured choice gives when the other core is taken;
 * ``navigation.scaling``: the fitted exponent of cost against N (least squares on log–log)
   over all measured N and over the two largest, per configuration, with issue #3's targets.
 
@@ -32,7 +39,7 @@ The machine's load average is printed with every case: other processes on a 2-co
 machine slow the figures down (and a parallel kernel much more).
 
 Run: ``python benchmarks/navigation.py [--sizes 100 1000 10000 100000] [--seconds 2]
-[--herding auto|off] [--skip-compile]``
+[--herding auto|off] [--skip-compile] [--busy-core]``
 """
 
 from __future__ import annotations
@@ -59,6 +66,7 @@ from machine import describe_machine
 from reduced_order import _scene, build_scene
 
 from controller.navigation import _kernels
+from controller.navigation._split import set_threads, split_choices, split_threads
 from controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
@@ -316,7 +324,10 @@ def bench_tick(
     terms: Callable[[], Sequence[Any]] | None,
     seconds: float,
     machine: dict[str, Any],
+    threads: int | None = None,
 ) -> dict[str, Any]:
+    """One tick configuration at n robots; ``threads`` as ``_split.set_threads`` takes."""
+    set_threads(threads)
     control_hz, navigation_hz = {
         "nav_every_tick": (CONTROL_HZ, CONTROL_HZ),
         "nav_10hz": (CONTROL_HZ, SLOW_HZ),
@@ -384,6 +395,34 @@ def bench_tick(
         "parts_ms": {name: round(total / cycles * 1e3, 4) for name, total in parts.items()},
         "robot_steps_per_s": round(n / cycle_s),
         "real_time_factor": round(period_s / cycle_s, 3),
+        "threads": split_threads(),
+        "split": {name: choice["split"] for name, choice in split_choices().items()},
+        "load_average": _load(),
+        "machine": machine,
+    }
+
+
+def bench_busy_core(
+    n: int, terms: Callable[[], Sequence[Any]] | None, seconds: float, machine: dict[str, Any]
+) -> dict[str, Any]:
+    """``nav_every_tick`` beside a process that keeps one core busy: default and serial."""
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.5)
+        default = bench_tick(n, "nav_every_tick", terms, seconds, machine)
+        serial = bench_tick(n, "nav_every_tick", terms, seconds, machine, threads=1)
+    finally:
+        busy.kill()
+        busy.wait()
+    return {
+        "name": "navigation.busy_core",
+        "n_robots": n,
+        "cycle_ms": default["cycle_ms"],
+        "cycle_p95_ms": default["cycle_p95_ms"],
+        "split": default["split"],
+        "serial_cycle_ms": serial["cycle_ms"],
+        "serial_cycle_p95_ms": serial["cycle_p95_ms"],
+        "real_time_factor": default["real_time_factor"],
         "load_average": _load(),
         "machine": machine,
     }
@@ -401,6 +440,11 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10_000, 100_000])
     parser.add_argument("--seconds", type=float, default=2.0, help="wall time per case")
     parser.add_argument("--skip-compile", action="store_true", help="no cold-cache probe")
+    parser.add_argument(
+        "--busy-core",
+        action="store_true",
+        help="also run nav_every_tick beside a process that keeps one core busy",
+    )
     parser.add_argument(
         "--herding",
         choices=["auto", "off"],
@@ -435,8 +479,17 @@ def main() -> None:
         for configuration in ("nav_every_tick", "nav_10hz", "all_10hz"):
             tick = bench_tick(n, configuration, terms, args.seconds, machine)
             tick["herding_source"] = found
+            if configuration == "nav_every_tick":
+                serial = bench_tick(n, configuration, terms, args.seconds, machine, threads=1)
+                tick["serial_cycle_ms"] = serial["cycle_ms"]
+                tick["split_speedup"] = round(serial["cycle_ms"] / tick["cycle_ms"], 3)
             print(json.dumps(tick), flush=True)
             costs.setdefault(configuration, []).append(tick["cycle_ms"])
+    busy_sizes = [n for n in args.sizes if n <= 10_000]
+    if args.busy_core and busy_sizes:
+        line = bench_busy_core(max(busy_sizes), terms, args.seconds, machine)
+        print(json.dumps(line), flush=True)
+    set_threads(None)
     sizes = args.sizes
     summary: dict[str, Any] = {
         "name": "navigation.scaling",

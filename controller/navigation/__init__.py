@@ -11,9 +11,18 @@
 * :mod:`~controller.navigation.limits` — per-robot mobility clamps.
 * :mod:`~controller.navigation.controller` — the controller that combines the terms.
 
-Everything is vectorised over the group: arrays of shape (N, …).
+Everything is vectorised over the group: arrays of shape (N, …). For large groups the
+heaviest passes over robots are split over the machine's cores where that measures faster
+(:func:`set_threads`, or the environment variable ``HERDSMAN_THREADS``); the results are
+the same either way.
 """
 
+from controller.navigation._split import (
+    THREADS_ENVIRONMENT_VARIABLE,
+    requested_threads,
+    set_threads,
+    split_threads,
+)
 from controller.navigation.controller import (
     BRAKING_ACCEL_FRACTION,
     NavigationController,
@@ -41,6 +50,7 @@ from controller.navigation.terms import NavigationContext, NavigationTerm, TermO
 
 __all__ = [
     "BRAKING_ACCEL_FRACTION",
+    "THREADS_ENVIRONMENT_VARIABLE",
     "AvoidanceParameters",
     "CatmullRomPath",
     "Circle",
@@ -62,5 +72,8 @@ __all__ = [
     "VelocityMatchingTerm",
     "clamp_to_mobility",
     "herding_terms",
+    "requested_threads",
+    "set_threads",
+    "split_threads",
     "wrap_angle",
 ]

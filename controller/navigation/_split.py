@@ -128,7 +128,13 @@ class _Splitter:
 _SPLITTER = _Splitter()
 
 
-def _requested_from_environment() -> int | None:
+def requested_threads() -> int | None:
+    """The threads :data:`THREADS_ENVIRONMENT_VARIABLE` asks for (None: ``auto`` or unset).
+
+    Raises:
+        ValueError: a value that is neither ``auto`` nor a whole number of at least 1,
+            with the variable's name.
+    """
     value = os.environ.get(THREADS_ENVIRONMENT_VARIABLE, "auto").strip().lower()
     if value in ("", "auto"):
         return None
@@ -150,7 +156,7 @@ def _usable_threads(requested: int | None) -> int:
     1 when no thread-safe threading layer loads (see the module docstring).
     """
     if requested is None:
-        requested = _requested_from_environment()
+        requested = requested_threads()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     wanted = (cores or 1) if requested is None else requested
     if wanted <= 1:

@@ -42,6 +42,7 @@ from config import ConfigError, TeamConfig, default_team_path, load_team, shippe
 from config import shipped_teams as list_shipped_teams
 from controller.hal.errors import HalError
 from controller.hal.registry import available_backends, create_plant, load_backend
+from controller.navigation import THREADS_ENVIRONMENT_VARIABLE, requested_threads, set_threads
 from controller.runtime.loop import ControlLoop
 from controller.service.assembly import AssemblyError, Team, assemble
 from controller.service.run import RunOutputs, run_team
@@ -127,6 +128,19 @@ def _seed(text: str) -> int:
     return value
 
 
+def _threads(text: str) -> int | None:
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        message = f"must be 'auto' or a whole number; got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be 1 or more; got {value}")
+    return value
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="herdsman",
@@ -148,6 +162,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--seed", type=_seed, metavar="N", help="override seed")
     run.add_argument("--realtime", action="store_true", help="pace the run to the wall clock")
+    run.add_argument(
+        "--threads",
+        type=_threads,
+        metavar="N|auto",
+        help="threads a large group's navigation may use (default: auto, or "
+        f"${THREADS_ENVIRONMENT_VARIABLE}; 1: one thread)",
+    )
     _add_hardware_arguments(run)
 
     check = commands.add_parser("check", help="validate a team file")
@@ -394,6 +415,10 @@ def _command_run(args: argparse.Namespace) -> int:
         config = _with_ports(config, args.port)
         team = _check_runnable(config, emulate=args.emulate)
     except (ConfigError, AssemblyError, HalError) as err:
+        return _error(str(err))
+    try:
+        set_threads(args.threads if args.threads is not None else requested_threads())
+    except ValueError as err:  # a bad HERDSMAN_THREADS
         return _error(str(err))
     folder = args.out if args.out is not None else _default_folder(config)
     progress = Progress(config.duration_s, sys.stderr)

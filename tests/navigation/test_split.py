@@ -143,7 +143,8 @@ def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(_split._SPLITTER, "threads", 2)
     rows: list[int] = []
     _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT - 1, rows)
-    assert calls == ["serial"] and len(rows) == _split.MIN_ROWS_TO_SPLIT - 1
+    assert calls == ["serial"]
+    assert len(rows) == _split.MIN_ROWS_TO_SPLIT - 1
     _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT, rows)
     assert calls == ["serial", "split"]
     _split.set_threads(1)
@@ -156,7 +157,7 @@ def test_the_environment_variable_sets_the_threads(
     monkeypatch: pytest.MonkeyPatch, value: str, threads: int | None
 ) -> None:
     monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
-    assert _split._requested_from_environment() == threads
+    assert _split.requested_threads() == threads
 
 
 @pytest.mark.parametrize("value", ["two", "0", "-1", "1.5"])
@@ -165,7 +166,7 @@ def test_a_bad_thread_count_is_refused_with_its_name(
 ) -> None:
     monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
     with pytest.raises(ValueError, match=_split.THREADS_ENVIRONMENT_VARIABLE):
-        _split._requested_from_environment()
+        _split.requested_threads()
     with pytest.raises(ValueError, match="at least 1"):
         _split.set_threads(0)
 

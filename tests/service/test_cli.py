@@ -165,3 +165,27 @@ def test_a_shipped_team_can_be_named_instead_of_a_path(
     err = capsys.readouterr().err
     assert "no shipped team of that name" in err
     assert "twisting_obstacles" in err  # the names that exist
+
+
+def test_a_bad_thread_setting_is_refused_before_the_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("HERDSMAN_THREADS", "two")
+    assert main(["run", str(_small_team()), "--out", str(tmp_path / "r")]) == EXIT_BAD_INPUT
+    assert "HERDSMAN_THREADS must be 'auto' or a whole number" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    with pytest.raises(SystemExit):
+        main(["run", str(_small_team()), "--threads", "0"])
+    assert "--threads: must be 1 or more" in capsys.readouterr().err
+
+
+def test_one_thread_runs_the_team(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from controller.navigation import set_threads, split_threads
+
+    monkeypatch.setenv("HERDSMAN_THREADS", "auto")
+    args = ["run", str(_small_team()), "--out", str(tmp_path / "r"), "--duration", "1"]
+    try:
+        assert main([*args, "--threads", "1"]) == EXIT_OK
+        assert split_threads() == 1
+    finally:
+        set_threads(None)
