@@ -537,6 +537,10 @@ def knn_in_radius(
 
 @_compiled()
 def collect_candidates(
+    lo: int,
+    hi: int,
+    base: int,
+    limit: int,
     order: IntArray,
     fraction_x: FloatArray,
     fraction_y: FloatArray,
@@ -568,6 +572,10 @@ def collect_candidates(
     ``d_k`` is found); the candidates collected beyond the final bound are dropped.
 
     Args:
+        lo: First position (in cell order) whose candidates are collected.
+        hi: One past the last.
+        base: Where in the outputs the first position's candidates go.
+        limit: Where in the outputs they must end by (at most their size).
         order: (N,) robots in cell order (from :func:`build_cell_list`).
         fraction_x: (N,) positions in cell units, in cell order.
         fraction_y: (N,) likewise.
@@ -582,16 +590,17 @@ def collect_candidates(
         skin_m: The skin s, in metres (≥ 0).
         cell_m: Cell side, in metres.
         slack_m: Added to every bound: more than rounding can make any distance wrong by.
-        out_start: (N + 1,) receives where each position's candidates start, total appended.
+        out_start: (N + 1,) receives where each position of ``[lo, hi)`` has its
+            candidates start (the caller writes where the last one's end).
         out_candidate: Receives the candidates (positions in cell order), by position,
             each position's k nearest first (sorted), then the others.
         out_distance: Receives their distances at the build, in metres.
 
     Returns:
-        The number of candidates, or −1 when they do not fit the output arrays.
+        Where the candidates written end (``base`` plus their number), or −1 when they
+        do not fit before ``limit``.
     """
-    n = order.size
-    capacity = out_candidate.size
+    capacity = limit
     max_a = math.floor(fraction_x[-1])
     max_b = n_y - 1
     widest_m = view_radius_m + skin_m + slack_m
@@ -602,10 +611,16 @@ def collect_candidates(
     best = np.empty(k)
     n_fingers = 2 * max_ring + 1
     finger = np.zeros(n_fingers, dtype=np.intp)
-    total = 0
+    if lo > 0:  # each finger where a pass from position 0 would have left it
+        ci = math.floor(fraction_x[lo])
+        cj = math.floor(fraction_y[lo])
+        for offset in range(n_fingers):
+            target = (ci + offset - max_ring) * n_y + cj - max_ring
+            finger[offset] = np.searchsorted(cell_key, target)
+    total = base
     found_q = np.empty(256, dtype=np.int32)
     found_d = np.empty(256)
-    for p in range(n):
+    for p in range(lo, hi):
         out_start[p] = total
         m = 0
         xi = sorted_x[p]
@@ -723,6 +738,60 @@ def collect_candidates(
                 out_candidate[total] = found_q[c]
                 out_distance[total] = d
                 total += 1
+    return total
+
+
+@_compiled()
+def collect_candidates_range(lo: int, hi: int, *args: Any) -> int:
+    """:func:`collect_candidates` of positions ``[lo, hi)`` into the whole outputs.
+
+    ``args`` are those of the serial form after ``limit`` (the form
+    :func:`~controller.navigation._split.run_rows` calls; it always passes ``lo = 0``).
+    """
+    out_start = args[-3]
+    end = collect_candidates(lo, hi, 0, args[-2].size, *args)
+    if end >= 0:
+        out_start[hi] = end
+    return end
+
+
+@_split_compiled()
+def collect_candidates_split(
+    chunks: int,
+    n: int,
+    *args: Any,
+) -> int:
+    """:func:`collect_candidates` over positions ``[0, n)`` in ``chunks`` chunks.
+
+    ``args`` are those of the serial form after ``limit``. Each chunk writes into its own
+    share of the outputs; the shares are then moved together and the starts shifted with
+    them, so the lists are those of one serial pass. Where a chunk's share is too small (a
+    crowd in one part of the group), the whole pass runs serially instead, so the outcome
+    is the serial pass's, overflow included.
+
+    Returns:
+        The number of candidates, or −1 when they do not fit the output arrays.
+    """
+    out_start, out_candidate, out_distance = args[-3], args[-2], args[-1]
+    capacity = out_candidate.size
+    share = capacity // chunks
+    ends = np.empty(chunks, dtype=np.int64)
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        ends[chunk] = collect_candidates(lo, hi, chunk * share, (chunk + 1) * share, *args)
+    if (ends < 0).any():
+        return collect_candidates_range(0, n, *args)
+    total = int(ends[0])
+    for chunk in range(1, chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        begin = chunk * share
+        shift = begin - total
+        for c in range(ends[chunk] - begin):  # forward: total ≤ begin
+            out_candidate[total + c] = out_candidate[begin + c]
+            out_distance[total + c] = out_distance[begin + c]
+        for p in range(lo, hi):
+            out_start[p] -= shift
+        total += ends[chunk] - begin
     out_start[n] = total
     return total
 

@@ -487,7 +487,10 @@ class NeighbourTracker:
                 self._candidate_distance = np.empty(capacity)
             candidate = self._candidate
             distance = self._candidate_distance
-            total = _kernels.collect_candidates(
+            total = run_rows(
+                _kernels.collect_candidates_range,
+                _kernels.collect_candidates_split,
+                n,
                 order,
                 fraction_x,
                 fraction_y,

@@ -73,6 +73,7 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
     _split.set_threads(2)  # adaptive: the first calls of each kernel are timed
     _run_group(ticks=6)
     assert set(_split.split_choices()) == {
+        "collect_candidates_range",
         "scan_candidates",
         "herd_neighbourhood",
         "herding_vote_sums",
@@ -80,9 +81,8 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
         "project",
         "follow_path",
     }
-    assert all(
-        choice["split_us_per_1000_rows"] is not None for choice in _split.split_choices().values()
-    )
+    # Each ran split at least once (the first split call of a kernel is not timed).
+    assert all(timing.warm_split for timing in _split._SPLITTER.timings.values())
 
 
 @given(
@@ -213,3 +213,38 @@ def test_two_threads_may_navigate_at_once() -> None:
         worker.join()
     assert not errors
     np.testing.assert_array_equal(results[0].position_world_m, results[1].position_world_m)
+
+
+@pytest.mark.parametrize("crowded", [False, True])
+def test_split_candidate_lists_equal_the_serial_ones(crowded: bool) -> None:
+    _needs_threads()
+    rng = np.random.default_rng(11)
+    n = 3001
+    position = rng.uniform(0.0, 120.0, (n, 2))
+    if crowded:  # one dense corner: its chunk's share overflows, so the pass runs serially
+        position[: n // 10] = rng.uniform(0.0, 3.0, (n // 10, 2))
+    x, y = np.ascontiguousarray(position[:, 0]), np.ascontiguousarray(position[:, 1])
+    cell_m = _kernels.choose_cell_size(x, y, 6.0, 5.0)
+    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
+        x, y, cell_m
+    )
+    inputs = (order, fraction_x, fraction_y, cell_key, cell_start, n_y, x[order], y[order])
+    inputs += (6, True, 5.0, 0.5, cell_m, 1e-9)
+    capacity = 64 * n
+
+    def outputs() -> tuple[np.ndarray, ...]:
+        return (
+            np.full(n + 1, -7, dtype=np.intp),
+            np.full(capacity, -7, dtype=np.int32),
+            np.full(capacity, -7.0),
+        )
+
+    serial = outputs()
+    total = _kernels.collect_candidates_range(0, n, *inputs, *serial)
+    assert total > 0
+    for chunks in (2, 3, 7):
+        split = outputs()
+        assert _kernels.collect_candidates_split(chunks, n, *inputs, *split) == total
+        np.testing.assert_array_equal(split[0], serial[0])
+        np.testing.assert_array_equal(split[1][:total], serial[1][:total])
+        np.testing.assert_array_equal(split[2][:total], serial[2][:total])
