@@ -13,13 +13,32 @@ For every differential-drive robot at once:
   driven.
 
 A robot whose desired heading, desired speed or yaw is not finite gets zero wheel speeds.
+
+Cost
+----
+
+:meth:`DiffDriveLocomotion.write` and :meth:`DiffDriveLocomotion.wheel_speeds` run the law
+in one compiled call (numba, :mod:`controller.locomotion._diff_drive_kernel`, which says
+how it is split into loops and why): ``write`` reads each robot's yaw, desired heading and
+speed straight from the group's arrays and stores its two VELOCITY commands in place, with
+no numpy gathers, scatters or temporaries. At 10,000 robots that is about a quarter of
+the cost of the whole-array numpy formulation (measured 0.075 ms against 0.29 ms), which
+:meth:`DiffDriveLocomotion.wheel_speeds_reference` and
+:meth:`DiffDriveLocomotion.write_reference` keep and ``tests/locomotion`` compares against.
+
+The results are the numpy formulation's to the last bit for each robot taken alone. Taken
+as a group they may differ in the last bits of a heading error: ``wrap_angle`` picks its
+formula from the largest angle of the whole array, the compiled pass from each robot's own
+angles, so a robot's commands depend on its own inputs only.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from controller.hal.errors import SpecError
 from controller.hal.types import (
@@ -30,6 +49,7 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
+from controller.locomotion import _diff_drive_kernel as kernel
 from controller.locomotion._indexing import compact_index
 from controller.navigation.desired import DesiredVelocity, wrap_angle
 from controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT
@@ -44,8 +64,47 @@ def _joint_indices(spec: PlantSpec, robots: IntArray, joint_name: str) -> IntArr
     return joints
 
 
+def _first_pair_joint(left: IntArray, right: IntArray) -> int:
+    """``f`` if robot r's wheels are joints ``f + 2r`` and ``f + 2r + 1``, else −1.
+
+    That is the joint layout of a group of differential drives alone; the compiled pass
+    has a faster store for it.
+    """
+    if left.size == 0:
+        return -1
+    first = int(left[0])
+    pairs = first + 2 * np.arange(left.size)
+    return first if np.array_equal(left, pairs) and np.array_equal(right, pairs + 1) else -1
+
+
+def _robot_array(values: npt.ArrayLike, shape: tuple[int]) -> FloatArray:
+    """``values`` as a contiguous float64 array of ``shape``, broadcast as numpy would.
+
+    Contiguous float64 arrays of that shape pass through uncopied; anything else is
+    converted once, so the kernel sees few argument types (each is a compiled
+    specialisation).
+
+    Raises:
+        ValueError: ``values`` does not broadcast to ``shape``.
+    """
+    array = np.asarray(values, dtype=np.float64)
+    if array.shape != shape:
+        array = np.broadcast_to(array, shape)
+    contiguous: FloatArray = np.ascontiguousarray(array)
+    return contiguous
+
+
+@functools.cache
+def _warm_kernels() -> None:
+    """Load the compiled kernels once per process (not in the first control tick)."""
+    kernel.warm_kernels()
+
+
 class DiffDriveLocomotion:
     """Wheel velocity commands for the differential-drive robots of a spec.
+
+    One compiled pass over the robots per call (numba; the first use after installing or
+    editing the kernel module compiles it, later processes load it from ``__pycache__``).
 
     Args:
         spec: The plant's spec; its ``diff_drive`` robots are driven.
@@ -83,11 +142,31 @@ class DiffDriveLocomotion:
         self._max_turn_rate_rad_s = spec.max_turn_rate_rad_s[robots]
         self._half_track_m = track_width_m / 2.0
         self._inverse_wheel_radius_per_m = 1.0 / wheel_radius_m
-        self._inverse_left_limit = 1.0 / spec.joint_velocity_limit[left]
-        self._inverse_right_limit = 1.0 / spec.joint_velocity_limit[right]
+        self._inverse_left_limit_s_rad = 1.0 / spec.joint_velocity_limit[left]
+        self._inverse_right_limit_s_rad = 1.0 / spec.joint_velocity_limit[right]
+        # The compiled pass's tables (row orders: the kernel module's I_* and P_*).
+        self._index = np.ascontiguousarray(np.stack((robots, left, right)), np.uintp)
+        rows = {
+            kernel.P_MAX_SPEED_M_S: self._max_speed_m_s,
+            kernel.P_MAX_TURN_RATE_RAD_S: self._max_turn_rate_rad_s,
+            kernel.P_HALF_TRACK_M: self._half_track_m,
+            kernel.P_INVERSE_WHEEL_RADIUS_PER_M: self._inverse_wheel_radius_per_m,
+            kernel.P_INVERSE_LEFT_LIMIT_S_RAD: self._inverse_left_limit_s_rad,
+            kernel.P_INVERSE_RIGHT_LIMIT_S_RAD: self._inverse_right_limit_s_rad,
+        }
+        self._parameters = np.empty((kernel.N_PARAMETERS, robots.size))
+        for row, values in rows.items():
+            self._parameters[row] = values
+        self._first_pair_joint = _first_pair_joint(left, right)
+        # What write checks before the unchecked compiled pass (shapes of the whole group).
+        self._attitude_shape = (spec.n_robots, 3)
+        self._robot_shape = (spec.n_robots,)
+        self._joint_shape = (spec.n_joints,)
+        # The reference write's gathers and scatters, as slices where they can be.
         self._robot_slice = compact_index(robots)
         self._left = compact_index(left)
         self._right = compact_index(right)
+        _warm_kernels()
 
     @property
     def robot_indices(self) -> IntArray:
@@ -98,6 +177,37 @@ class DiffDriveLocomotion:
         self, yaw_rad: FloatArray, heading_rad: FloatArray, speed_m_s: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """Left and right wheel speeds of this controller's robots.
+
+        Args:
+            yaw_rad: (R,) current yaw of each of the R robots, in rad.
+            heading_rad: (R,) desired heading, in rad.
+            speed_m_s: (R,) desired speed, in m/s.
+
+        Returns:
+            ``(left, right)``, each (R,) in rad/s, finite and within the joint limits;
+            each robot's are :meth:`wheel_speeds_reference`'s for that robot alone.
+
+        Raises:
+            ValueError: an input that does not broadcast to (R,).
+        """
+        shape = (self._robots.size,)
+        yaw, heading, speed = (
+            _robot_array(values, shape) for values in (yaw_rad, heading_rad, speed_m_s)
+        )
+        left = np.empty(shape)
+        right = np.empty(shape)
+        kernel.wheel_speeds_kernel(
+            self._heading_gain_per_s, yaw, heading, speed, self._parameters, left, right
+        )
+        return left, right
+
+    def wheel_speeds_reference(
+        self, yaw_rad: FloatArray, heading_rad: FloatArray, speed_m_s: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`wheel_speeds` as whole-array numpy operations (the first implementation).
+
+        Several times slower; kept as the formulation the compiled pass is tested and
+        measured against. See the module docstring for how the two may differ.
 
         Args:
             yaw_rad: (R,) current yaw of each of the R robots, in rad.
@@ -124,7 +234,8 @@ class DiffDriveLocomotion:
         right = (forward + rim) * self._inverse_wheel_radius_per_m
         # The larger fraction of its limit either wheel asks for; above 1, both are scaled.
         over = np.maximum(
-            np.abs(left) * self._inverse_left_limit, np.abs(right) * self._inverse_right_limit
+            np.abs(left) * self._inverse_left_limit_s_rad,
+            np.abs(right) * self._inverse_right_limit_s_rad,
         )
         scale = 1.0 / np.maximum(over, 1.0)
         return left * scale, right * scale
@@ -136,9 +247,52 @@ class DiffDriveLocomotion:
             state: State of the whole group (each robot's yaw is read).
             desired: Desired velocity of every robot of the spec.
             commands: Commands of the whole plant, (J,), modified in place.
+
+        Raises:
+            SpecError: ``state``, ``desired`` or ``commands`` do not have the spec's robots
+                and joints (the compiled pass does not check bounds).
+        """
+        attitude = state.attitude_rpy_rad
+        heading, speed = desired.heading_rad, desired.speed_m_s
+        mode, value = commands.mode, commands.value
+        if (
+            attitude.shape != self._attitude_shape
+            or heading.shape != self._robot_shape
+            or speed.shape != self._robot_shape
+            or mode.shape != self._joint_shape
+            or value.shape != self._joint_shape
+        ):
+            raise SpecError(
+                f"{DIFF_DRIVE} locomotion needs the state, desired velocities and commands "
+                f"of {self._robot_shape[0]} robots and {self._joint_shape[0]} joints"
+            )
+        kernel.write_velocity_kernel(
+            self._heading_gain_per_s,
+            attitude,
+            heading,
+            speed,
+            self._index,
+            self._first_pair_joint,
+            self._parameters,
+            mode,
+            value,
+        )
+
+    def write_reference(
+        self, state: PlantState, desired: DesiredVelocity, commands: JointCommands
+    ) -> None:
+        """:meth:`write` through :meth:`wheel_speeds_reference` (gathers and scatters).
+
+        Several times slower; kept as the formulation the compiled pass is tested and
+        measured against.
+
+        Args:
+            state: State of the whole group (each robot's yaw is read).
+            desired: Desired velocity of every robot of the spec.
+            commands: Commands of the whole plant, (J,), modified in place.
         """
         robots = self._robot_slice
-        left, right = self.wheel_speeds(
+        left, right = self.wheel_speeds_reference(
             state.yaw_rad[robots], desired.heading_rad[robots], desired.speed_m_s[robots]
         )
         commands.mode[self._left] = CommandMode.VELOCITY
