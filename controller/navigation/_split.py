@@ -23,7 +23,9 @@ When a call is split
   with one busy-looping process beside it, a 0.65 ms pass split in two took 0.35 ms at
   the median, 1.1–1.5 ms on average and 4.5–8 ms at the 95th percentile. So each kernel
   keeps a running mean of its time per row in both modes, runs in the faster one, and
-  every :data:`PROBE_EVERY` calls tries the other once to follow a change of load.
+  now and then tries the other once to follow a change of load (every
+  :data:`PROBE_EVERY` calls after a switch, up to :data:`MAX_PROBE_EVERY` while the
+  tries lose).
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
   :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
 
@@ -49,10 +51,17 @@ MIN_ROWS_TO_SPLIT: Final = 2048
 """Passes over fewer rows always run serially."""
 
 PROBE_EVERY: Final = 64
-"""Calls of a kernel between two tries of the mode it is not using."""
+"""Calls of a kernel between two tries of the mode it is not using, after a switch."""
+
+MAX_PROBE_EVERY: Final = 1024
+"""The longest interval between two tries, reached after tries that lost."""
 
 _MEAN_WEIGHT: Final = 1.0 / 8.0
-"""Weight of the newest call in a mode's running mean of time per row."""
+"""Weight of the newest call in the running mean of the mode in use (per row)."""
+
+_PROBE_WEIGHT: Final = 1.0
+"""Weight of a probe in the running mean of the mode not in use: a probe asks how fast
+that mode is now, so its time replaces what was measured before."""
 
 _SAFE_LAYERS: Final = frozenset({"omp", "tbb"})
 
@@ -62,17 +71,41 @@ SplitKernel = Callable[..., Any]
 """``K_split(chunks, n, *args)``: the same pass over rows ``[0, n)`` in ``chunks`` chunks."""
 
 
+def _folded(mean: float | None, sample: float, weight: float) -> float:
+    return sample if mean is None else mean + weight * (sample - mean)
+
+
 @dataclass
 class _Timing:
-    """Running means of one kernel's wall time per row, serial and split."""
+    """Running means of one kernel's wall time per row, serial and split, and the probing.
+
+    The mode in use gets every call's time with weight :data:`_MEAN_WEIGHT`; a probe of
+    the other mode (one call) sets that mode's estimate (:data:`_PROBE_WEIGHT`). A probe that loses doubles the calls to the next one, up to
+    :data:`MAX_PROBE_EVERY` (under a busy core a split probe may stall for a scheduler
+    time slice, so losing probes must stay rare); one that wins switches modes and resets
+    the interval to :data:`PROBE_EVERY`.
+    """
 
     serial_s_per_row: float | None = None
     split_s_per_row: float | None = None
-    calls: int = 0
     warm_split: bool = False
+    probe_every: int = PROBE_EVERY
+    calls_to_probe: int = PROBE_EVERY
+    split_in_use: bool = True
+    probing: bool = False
+
+    def prefers_split(self) -> bool:
+        """Whether the next call should be split; measures each mode once first."""
+        if not self.warm_split or self.split_s_per_row is None:
+            return True
+        if self.serial_s_per_row is None:
+            return False
+        self.calls_to_probe -= 1
+        self.probing = self.calls_to_probe <= 0
+        return self.split_in_use != self.probing
 
     def record(self, split: bool, seconds_per_row: float) -> None:
-        """Fold one call's time into its mode's running mean.
+        """Fold one call's time into its mode's running mean, and choose the mode.
 
         The first split call is not counted: it compiles the split form (or loads it from
         the cache) and may start the thread pool.
@@ -80,27 +113,20 @@ class _Timing:
         if split and not self.warm_split:
             self.warm_split = True
             return
+        weight = _PROBE_WEIGHT if self.probing else _MEAN_WEIGHT
         if split:
-            old = self.split_s_per_row
-            self.split_s_per_row = (
-                seconds_per_row if old is None else old + _MEAN_WEIGHT * (seconds_per_row - old)
-            )
+            self.split_s_per_row = _folded(self.split_s_per_row, seconds_per_row, weight)
         else:
-            old = self.serial_s_per_row
-            self.serial_s_per_row = (
-                seconds_per_row if old is None else old + _MEAN_WEIGHT * (seconds_per_row - old)
-            )
-
-    def prefers_split(self) -> bool:
-        """Whether the next call should be split (measure a mode not yet measured)."""
-        self.calls += 1
-        if self.split_s_per_row is None:
-            return True
-        if self.serial_s_per_row is None:
-            return False
+            self.serial_s_per_row = _folded(self.serial_s_per_row, seconds_per_row, weight)
+        if self.split_s_per_row is None or self.serial_s_per_row is None:
+            return
         faster_split = self.split_s_per_row < self.serial_s_per_row
-        probe = self.calls % PROBE_EVERY == 0
-        return faster_split != probe
+        if self.probing:
+            self.probing = False
+            won = faster_split != self.split_in_use
+            self.probe_every = PROBE_EVERY if won else min(2 * self.probe_every, MAX_PROBE_EVERY)
+            self.calls_to_probe = self.probe_every
+        self.split_in_use = faster_split
 
 
 @dataclass
@@ -260,10 +286,7 @@ def split_choices() -> dict[str, dict[str, Any]]:
         name: {
             "serial_us_per_1000_rows": per_thousand_us(timing.serial_s_per_row),
             "split_us_per_1000_rows": per_thousand_us(timing.split_s_per_row),
-            "split": timing.split_s_per_row is not None
-            and (
-                timing.serial_s_per_row is None or timing.split_s_per_row < timing.serial_s_per_row
-            ),
+            "split": timing.split_in_use,
         }
         for name, timing in list(_SPLITTER.timings.items())
     }

@@ -112,21 +112,39 @@ def test_the_blocked_herding_pass_splits_on_block_boundaries(crowded: bool) -> N
             np.testing.assert_array_equal(got, expected)
 
 
+def _calls(timing: _split._Timing, count: int, split_s: float, serial_s: float) -> list[bool]:
+    """Which mode each of ``count`` calls ran in, each taking the given time per row."""
+    modes = []
+    for _ in range(count):
+        split = timing.prefers_split()
+        timing.record(split, split_s if split else serial_s)
+        modes.append(split)
+    return modes
+
+
 def test_the_faster_mode_is_chosen_and_the_other_probed() -> None:
     timing = _split._Timing()
-    assert timing.prefers_split()  # first: split (not counted: it compiles)
-    timing.record(True, 1.0)
-    assert timing.split_s_per_row is None
-    assert timing.prefers_split()
-    timing.record(True, 1.0)
-    assert not timing.prefers_split()  # serial not measured yet
-    timing.record(False, 2.0)
-    modes = [timing.prefers_split() for _ in range(2 * _split.PROBE_EVERY)]
-    assert modes.count(False) == 2  # one probe of serial per PROBE_EVERY calls
-    for _ in range(40):  # the other core gets busy: split calls stall
-        timing.record(True, 10.0)
-    modes = [timing.prefers_split() for _ in range(2 * _split.PROBE_EVERY)]
-    assert modes.count(True) == 2  # now serial, with a probe of split per PROBE_EVERY
+    # Split twice (the first, compiling, not timed), serial once, then the faster.
+    assert _calls(timing, 4, split_s=1.0, serial_s=2.0) == [True, True, False, True]
+    modes = _calls(timing, 10 * _split.PROBE_EVERY, split_s=1.0, serial_s=2.0)
+    # Losing probes of serial come ever rarer: 64, 128, 256, … calls apart.
+    probes = [i for i, split in enumerate(modes) if not split]
+    assert np.all(np.diff(probes) > _split.PROBE_EVERY)
+    assert 2 <= len(probes) <= 5
+    assert timing.probe_every > _split.PROBE_EVERY
+    # The other core gets busy: split calls stall. Serial takes over within a few calls,
+    # and split is tried now and then, at most every MAX_PROBE_EVERY once it keeps losing.
+    modes = _calls(timing, 10, split_s=10.0, serial_s=2.0)
+    assert modes[-5:] == [False] * 5
+    modes = _calls(timing, 6 * _split.MAX_PROBE_EVERY, split_s=10.0, serial_s=2.0)
+    assert 6 <= modes.count(True) <= 12
+    assert timing.probe_every == _split.MAX_PROBE_EVERY
+    # The core is free again: a probe wins, and split is back in use.
+    modes = _calls(timing, _split.MAX_PROBE_EVERY + 10, split_s=1.0, serial_s=2.0)
+    assert modes[-5:] == [True] * 5
+    back = modes.index(True)  # the winning probe; then serial is probed 64 calls later
+    assert modes[back : back + _split.PROBE_EVERY + 1].count(False) == 1
+    assert not modes[back + _split.PROBE_EVERY]
 
 
 def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
