@@ -994,8 +994,9 @@ def scan_candidates(
         cos_half_fov: Cosine of half the field of view.
         active: (N,) robots that look.
         view_radius_m: Largest visible distance, in metres.
-        out_index: (N, k) −1 prefilled; receives neighbour indices, nearest first.
-        out_distance: (N, k) inf prefilled; receives their distances, in metres.
+        out_index: (N, k) receives neighbour indices, nearest first, −1 padded (every
+            element of rows ``[lo, hi)`` is written).
+        out_distance: (N, k) receives their distances, in metres, inf padded.
     """
     k = out_index.shape[1]
     loose = 1.0 + 1e-12
@@ -1004,6 +1005,9 @@ def scan_candidates(
     best_index = np.empty(k, dtype=np.intp)
     for i in range(lo, hi):
         if not active[i]:
+            for m in range(k):
+                out_index[i, m] = -1
+                out_distance[i, m] = np.inf
             continue
         reach_m = tile_bound[tile[i]] + slack_m
         xi = x[i]
@@ -1053,6 +1057,9 @@ def scan_candidates(
         for m in range(count):
             out_index[i, m] = best_index[m]
             out_distance[i, m] = best_distance[m]
+        for m in range(count, k):
+            out_index[i, m] = -1
+            out_distance[i, m] = np.inf
 
 
 @_split_compiled()

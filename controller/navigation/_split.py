@@ -80,10 +80,11 @@ class _Timing:
     """Running means of one kernel's wall time per row, serial and split, and the probing.
 
     The mode in use gets every call's time with weight :data:`_MEAN_WEIGHT`; a probe of
-    the other mode (one call) sets that mode's estimate (:data:`_PROBE_WEIGHT`). A probe that loses doubles the calls to the next one, up to
-    :data:`MAX_PROBE_EVERY` (under a busy core a split probe may stall for a scheduler
-    time slice, so losing probes must stay rare); one that wins switches modes and resets
-    the interval to :data:`PROBE_EVERY`.
+    the other mode (one call) sets that mode's estimate (:data:`_PROBE_WEIGHT`). A probe
+    that loses doubles the calls to the next one, up to :data:`MAX_PROBE_EVERY` (under a
+    busy core a split probe may stall for a scheduler time slice, so losing probes must
+    stay rare); one that wins switches modes and resets the interval to
+    :data:`PROBE_EVERY`.
     """
 
     serial_s_per_row: float | None = None

@@ -102,6 +102,11 @@ class _Query:
         n = self.n_robots
         return Neighbourhood(np.full((n, self.k), -1, dtype=np.intp), np.full((n, self.k), np.inf))
 
+    def unfilled(self) -> Neighbourhood:
+        """Output arrays with garbage in them, for a pass that writes every element."""
+        n = self.n_robots
+        return Neighbourhood(np.empty((n, self.k), dtype=np.intp), np.empty((n, self.k)))
+
 
 def _validated(
     position_xy_m: FloatArray,
@@ -405,17 +410,20 @@ class NeighbourTracker:
         query = _validated(
             position_xy_m, self._k, self._view_radius_m, heading_rad, self._fov_rad, active
         )
-        result = query.empty()
         n = query.n_robots
         if n < 2:
-            return result
+            return query.empty()
         if self._fresh_updates_left > 0:
             self._fresh_updates_left -= 1
-            return self._fresh(query, result)
+            return self._fresh(query, query.empty())
         lists = self._lists
+        # The scan of the lists writes every element (padding included), so its output
+        # needs no filling; the other paths get filled arrays.
+        result = query.unfilled()
         if lists is not None and lists.n_robots == n and lists.query(query, self._moved, result):
             lists.updates += 1
             return result
+        result = query.empty()
         if lists is not None and lists.n_robots == n:
             # How fast the bound grew over the list's life (the refused call included).
             growth_m = float(self._moved[1]) / (lists.updates + 1)
