@@ -1073,8 +1073,9 @@ def scan_candidates_split(chunks: int, n: int, *args: Any) -> None:
 # --- path queries ------------------------------------------------------------------------
 
 ArcLengthKernel = Callable[..., bool]
-"""A compiled query over arc lengths (:func:`locate`, :func:`point_at`, :func:`tangent_at`):
-``(s, wrap, length_m, table, bucket_per_m, bucket_segment, buckets_exact, *outputs)``."""
+"""A compiled query over arc lengths (:func:`point_at`, :func:`tangent_at`):
+``(s, wrap, length_m, table, bucket_per_m, bucket_segment, buckets_exact, *outputs)``;
+:func:`locate` takes a row range ``(lo, hi)`` before these."""
 
 # Columns of a path's segment table (one row per dense sample; the segment columns of the
 # last row are padding). One row holds everything a query reads about a segment, so a
@@ -1168,6 +1169,8 @@ def _bring_onto_path(s: float, wrap: int, length_m: float) -> tuple[float, bool]
 
 @_compiled()
 def locate(
+    lo: int,
+    hi: int,
     s: FloatArray,
     wrap: int,
     length_m: float,
@@ -1178,12 +1181,12 @@ def locate(
     out_segment: IntArray,
     out_fraction: FloatArray,
 ) -> bool:
-    """Polyline segment and fraction along it of every arc length.
+    """Polyline segment and fraction along it of arc lengths ``[lo, hi)``.
 
     Returns False (outputs unusable) if one could not be brought onto the path: the caller
     then wraps exactly, or raises.
     """
-    for m in range(s.size):
+    for m in range(lo, hi):
         on_path, ok = _bring_onto_path(s[m], wrap, length_m)
         if not ok:
             return False
@@ -1191,6 +1194,16 @@ def locate(
         out_segment[m] = segment
         out_fraction[m] = fraction
     return True
+
+
+@_split_compiled()
+def locate_split(chunks: int, n: int, *args: Any) -> bool:
+    """:func:`locate` over arc lengths ``[0, n)`` in ``chunks`` chunks: True if all were."""
+    failed = 0
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        failed += 0 if locate(lo, hi, *args) else 1
+    return failed == 0
 
 
 @_compiled()

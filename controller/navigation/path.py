@@ -485,8 +485,12 @@ class CatmullRomPath:
         kernel: _kernels.ArcLengthKernel,
         s_m: npt.ArrayLike,
         *outputs: npt.NDArray[np.float64] | npt.NDArray[np.int64],
+        split: _kernels.ArcLengthKernel | None = None,
     ) -> None:
         """Run a compiled arc-length query, wrapping exactly where the fast wrap cannot.
+
+        With ``split``, ``kernel`` takes a row range first and ``split`` is its split form
+        (:func:`~controller.navigation._split.run_rows`).
 
         The kernel brings each arc length onto the path itself (see :meth:`wrap_s`); if
         one is huge or not finite it gives up, and the exact :meth:`wrap_s` is applied to
@@ -498,12 +502,18 @@ class CatmullRomPath:
         s = np.ascontiguousarray(np.asarray(s_m, dtype=np.float64).reshape(-1))
         tables = (self._length_m, self._table, self._bucket_per_m)
         lookup = (self._bucket_segment_i64, self._buckets_exact)
-        if kernel(s, self._wrap_mode, *tables, *lookup, *outputs):
+
+        def query(wrap: int) -> bool:
+            if split is None:
+                return bool(kernel(s, wrap, *tables, *lookup, *outputs))
+            return bool(run_rows(kernel, split, s.size, s, wrap, *tables, *lookup, *outputs))
+
+        if query(self._wrap_mode):
             return
         s = np.ascontiguousarray(self.wrap_s(s))
         if not np.isfinite(s).all():
             raise ValueError("arc lengths s_m must be finite")
-        kernel(s, _kernels.WRAP_NONE, *tables, *lookup, *outputs)
+        query(_kernels.WRAP_NONE)
 
     def _locate(self, s_m: npt.ArrayLike) -> tuple[IntArray, FloatArray, tuple[int, ...]]:
         """Polyline segment and fraction along it of (wrapped) arc lengths, flattened.
@@ -517,7 +527,7 @@ class CatmullRomPath:
         size = math.prod(shape)
         segment = np.empty(size, dtype=np.int64)
         fraction = np.empty(size)
-        self._on_path(_kernels.locate, s_m, segment, fraction)
+        self._on_path(_kernels.locate, s_m, segment, fraction, split=_kernels.locate_split)
         return segment.astype(np.intp, copy=False), fraction, shape
 
     def point_at(self, s_m: npt.ArrayLike) -> FloatArray:
