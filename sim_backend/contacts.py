@@ -18,16 +18,24 @@ fall back to :class:`scipy.spatial.cKDTree`. Candidate pairs are finally filtere
 exact distance test, with the same arithmetic wherever they came from.
 
 :func:`find_contact_pairs` runs that grid as one compiled pass (numba: two counting sorts
-into cells, then a sweep that pairs each cell with the same four neighbours, one finger
-per neighbour column); :func:`find_contact_pairs_reference` is the numpy formulation
-above, which it falls back on for groups spread over more than 2³⁰ cells per axis and
-which the tests compare it with (the same pairs: the test on a pair does not depend on
-which robot comes first). Measured at 100,000 robots 2 m apart with 0.6 m radii
-(a Verlet rebuild's inflated footprints): ≈ 15.6 ms in numpy, ≈ 5.9 ms compiled.
+into cells, the coordinates gathered in cell order, then a sweep that pairs each cell
+with the same four neighbours, one finger per neighbour column);
+:func:`find_contact_pairs_reference` is the numpy formulation above, which it falls back
+on for groups spread over more than 2³⁰ cells per axis and which the tests compare it
+with (the same pairs: the test on a pair does not depend on which robot comes first).
+Measured at 100,000 robots 2 m apart with 0.6 m radii (a Verlet rebuild's inflated
+footprints): ≈ 15.6 ms in numpy, ≈ 5.9 ms compiled.
 
 :class:`ContactTracker` keeps a Verlet list on top (the pairs within the contact distance
 plus a skin), so most checks only re-test those pairs and the grid is rebuilt only after
-some robot has moved by half the skin.
+some robot has moved by half the skin. A check is two compiled passes (the movement test,
+then the exact test on the candidates merged with the previous pairs to count the new
+ones); :meth:`ContactTracker.update_reference` is the same check in numpy, which the tests
+compare it with. With 10,000 robots that never touch: ≈ 10 µs a check instead of ≈ 31 µs.
+With 100,000 robots in rows 1.5 m apart crossing at 1 m/s, checked every 10 ms, the
+adaptive skin (see :class:`ContactTracker`) takes ≈ 0.7 ms a check on average instead of
+≈ 1.5 ms (95th percentile ≈ 0.6 ms instead of ≈ 5 ms), but its rarer rebuilds over the
+wider skin take ≈ 13 ms instead of ≈ 7 ms.
 
 Measured on the development machine (2 cores) with 100,000 robots 1.5 m apart, before
 the grid was compiled: a grid rebuild took 6–15 ms (more when robots crowd), a Verlet
@@ -55,6 +63,12 @@ _MAX_CELL_SPAN = 1 << 30
 """Cells per axis beyond which int64 cell keys could overflow: use the k-d tree instead."""
 _SKIN_SHRINK_CHECKS = 8
 """An adaptive skin halves (toward its start) once a Verlet list has lasted this many checks."""
+_SKIN_GROW_CHECKS = 32
+"""…unless it holds few candidates: then it doubles while lists last fewer checks than this."""
+_FEW_CANDIDATES_PER_ROBOT = 1
+"""A list of at most this many candidate pairs per robot is cheap to re-test: grow the skin."""
+_MANY_CANDIDATES_PER_ROBOT = 4
+"""Only a list of more candidate pairs per robot than this shrinks the skin."""
 
 
 def _empty_pairs() -> IntArray:
@@ -206,7 +220,6 @@ def _grid_candidates(
     return order[position_a], order[position_b]
 
 
-
 @njit(cache=True, nogil=True, error_model="numpy")
 def _counting_sort(key: Any, n_keys: int, order: Any) -> None:
     """Stable counting sort: reorders ``order`` by ``key[order]``; keys in [0, n_keys)."""
@@ -265,6 +278,14 @@ def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> An
             cell_start[m] = p
             m += 1
     cell_start[n_cells] = n
+    # The robots' coordinates in cell order: the tests below read them in sequence.
+    sorted_x = np.empty(n)
+    sorted_y = np.empty(n)
+    sorted_r = np.empty(n)
+    for p in range(n):
+        sorted_x[p] = x_m[order[p]]
+        sorted_y[p] = y_m[order[p]]
+        sorted_r[p] = radius_m[order[p]]
     # Pairs found, as (i, j) with i < j; grown when full.
     low = np.empty(max(n, 16), dtype=np.intp)
     high = np.empty(max(n, 16), dtype=np.intp)
@@ -283,32 +304,24 @@ def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> An
         next_high = (a + 1) * n_rows + min(b + 1, n_rows - 1)
         while finger_next < n_cells and cell_key[finger_next] < next_low:
             finger_next += 1
+        # (a, b + 1), when occupied, is the next cell in cell order: the rest of this cell
+        # and that cell are one run of positions. The three cells of the next column have
+        # consecutive keys: another run.
+        run_end = cell_start[c + 1]
+        if b + 1 < n_rows and finger_same < n_cells and cell_key[finger_same] == cell_key[c] + 1:
+            run_end = cell_start[finger_same + 1]
+        stop = finger_next
+        while stop < n_cells and cell_key[stop] <= next_high:
+            stop += 1
         for p in range(cell_start[c], cell_start[c + 1]):
             i = order[p]
-            for part in range(3):
-                if part == 0:  # the rest of this cell
-                    begin = p + 1
-                    end = cell_start[c + 1]
-                elif part == 1:  # (a, b + 1)
-                    begin = end = 0
-                    if (
-                        b + 1 < n_rows
-                        and finger_same < n_cells
-                        and cell_key[finger_same] == cell_key[c] + 1
-                    ):
-                        begin = cell_start[finger_same]
-                        end = cell_start[finger_same + 1]
-                else:  # the three cells of the next column
-                    stop = finger_next
-                    while stop < n_cells and cell_key[stop] <= next_high:
-                        stop += 1
-                    begin = cell_start[finger_next]
-                    end = cell_start[stop]
+            for part in range(2):
+                begin = p + 1 if part == 0 else cell_start[finger_next]
+                end = run_end if part == 0 else cell_start[stop]
                 for q in range(begin, end):
-                    j = order[q]
-                    gap_x = x_m[i] - x_m[j]
-                    gap_y = y_m[i] - y_m[j]
-                    reach = radius_m[i] + radius_m[j]
+                    gap_x = sorted_x[p] - sorted_x[q]
+                    gap_y = sorted_y[p] - sorted_y[q]
+                    reach = sorted_r[p] + sorted_r[q]
                     if gap_x * gap_x + gap_y * gap_y < reach * reach:
                         if found == low.size:
                             wider_low = np.empty(2 * found, dtype=np.intp)
@@ -317,6 +330,7 @@ def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> An
                             wider_high[:found] = high[:found]
                             low = wider_low
                             high = wider_high
+                        j = order[q]
                         low[found] = min(i, j)
                         high[found] = max(i, j)
                         found += 1
@@ -340,6 +354,66 @@ def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> An
         for position in range(start[i], start[i + 1]):
             pairs[position, 0] = i
     return pairs
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _moved_within(x_m: Any, y_m: Any, built_x_m: Any, built_y_m: Any, largest_sq_m2: float) -> bool:
+    """Whether no robot moved farther than ``√largest_sq_m2`` since the list was built.
+
+    ``_list_is_valid``'s test, the same arithmetic per robot (a NaN move fails it, as it
+    fails the numpy test). It counts the robots that moved too far rather than stopping at
+    the first: a loop without an exit vectorises, and is faster even when one fails early.
+    """
+    too_far = 0
+    for i in range(x_m.size):
+        dx_m = x_m[i] - built_x_m[i]
+        dy_m = y_m[i] - built_y_m[i]
+        too_far += not dx_m * dx_m + dy_m * dy_m <= largest_sq_m2
+    return too_far == 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _retest_candidates(
+    x_m: Any,
+    y_m: Any,
+    candidates: Any,
+    reach_sq_m2: Any,
+    n: int,
+    previous_keys: Any,
+    out_pairs: Any,
+    out_keys: Any,
+) -> tuple[int, int]:
+    """The exact test on every Verlet candidate, and the pairs that are new.
+
+    The arithmetic of :meth:`ContactTracker.update_reference`. Candidates are sorted with
+    ``i < j``, so the touching pairs and their keys ``i·n + j`` come out sorted, and one
+    merge with the previous check's sorted keys finds the new ones (the reference's
+    binary search gives the same count).
+
+    Returns:
+        The number of pairs in contact (the first rows of ``out_pairs`` and ``out_keys``)
+        and how many of them were not in contact at the previous check.
+    """
+    found = 0
+    new_events = 0
+    p = 0
+    n_previous = previous_keys.size
+    for f in range(candidates.shape[0]):
+        i = candidates[f, 0]
+        j = candidates[f, 1]
+        gap_x_m = x_m[i] - x_m[j]
+        gap_y_m = y_m[i] - y_m[j]
+        if gap_x_m * gap_x_m + gap_y_m * gap_y_m < reach_sq_m2[f]:
+            key = np.int64(i) * n + j
+            out_pairs[found, 0] = i
+            out_pairs[found, 1] = j
+            out_keys[found] = key
+            found += 1
+            while p < n_previous and previous_keys[p] < key:
+                p += 1
+            if p == n_previous or previous_keys[p] != key:
+                new_events += 1
+    return found, new_events
 
 
 def find_contact_pairs(
@@ -452,8 +526,17 @@ class ContactTracker:
             crossing at 1 m/s, checked every 10 ms), doubles (up to twice the largest
             radius) whenever a list is rebuilt at the very next check, as when checks are
             far apart, and halves back toward its start once a list has lasted
-            :data:`_SKIN_SHRINK_CHECKS` checks. Larger means fewer rebuilds but more pairs
-            to re-test and slower rebuilds. The pairs found never depend on the skin.
+            :data:`_SKIN_SHRINK_CHECKS` checks, if it held more than
+            :data:`_MANY_CANDIDATES_PER_ROBOT` candidate pairs per robot. A list of at most
+            :data:`_FEW_CANDIDATES_PER_ROBOT` per robot is cheaper to re-test than the
+            rebuilds a small skin costs: then the skin doubles instead, while lists last
+            fewer than :data:`_SKIN_GROW_CHECKS` checks. Measured with 10,000 robots of
+            0.3 m radius herding round the course of ``benchmarks/reduced_order.py`` at
+            1.2 m/s, checked every 10 ms: the skin settles at twice the radius, a rebuild
+            every ≈ 28 checks instead of ≈ 8 while they drive 2 m apart, and ≈ 0.21 ms a
+            check instead of ≈ 0.30 ms once they crowd into 7,000 contacts. Larger means
+            fewer rebuilds but more pairs to re-test and slower rebuilds. The pairs found
+            never depend on the skin.
 
     Attributes:
         events: Pairs that came into contact since the tracker was made (a pair counts
@@ -479,6 +562,11 @@ class ContactTracker:
         self._candidate_reach_sq_m2 = np.zeros(0)
         self._pairs = _empty_pairs()
         self._pair_keys = np.zeros(0, dtype=np.int64)
+        # Where the compiled update writes, sized for the candidates at each rebuild: the
+        # pairs (handed out only as copies) and two key buffers, since each check reads
+        # the previous keys while it writes its own.
+        self._pair_buffer = _empty_pairs()
+        self._key_buffers = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         self.events = 0
         self.rebuilds = 0
 
@@ -496,12 +584,20 @@ class ContactTracker:
         return bool(moved_sq_m2.max(initial=0.0) <= (0.5 * self._skin_m) ** 2)
 
     def _adapt_skin(self) -> None:
-        """Grow the adaptive skin after a list that lasted one check, shrink it after many."""
+        """Grow the adaptive skin after a list that lasted one check, shrink it after many.
+
+        Only a list of many candidates per robot shrinks it; one of few grows it while
+        lists last fewer than :data:`_SKIN_GROW_CHECKS` checks (see the class docstring).
+        """
         if not self._adaptive or self._built_x_m is None:
             return
-        if self._checks_since_build <= 1:
+        lasted = self._checks_since_build
+        candidates = self._candidates.shape[0]
+        n = self._radius_m.size
+        few = candidates <= _FEW_CANDIDATES_PER_ROBOT * n
+        if lasted <= 1 or (few and lasted < _SKIN_GROW_CHECKS):
             self._skin_m = min(2.0 * self._skin_m, self._largest_skin_m)
-        elif self._checks_since_build >= _SKIN_SHRINK_CHECKS:
+        elif lasted >= _SKIN_SHRINK_CHECKS and candidates > _MANY_CANDIDATES_PER_ROBOT * n:
             self._skin_m = max(0.5 * self._skin_m, self._smallest_skin_m)
 
     def _rebuild(self, x_m: FloatArray, y_m: FloatArray) -> None:
@@ -516,9 +612,65 @@ class ContactTracker:
         self._built_x_m = x_m.copy()
         self._built_y_m = y_m.copy()
         self.rebuilds += 1
+        n_candidates = self._candidates.shape[0]
+        if self._pair_buffer.shape[0] < n_candidates:
+            self._pair_buffer = np.empty((n_candidates, 2), dtype=np.intp)
+            # The previous keys keep their old buffer alive until they are replaced.
+            self._key_buffers = (
+                np.empty(n_candidates, dtype=np.int64),
+                np.empty(n_candidates, dtype=np.int64),
+            )
 
     def update(self, x_m: FloatArray, y_m: FloatArray) -> int:
         """Check contacts at new positions.
+
+        Compiled passes (the movement test, then the exact test on the Verlet candidates
+        merged with the previous pairs); :meth:`update_reference` is the same check as
+        numpy passes, with the same answer.
+
+        Args:
+            x_m: (N,) finite centre x positions in the ground plane.
+            y_m: (N,) finite centre y positions.
+
+        Returns:
+            Number of new contact events in this check.
+        """
+        x_m = np.asarray(x_m, dtype=np.float64)
+        y_m = np.asarray(y_m, dtype=np.float64)
+        n = x_m.shape[0]
+        built_x_m = self._built_x_m
+        if (
+            built_x_m is None
+            or built_x_m.shape != x_m.shape
+            or not _moved_within(x_m, y_m, built_x_m, self._built_y_m, self._largest_move_sq_m2())
+        ):
+            self._rebuild(x_m, y_m)
+        self._checks_since_build += 1
+        # The buffer the last check did not write: the previous keys are in the other one
+        # (or in a buffer of their own, after a rebuild or a reference check).
+        spare_keys, other_keys = self._key_buffers
+        found, new_events = _retest_candidates(
+            x_m,
+            y_m,
+            self._candidates,
+            self._candidate_reach_sq_m2,
+            n,
+            self._pair_keys,
+            self._pair_buffer,
+            spare_keys,
+        )
+        self._pairs = self._pair_buffer[:found]
+        self._pair_keys = spare_keys[:found]
+        self._key_buffers = (other_keys, spare_keys)
+        self.events += new_events
+        return int(new_events)
+
+    def _largest_move_sq_m2(self) -> float:
+        """Square of the largest move (m²) that keeps the Verlet list exact."""
+        return (0.5 * self._skin_m) ** 2
+
+    def update_reference(self, x_m: FloatArray, y_m: FloatArray) -> int:
+        """:meth:`update` as whole-array numpy passes (the reference of the compiled one).
 
         Args:
             x_m: (N,) finite centre x positions in the ground plane.

@@ -1,15 +1,27 @@
 r"""Vectorised reduced-order plant: differential-drive robots and planar point masses.
 
 Every robot of the group lives in one set of numpy arrays per model; ``read``, ``write``
-and ``advance`` loop over the two models and over physics steps, never over robots. On the
-2-core development machine a 10 ms ``advance`` (two 5 ms physics steps and the contact
-check) of 100,000 robots takes ≈ 8 ms, of 10,000 robots ≈ 0.7 ms. A differential-drive
-physics step without effort commands is one compiled pass over the robots (numba: the
-numpy passes of ``_DiffDriveGroup._step_reference`` fused, with the same arithmetic, so
-the same state to the bit; ``tests/sim_backend/test_reduced_order.py`` compares
-them): at 100,000 robots ≈ 1.1 ms instead of ≈ 2.7 ms (0.01 s steps) or ≈ 4.1 ms (0.1 s
-steps, where the half-angle series gives way to sin and cos); the contact grid is compiled
-too (:mod:`sim_backend.contacts`).
+and ``advance`` loop over the two models and over physics steps, never over robots.
+
+The per-tick work is compiled (numba, ``cache=True``, no fastmath): each hook is one or a
+few passes that fuse the numpy passes of its reference with the same operations in the
+same order, so the state is the same to the bit, and write into arrays kept between ticks
+(``read`` alone allocates: the state it returns owns fresh arrays, which nothing the plant
+keeps aliases). The numpy formulations stay (``ReducedOrderPlant(..., compiled=False)``
+runs them), and ``tests/sim_backend/test_reduced_order_fused.py`` compares the two over
+every layout of the model groups. The yaw stays numpy's ``arctan2`` (its SIMD loop differs
+from libm's ``atan2`` by an ulp on about 1 % of the angles, and is faster). A physics step
+of the diff drives without effort commands is a few loops the compiler vectorises; with
+effort commands, and for the point masses, a step stays numpy passes. The contact check
+is compiled too (:mod:`sim_backend.contacts`).
+
+Measured on the 2-core development machine, the plant alone (constant wheel goals), the
+compiled passes against the numpy code they replaced, in one process: ``read`` +
+``write`` + a 10 ms ``advance`` (two 5 ms physics steps and the contact check) of 10,000
+diff drives ≈ 0.47 ms instead of ≈ 0.97 ms, of 100,000 ≈ 4.9 ms instead of ≈ 11.4 ms;
+in ``benchmarks/navigation.py``'s loop (navigation with herding every 10 ms, one 10 ms
+physics step), the plant's part at 10,000 robots ≈ 0.50 ms a tick instead of ≈ 1.03 ms
+(``read`` ≈ 0.22 ms, ``write`` ≈ 0.17 ms with the safety filter, ``advance`` ≈ 0.11 ms).
 
 Models (per robot; ``dt`` is the physics step, ``τ`` the motor time constant,
 ``c`` = :data:`ROLLING_DAMPING_1_S`)
@@ -113,6 +125,7 @@ from numba import njit
 from controller.hal.errors import SpecError
 from controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
 from controller.hal.types import (
+    BoolArray,
     CommandMode,
     FloatArray,
     Health,
@@ -155,6 +168,16 @@ _SERIES_MAX_HALF_ANGLE_RAD: Final = 0.02
 """Largest half angle for the series to the sixth power (error < 1e-18)."""
 _NO_NOISE: Final = np.zeros((2, 1))
 """Stands in for the noise array of a step without noise (never read)."""
+_MAGNITUDE_BITS: Final = 0x7FFF_FFFF_FFFF_FFFF
+"""All bits of a float64 but its sign."""
+_INFINITY_BITS: Final = 0x7FF0_0000_0000_0000
+"""The bits of +inf: a float64's magnitude bits beyond these are a NaN's."""
+_NO_ROBOTS: Final = np.zeros(0, dtype=np.intp)
+"""No rows: ``_finish_kernel`` then copies no positions out."""
+# Plain ints for the compiled passes (numba freezes globals when it compiles).
+_OK_CODE: Final = int(Health.OK)
+_VELOCITY_CODE: Final = int(CommandMode.VELOCITY)
+_EFFORT_CODE: Final = int(CommandMode.EFFORT)
 
 
 def half_angle_terms(angle_rad: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -198,10 +221,142 @@ def half_angle_terms(angle_rad: FloatArray) -> tuple[FloatArray, FloatArray, Flo
     return half * sinc_half, cos_half, sinc_half
 
 
+@njit(inline="always", nogil=True, error_model="numpy")
+def _lag_and_limit(
+    a: int,
+    lag_fraction: float,
+    max_speed_change_m_s: float,
+    per_track: float,
+    max_turn_rate_rad_s: float,
+    max_speed_m_s: float,
+    has_noise: bool,
+    arrays: Any,
+) -> None:
+    """Robot ``a``'s new (v, ω_z), given its parameters: the first half of a physics step.
+
+    ``arrays``: the goals, the previous (v, ω_z), the noise and the two outputs of
+    :func:`_diff_drive_step_kernel`, as a tuple (a function inlined into a loop takes no
+    star arguments).
+    """
+    (
+        speed_goal_m_s,
+        yaw_rate_goal_rad_s,
+        speed_before_m_s,
+        yaw_rate_before_rad_s,
+        noise,
+        out_speed_m_s,
+        out_yaw_rate_rad_s,
+    ) = arrays
+    before = speed_before_m_s[a]
+    speed = (speed_goal_m_s[a] - before) * lag_fraction + before
+    yaw_before = yaw_rate_before_rad_s[a]
+    yaw_rate = (yaw_rate_goal_rad_s[a] - yaw_before) * lag_fraction + yaw_before
+    if has_noise:
+        speed += 0.5 * (noise[0, a] + noise[1, a])
+        yaw_rate += (noise[1, a] - noise[0, a]) * per_track
+    yaw_rate = min(max(yaw_rate, -max_turn_rate_rad_s), max_turn_rate_rad_s)
+    speed = min(max(speed, -max_speed_m_s), max_speed_m_s)
+    change = speed - before
+    out_speed_m_s[a] = min(max(change, -max_speed_change_m_s), max_speed_change_m_s) + before
+    out_yaw_rate_rad_s[a] = yaw_rate
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _half_angle_series(half_sq: float, short: bool) -> tuple[float, float]:
+    """sinc(θ/2) and cos(θ/2) of :func:`half_angle_terms`'s series, from (θ/2)²."""
+    if short:
+        sinc_half = half_sq * (1.0 / 120.0)
+        cos_half = half_sq * (1.0 / 24.0)
+    else:
+        sinc_half = half_sq * (-1.0 / 5040.0)
+        sinc_half += 1.0 / 120.0
+        sinc_half *= half_sq
+        cos_half = half_sq * (-1.0 / 720.0)
+        cos_half += 1.0 / 24.0
+        cos_half *= half_sq
+    sinc_half -= 1.0 / 6.0
+    sinc_half *= half_sq
+    sinc_half += 1.0
+    cos_half -= 0.5
+    cos_half *= half_sq
+    cos_half += 1.0
+    return sinc_half, cos_half
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _move_along_arc(
+    a: int,
+    dt_s: float,
+    turn: float,
+    half: float,
+    sinc_half: float,
+    cos_half: float,
+    renormalise: bool,
+    state: Any,
+) -> None:
+    """Robot ``a``'s pose after its exact arc, from the half-angle terms of its turn.
+
+    ``state``: the heading, position, distance and turn arrays of
+    :func:`_diff_drive_step_kernel`, the new speeds and yaw rates, and the new heading's
+    outputs (a tuple: a function inlined into a loop takes no star arguments).
+    """
+    (
+        heading_cos,
+        heading_sin,
+        x_m,
+        y_m,
+        distance_m,
+        turned_rad,
+        speed_m_s,
+        _yaw_rate_rad_s,
+        out_heading_cos,
+        out_heading_sin,
+    ) = state
+    sin_half = half * sinc_half
+    # _rotate twice: the heading turned by half the turn, then by the other half.
+    c = heading_cos[a]
+    s = heading_sin[a]
+    mid_cos = c * cos_half - s * sin_half
+    mid_sin = s * cos_half + c * sin_half
+    step_m = speed_m_s[a] * dt_s
+    distance_m[a] += step_m
+    turned_rad[a] += turn
+    step_m *= sinc_half
+    x_m[a] += step_m * mid_cos
+    y_m[a] += step_m * mid_sin
+    new_cos = mid_cos * cos_half - mid_sin * sin_half
+    new_sin = mid_sin * cos_half + mid_cos * sin_half
+    if renormalise:
+        length = math.sqrt(new_cos * new_cos + new_sin * new_sin)
+        new_cos /= length
+        new_sin /= length
+    out_heading_cos[a] = new_cos
+    out_heading_sin[a] = new_sin
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _series_arc(a: int, dt_s: float, short: bool, renormalise: bool, state: Any) -> None:
+    """Robot ``a``'s arc with the half-angle series: the second half of a physics step."""
+    turn = state[7][a] * dt_s  # the new yaw rate
+    half = 0.5 * turn
+    sinc_half, cos_half = _half_angle_series(half * half, short)
+    _move_along_arc(a, dt_s, turn, half, sinc_half, cos_half, renormalise, state)
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _terms_arc(a: int, dt_s: float, renormalise: bool, state: Any) -> None:
+    """Robot ``a``'s arc with the terms left in the heading outputs (see the step kernel)."""
+    turn = state[7][a] * dt_s
+    half = 0.5 * turn
+    cos_half = state[8][a]
+    sinc_half = state[9][a]
+    _move_along_arc(a, dt_s, turn, half, sinc_half, cos_half, renormalise, state)
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _diff_drive_step_kernel(
     dt_s: float,
+    shared: bool,
     lag_fraction: Any,
     max_speed_change_m_s: Any,
     speed_goal_m_s: Any,
@@ -219,6 +374,7 @@ def _diff_drive_step_kernel(
     y_m: Any,
     distance_m: Any,
     turned_rad: Any,
+    renormalise: bool,
     out_speed_m_s: Any,
     out_yaw_rate_rad_s: Any,
     out_heading_cos: Any,
@@ -227,76 +383,493 @@ def _diff_drive_step_kernel(
     """``_DiffDriveGroup._step`` without effort commands, one robot at a time.
 
     The operations, and their order, of the numpy passes (lag, noise, limits, then
-    :func:`half_angle_terms` and the exact arc), so the state is the same to the last bit.
-    Two passes, because the half-angle series is chosen from the largest turn of the step;
-    that pass leaves the turns in ``out_heading_cos``.
+    :func:`half_angle_terms` and the exact arc), so the state is the same to the last bit;
+    with ``renormalise`` (the last step of an advance), also those of
+    ``renormalise_heading`` on the new heading. Two passes over the robots, because the
+    half-angle series is chosen from the largest turn of the step. ``shared``: every robot
+    has the same parameters (``lag_fraction``, ``max_speed_change_m_s``, ``per_track`` to
+    ``max_speed_m_s``), and the passes read element 0.
+
+    Each pass is one of a few loops specialised on these flags (the loop bodies are
+    inlined with constant flags), so that no loop holds a branch or a call and the
+    compiler vectorises it: at 10,000 robots ≈ 40 µs a step instead of ≈ 110 µs (with
+    the renormalisation, which used to be a numpy pass of its own). When some robot turns
+    by more than the series covers, sin and cos are a scalar fix-up loop of their own.
     """
     m = speed_goal_m_s.size
-    largest_sq = 0.0
-    unknown = False  # a NaN turn makes numpy's max NaN: neither series test then holds
-    for a in range(m):
-        before = speed_before_m_s[a]
-        speed = (speed_goal_m_s[a] - before) * lag_fraction[a] + before
-        yaw_before = yaw_rate_before_rad_s[a]
-        yaw_rate = (yaw_rate_goal_rad_s[a] - yaw_before) * lag_fraction[a] + yaw_before
+    if m == 0:
+        return
+    arrays = (
+        speed_goal_m_s,
+        yaw_rate_goal_rad_s,
+        speed_before_m_s,
+        yaw_rate_before_rad_s,
+        noise,
+        out_speed_m_s,
+        out_yaw_rate_rad_s,
+    )
+    if shared:  # the parameters read once, before the loop: it vectorises then
+        lag = lag_fraction[0]
+        change_limit = max_speed_change_m_s[0]
+        track = per_track[0]
+        turn_limit = max_turn_rate_rad_s[0]
+        speed_limit = max_speed_m_s[0]
         if has_noise:
-            speed += 0.5 * (noise[0, a] + noise[1, a])
-            yaw_rate += (noise[1, a] - noise[0, a]) * per_track[a]
-        turn_limit = max_turn_rate_rad_s[a]
-        yaw_rate = min(max(yaw_rate, -turn_limit), turn_limit)
-        speed_limit = max_speed_m_s[a]
-        speed = min(max(speed, -speed_limit), speed_limit)
-        change = speed - before
-        change_limit = max_speed_change_m_s[a]
-        speed = min(max(change, -change_limit), change_limit) + before
-        out_speed_m_s[a] = speed
-        out_yaw_rate_rad_s[a] = yaw_rate
-        turn = yaw_rate * dt_s
-        out_heading_cos[a] = turn
-        half = 0.5 * turn
-        half_sq = half * half
-        if half_sq != half_sq:
-            unknown = True
-        largest_sq = max(largest_sq, half_sq)
+            for a in range(m):
+                _lag_and_limit(a, lag, change_limit, track, turn_limit, speed_limit, True, arrays)
+        else:
+            for a in range(m):
+                _lag_and_limit(a, lag, change_limit, track, turn_limit, speed_limit, False, arrays)
+    elif has_noise:
+        for a in range(m):
+            _lag_and_limit(
+                a,
+                lag_fraction[a],
+                max_speed_change_m_s[a],
+                per_track[a],
+                max_turn_rate_rad_s[a],
+                max_speed_m_s[a],
+                True,
+                arrays,
+            )
+    else:
+        for a in range(m):
+            _lag_and_limit(
+                a,
+                lag_fraction[a],
+                max_speed_change_m_s[a],
+                per_track[a],
+                max_turn_rate_rad_s[a],
+                max_speed_m_s[a],
+                False,
+                arrays,
+            )
+
+    # The series is chosen as numpy's max of the squared half turns would choose it. Every
+    # operation from ω_z to (ω_z dt / 2)² is monotonic in |ω_z| and even in ω_z, so that
+    # max is the one of the largest |ω_z|; its bits are the largest of |ω_z|'s bits (an
+    # integer reduction, which vectorises), and only a NaN has bits beyond infinity's.
+    yaw_bits = out_yaw_rate_rad_s.view(np.int64)
+    largest_bits = 0
+    for a in range(m):
+        largest_bits = max(largest_bits, yaw_bits[a] & _MAGNITUDE_BITS)
+    unknown = largest_bits > _INFINITY_BITS  # a NaN turn: numpy's max is NaN, no series
+    magnitude = np.empty(1, dtype=np.int64)
+    magnitude[0] = largest_bits
+    largest_half = 0.5 * (magnitude.view(np.float64)[0] * dt_s)
+    largest_sq = largest_half * largest_half
     short = not unknown and largest_sq <= _SHORT_SERIES_MAX_HALF_ANGLE_RAD**2
     exact_needed = not unknown and largest_sq > _SERIES_MAX_HALF_ANGLE_RAD**2
-    for a in range(m):
-        turn = out_heading_cos[a]
-        half = 0.5 * turn
-        half_sq = half * half
-        if short:
-            sinc_half = half_sq * (1.0 / 120.0)
-            cos_half = half_sq * (1.0 / 24.0)
+
+    state = (
+        heading_cos,
+        heading_sin,
+        x_m,
+        y_m,
+        distance_m,
+        turned_rad,
+        out_speed_m_s,
+        out_yaw_rate_rad_s,
+        out_heading_cos,
+        out_heading_sin,
+    )
+    if short and renormalise:
+        for a in range(m):
+            _series_arc(a, dt_s, True, True, state)
+    elif short:
+        for a in range(m):
+            _series_arc(a, dt_s, True, False, state)
+    elif not exact_needed and renormalise:
+        for a in range(m):
+            _series_arc(a, dt_s, False, True, state)
+    elif not exact_needed:
+        for a in range(m):
+            _series_arc(a, dt_s, False, False, state)
+    else:
+        # Some turns are beyond the series: the terms of every robot go to the heading
+        # outputs first (the series, then sin and cos where needed), so that only that
+        # fix-up is a scalar loop; the arcs then read them back.
+        for a in range(m):
+            half = 0.5 * (out_yaw_rate_rad_s[a] * dt_s)
+            sinc_half, cos_half = _half_angle_series(half * half, False)
+            out_heading_cos[a] = cos_half
+            out_heading_sin[a] = sinc_half
+        for a in range(m):
+            half = 0.5 * (out_yaw_rate_rad_s[a] * dt_s)
+            if half * half > _SERIES_MAX_HALF_ANGLE_RAD**2:
+                out_heading_sin[a] = math.sin(half) / half
+                out_heading_cos[a] = math.cos(half)
+        if renormalise:
+            for a in range(m):
+                _terms_arc(a, dt_s, True, state)
         else:
-            sinc_half = half_sq * (-1.0 / 5040.0)
-            sinc_half += 1.0 / 120.0
-            sinc_half *= half_sq
-            cos_half = half_sq * (-1.0 / 720.0)
-            cos_half += 1.0 / 24.0
-            cos_half *= half_sq
-        sinc_half -= 1.0 / 6.0
-        sinc_half *= half_sq
-        sinc_half += 1.0
-        cos_half -= 0.5
-        cos_half *= half_sq
-        cos_half += 1.0
-        if exact_needed and half_sq > _SERIES_MAX_HALF_ANGLE_RAD**2:
-            sinc_half = math.sin(half) / half
-            cos_half = math.cos(half)
-        sin_half = half * sinc_half
-        # _rotate twice: the heading turned by half the turn, then by the other half.
-        c = heading_cos[a]
-        s = heading_sin[a]
-        mid_cos = c * cos_half - s * sin_half
-        mid_sin = s * cos_half + c * sin_half
-        step_m = out_speed_m_s[a] * dt_s
-        distance_m[a] += step_m
-        turned_rad[a] += turn
-        step_m *= sinc_half
-        x_m[a] += step_m * mid_cos
-        y_m[a] += step_m * mid_sin
-        out_heading_cos[a] = mid_cos * cos_half - mid_sin * sin_half
-        out_heading_sin[a] = mid_sin * cos_half + mid_cos * sin_half
+            for a in range(m):
+                _terms_arc(a, dt_s, False, state)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _finish_kernel(
+    robots: Any,
+    renormalise: bool,
+    heading_cos: Any,
+    heading_sin: Any,
+    x_m: Any,
+    y_m: Any,
+    plant_x_m: Any,
+    plant_y_m: Any,
+) -> None:
+    """End of an advance: ``renormalise_heading`` (optional), then the positions out.
+
+    The heading pass has the operations of the numpy one (length, then two divisions);
+    it is a loop of its own so that the compiler can vectorise it. The positions go to
+    the plant-wide arrays at the group's rows, as ``plant_x_m[robots] = x_m`` does (an
+    empty ``robots`` skips it: the group's positions are views of the plant's).
+    """
+    if renormalise:
+        for a in range(heading_cos.size):
+            length = math.sqrt(heading_cos[a] * heading_cos[a] + heading_sin[a] * heading_sin[a])
+            heading_cos[a] /= length
+            heading_sin[a] /= length
+    for a in range(robots.size):
+        row = robots[a]
+        plant_x_m[row] = x_m[a]
+        plant_y_m[row] = y_m[a]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _count_modes(mode: Any) -> tuple[int, int]:
+    """The number of joints of (M, 2) C-ordered modes in VELOCITY mode and in EFFORT mode."""
+    n_velocity = 0
+    n_effort = 0
+    flat = mode.reshape(-1)  # one flat loop: the compiler vectorises it
+    for joint in range(flat.size):
+        n_velocity += flat[joint] == _VELOCITY_CODE
+        n_effort += flat[joint] == _EFFORT_CODE
+    return n_velocity, n_effort
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _body_goals_kernel(
+    mode: Any,
+    value: Any,
+    wheel_radius_m: Any,
+    per_track: Any,
+    speed_goal_m_s: Any,
+    yaw_rate_goal_rad_s: Any,
+) -> None:
+    """The body goals of ``_DiffDriveGroup._refresh_commands`` from (M, 2) commands.
+
+    The same operations: with the wheel goals ω* (the value in VELOCITY mode, else 0),
+    ``0.5 (r ω*_L + r ω*_R)`` and ``(r ω*_R − r ω*_L) / b``. A loop simple enough (two
+    outputs, no reduction) for the compiler to vectorise.
+    """
+    for a in range(mode.shape[0]):
+        left_goal = value[a, 0] if mode[a, 0] == _VELOCITY_CODE else 0.0
+        right_goal = value[a, 1] if mode[a, 1] == _VELOCITY_CODE else 0.0
+        rim_left_m_s = left_goal * wheel_radius_m[a]
+        rim_right_m_s = right_goal * wheel_radius_m[a]
+        speed_goal_m_s[a] = 0.5 * (rim_left_m_s + rim_right_m_s)
+        yaw_rate_goal_rad_s[a] = (rim_right_m_s - rim_left_m_s) * per_track[a]
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _diff_drive_read_row(
+    a: int,
+    row: int,
+    k: int,
+    all_velocity: bool,
+    time_s: float,
+    per_step: float,
+    inputs: Any,
+    outputs: Any,
+) -> None:
+    """Robot ``a`` (plant row ``row``, parameters at ``k``) of :func:`_diff_drive_read_kernel`.
+
+    The (N, 3) and (M, 2) arrays come flattened, so that their strides are constants, and
+    the body is branch-free (unconditional loads, selects), so that a loop of it
+    vectorises. ``all_velocity``: every joint of the group is in VELOCITY mode, and the
+    commands need not be read.
+    """
+    (
+        plant_x_m,
+        plant_y_m,
+        plant_z_m,
+        plant_health,
+        fault_time_s,
+        heading_cos,
+        heading_sin,
+        speed_m_s,
+        yaw_rate_rad_s,
+        speed_before_m_s,
+        yaw_rate_before_rad_s,
+        distance_m,
+        turned_rad,
+        half_track_m,
+        per_wheel_radius,
+        half_torque_per_accel,
+        rim_torque_per_yaw_accel,
+        mode,
+        value,
+        yaw_rad,
+    ) = inputs
+    (
+        position,
+        attitude,
+        velocity,
+        angular_velocity,
+        joint_position,
+        joint_velocity,
+        joint_effort,
+        health,
+        last_good_time_s,
+    ) = outputs
+    triple = 3 * row
+    left = 2 * row
+    position[triple] = plant_x_m[row]
+    position[triple + 1] = plant_y_m[row]
+    position[triple + 2] = plant_z_m[row]
+    code = plant_health[row]
+    health[row] = code
+    fault_s = fault_time_s[row]
+    last_good_time_s[row] = time_s if code == _OK_CODE else fault_s
+    attitude[triple] = 0.0
+    attitude[triple + 1] = 0.0
+    attitude[triple + 2] = yaw_rad[a]
+    speed = speed_m_s[a]
+    yaw_rate = yaw_rate_rad_s[a]
+    velocity[triple] = speed * heading_cos[a]
+    velocity[triple + 1] = speed * heading_sin[a]
+    velocity[triple + 2] = 0.0
+    angular_velocity[triple] = 0.0
+    angular_velocity[triple + 1] = 0.0
+    angular_velocity[triple + 2] = yaw_rate
+    # _scatter_wheels: wheel angles and speeds.
+    half_track = half_track_m[k]
+    per_radius = per_wheel_radius[k]
+    rim_m = turned_rad[a] * half_track
+    joint_position[left] = (distance_m[a] - rim_m) * per_radius
+    joint_position[left + 1] = (distance_m[a] + rim_m) * per_radius
+    rim_m_s = yaw_rate * half_track
+    joint_velocity[left] = (speed - rim_m_s) * per_radius
+    joint_velocity[left + 1] = (speed + rim_m_s) * per_radius
+    # The efforts: the inverse-dynamics estimate in VELOCITY mode, else the effort goal
+    # (the value in EFFORT mode, else 0).
+    half_torque_n_m = (speed - speed_before_m_s[a]) * per_step
+    half_torque_n_m += ROLLING_DAMPING_1_S * speed
+    half_torque_n_m *= half_torque_per_accel[k]
+    rim_torque_n_m = (yaw_rate - yaw_rate_before_rad_s[a]) * per_step
+    rim_torque_n_m += ROLLING_DAMPING_1_S * yaw_rate
+    rim_torque_n_m *= rim_torque_per_yaw_accel[k]
+    left_estimate = half_torque_n_m - rim_torque_n_m
+    right_estimate = half_torque_n_m + rim_torque_n_m
+    if all_velocity:
+        joint_effort[left] = left_estimate
+        joint_effort[left + 1] = right_estimate
+    else:
+        left_mode = mode[2 * a]
+        right_mode = mode[2 * a + 1]
+        left_goal = value[2 * a] if left_mode == _EFFORT_CODE else 0.0
+        right_goal = value[2 * a + 1] if right_mode == _EFFORT_CODE else 0.0
+        joint_effort[left] = left_estimate if left_mode == _VELOCITY_CODE else left_goal
+        joint_effort[left + 1] = right_estimate if right_mode == _VELOCITY_CODE else right_goal
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _diff_drive_read_kernel(
+    robots: Any,
+    contiguous: bool,
+    shared: bool,
+    all_velocity: bool,
+    time_s: float,
+    plant_x_m: Any,
+    plant_y_m: Any,
+    plant_z_m: Any,
+    plant_health: Any,
+    fault_time_s: Any,
+    heading_cos: Any,
+    heading_sin: Any,
+    speed_m_s: Any,
+    yaw_rate_rad_s: Any,
+    speed_before_m_s: Any,
+    yaw_rate_before_rad_s: Any,
+    distance_m: Any,
+    turned_rad: Any,
+    half_track_m: Any,
+    per_wheel_radius: Any,
+    per_step: float,
+    half_torque_per_accel: Any,
+    rim_torque_per_yaw_accel: Any,
+    mode: Any,
+    value: Any,
+    yaw_rad: Any,
+    position_world_m: Any,
+    attitude_rpy_rad: Any,
+    velocity_world_m_s: Any,
+    angular_velocity_world_rad_s: Any,
+    joint_position: Any,
+    joint_velocity: Any,
+    joint_effort: Any,
+    health: Any,
+    last_good_time_s: Any,
+) -> None:
+    """Every field of ``read`` for the diff-drive rows, in one pass.
+
+    The operations of ``ReducedOrderPlant._read_reference``: the plant-wide position and
+    health, ``fill_pose`` (its yaw comes in, from numpy's ``arctan2``) and
+    ``_DiffDriveGroup.fill_state`` with its ``_scatter`` passes. Every other element of
+    the group's rows is written, the zeros included: the outputs come from ``np.empty``.
+    ``contiguous``: the group's rows are ``robots[0] + a``; ``shared``: the wheel and
+    inertia parameters are the same for every robot (element 0 is read). Consecutive rows
+    take one of a few loops specialised on the flags (see
+    :func:`_diff_drive_step_kernel`), which vectorise; scattered rows one scalar loop.
+    """
+    m = robots.size
+    position = position_world_m.reshape(-1)
+    attitude = attitude_rpy_rad.reshape(-1)
+    velocity = velocity_world_m_s.reshape(-1)
+    angular_velocity = angular_velocity_world_rad_s.reshape(-1)
+    state = (
+        heading_cos,
+        heading_sin,
+        speed_m_s,
+        yaw_rate_rad_s,
+        speed_before_m_s,
+        yaw_rate_before_rad_s,
+        distance_m,
+        turned_rad,
+        half_track_m,
+        per_wheel_radius,
+        half_torque_per_accel,
+        rim_torque_per_yaw_accel,
+        mode.reshape(-1),
+        value.reshape(-1),
+        yaw_rad,
+    )
+    if not contiguous:
+        # Concatenated: numba builds no tuple from a starred item.
+        inputs = (plant_x_m, plant_y_m, plant_z_m, plant_health, fault_time_s) + state  # noqa: RUF005
+        outputs = (
+            position,
+            attitude,
+            velocity,
+            angular_velocity,
+            joint_position,
+            joint_velocity,
+            joint_effort,
+            health,
+            last_good_time_s,
+        )
+        for a in range(m):
+            _diff_drive_read_row(
+                a, robots[a], 0 if shared else a, False, time_s, per_step, inputs, outputs
+            )
+        return
+    # Views that start at the group's first row, so that the loop indexes every array by
+    # its counter (an offset index hides the strides from the compiler).
+    first = robots[0] if m else 0
+    rows = slice(first, first + m)
+    triples = slice(3 * first, 3 * (first + m))
+    pairs = slice(2 * first, 2 * (first + m))
+    inputs = (  # noqa: RUF005 (as above)
+        plant_x_m[rows],
+        plant_y_m[rows],
+        plant_z_m[rows],
+        plant_health[rows],
+        fault_time_s[rows],
+    ) + state
+    outputs = (
+        position[triples],
+        attitude[triples],
+        velocity[triples],
+        angular_velocity[triples],
+        joint_position[pairs],
+        joint_velocity[pairs],
+        joint_effort[pairs],
+        health[rows],
+        last_good_time_s[rows],
+    )
+    if shared and all_velocity:
+        for a in range(m):
+            _diff_drive_read_row(a, a, 0, True, time_s, per_step, inputs, outputs)
+    elif shared:
+        for a in range(m):
+            _diff_drive_read_row(a, a, 0, False, time_s, per_step, inputs, outputs)
+    elif all_velocity:
+        for a in range(m):
+            _diff_drive_read_row(a, a, a, True, time_s, per_step, inputs, outputs)
+    else:
+        for a in range(m):
+            _diff_drive_read_row(a, a, a, False, time_s, per_step, inputs, outputs)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _point_mass_read_kernel(
+    robots: Any,
+    time_s: float,
+    plant_x_m: Any,
+    plant_y_m: Any,
+    plant_z_m: Any,
+    plant_health: Any,
+    fault_time_s: Any,
+    yaw_rate_rad_s: Any,
+    x_m: Any,
+    y_m: Any,
+    velocity_m_s: Any,
+    velocity_before_m_s: Any,
+    last_step_s: float,
+    per_robot: int,
+    mass_kg: Any,
+    mode: Any,
+    value: Any,
+    yaw_rad: Any,
+    position_world_m: Any,
+    attitude_rpy_rad: Any,
+    velocity_world_m_s: Any,
+    angular_velocity_world_rad_s: Any,
+    joint_position: Any,
+    joint_velocity: Any,
+    joint_effort: Any,
+    health: Any,
+    last_good_time_s: Any,
+) -> None:
+    """Every field of ``read`` for the point-mass rows, in one pass.
+
+    The operations of ``ReducedOrderPlant._read_reference`` with
+    ``_PointMassGroup.fill_state``: drive joints at the world position and velocity, and
+    the effort estimate ``m ((u − u₀) / dt + c u)`` where a joint is in VELOCITY mode
+    (the mass read at ``a · per_robot``). The yaw comes in, from numpy's ``arctan2``.
+    """
+    for a in range(robots.size):
+        row = robots[a]
+        left = 2 * row
+        position_world_m[row, 0] = plant_x_m[row]
+        position_world_m[row, 1] = plant_y_m[row]
+        position_world_m[row, 2] = plant_z_m[row]
+        code = plant_health[row]
+        health[row] = code
+        last_good_time_s[row] = time_s if code == _OK_CODE else fault_time_s[row]
+        attitude_rpy_rad[row, 0] = 0.0
+        attitude_rpy_rad[row, 1] = 0.0
+        attitude_rpy_rad[row, 2] = yaw_rad[a]
+        angular_velocity_world_rad_s[row, 0] = 0.0
+        angular_velocity_world_rad_s[row, 1] = 0.0
+        angular_velocity_world_rad_s[row, 2] = yaw_rate_rad_s[a]
+        velocity_world_m_s[row, 2] = 0.0
+        joint_position[left] = x_m[a]
+        joint_position[left + 1] = y_m[a]
+        for axis in range(2):
+            velocity = velocity_m_s[axis, a]
+            velocity_world_m_s[row, axis] = velocity
+            joint_velocity[left + axis] = velocity
+            joint_mode = mode[a, axis]
+            if joint_mode == _VELOCITY_CODE:
+                accel_m_s2 = (velocity - velocity_before_m_s[axis, a]) / last_step_s
+                joint_effort[left + axis] = mass_kg[a * per_robot] * (
+                    accel_m_s2 + ROLLING_DAMPING_1_S * velocity
+                )
+            else:
+                joint_effort[left + axis] = value[a, axis] if joint_mode == _EFFORT_CODE else 0.0
+
 
 def _rotate(
     cos_a: FloatArray, sin_a: FloatArray, cos_b: FloatArray, sin_b: FloatArray
@@ -408,6 +981,48 @@ class _StepCoefficients(NamedTuple):
     """max_accel · dt."""
     max_speed_change_floor_m_s: FloatArray
     """The same, but never 0, so it can divide."""
+    shared: bool
+    """Whether every robot has the same coefficients, bit for bit (see :func:`_same_bits`)."""
+
+
+def _same_bits(*arrays: FloatArray) -> bool:
+    """Whether each array holds one value, bit for bit: then a kernel may read element 0.
+
+    Compared as bits, not as numbers: 0.0 and −0.0 are equal numbers, but a limit of −0.0
+    can give a result of the other sign. The coefficients of a step are compared after
+    they are computed, not inferred from equal parameters: numpy's SIMD loops and their
+    scalar tails need not round a transcendental function alike.
+    """
+    for array in arrays:
+        bits = np.ascontiguousarray(array, dtype=np.float64).view(np.uint64)
+        if bits.size and not bool(np.all(bits == bits[0])):
+            return False
+    return True
+
+
+class _PlantRecords(NamedTuple):
+    """The plant-wide arrays a group's ``read_into`` copies into its rows."""
+
+    time_s: float
+    x_m: FloatArray
+    y_m: FloatArray
+    z_m: FloatArray
+    health: Int8Array
+    fault_time_s: FloatArray
+
+
+class _StateArrays(NamedTuple):
+    """The fresh arrays of one ``read``, in the order of the read kernels' outputs."""
+
+    position_world_m: FloatArray
+    attitude_rpy_rad: FloatArray
+    velocity_world_m_s: FloatArray
+    angular_velocity_world_rad_s: FloatArray
+    joint_position: FloatArray
+    joint_velocity: FloatArray
+    joint_effort: FloatArray
+    health: Int8Array
+    last_good_time_s: FloatArray
 
 
 class _ModelGroup(abc.ABC):
@@ -418,16 +1033,29 @@ class _ModelGroup(abc.ABC):
     vectors (cos ψ, sin ψ): rotating them needs no wrap and no trigonometry per step, and
     yaw is computed once per ``read``.
 
+    The per-tick work (``set_commands``, ``read_into``, ``finish_advance`` and the diff
+    drive's ``step``) runs as compiled passes that write into the group's own arrays in
+    place; the numpy formulations they fuse are kept (``*_reference``, ``fill_pose``,
+    ``fill_state``) and run instead when ``compiled`` is false. Both leave the same state
+    to the bit (``tests/sim_backend/test_reduced_order_fused.py``).
+
     Args:
         spec: The plant's spec.
         robots: (M,) indices of the robots of this model.
         physics_step_s: Nominal physics step, whose coefficients are cached.
+        compiled: Run the compiled passes (false: the numpy references).
     """
 
-    def __init__(self, spec: PlantSpec, robots: IntArray, physics_step_s: float) -> None:
-        self.robots = robots
+    def __init__(
+        self, spec: PlantSpec, robots: IntArray, physics_step_s: float, *, compiled: bool = True
+    ) -> None:
+        self.compiled = compiled
+        self.robots = np.ascontiguousarray(robots, dtype=np.intp)
         self.size = int(robots.size)
         self.robot_index: Index = _compact_index(robots)
+        # Consecutive robots: compiled passes then address rows as robots[0] + a.
+        rows = self.robot_index
+        self._contiguous = isinstance(rows, slice) and rows.step == 1
         # _check_spec verified the layout: two joints per robot, in robot order.
         self.joint_index = (_compact_index(2 * robots), _compact_index(2 * robots + 1))
         members = [spec.robots[int(i)] for i in robots]
@@ -449,14 +1077,46 @@ class _ModelGroup(abc.ABC):
         self.heading_cos = np.ones(m)
         self.heading_sin = np.zeros(m)
         self.yaw_rate_rad_s = np.zeros(m)
-        self.mode = np.full((2, m), CommandMode.DISABLED, dtype=np.int8)
-        self.value = np.zeros((2, m))
-        self.velocity_goal = np.zeros((2, m))
-        self.effort_goal = np.zeros((2, m))
-        self.is_velocity = np.zeros((2, m), dtype=np.bool_)
-        self.is_effort = np.zeros((2, m), dtype=np.bool_)
+        # The commands robot by robot, (M, 2), as the flat (J,) joint axis lays them out:
+        # a compiled set_commands is then one block copy. ``mode`` and ``value`` are their
+        # (2, M) transposes, the layout of every other per-joint array.
+        self._mode_pairs = np.full((m, 2), CommandMode.DISABLED, dtype=np.int8)
+        self._value_pairs = np.zeros((m, 2))
         self.any_effort = False
         self.all_velocity = False
+        # Follow from mode and value (_refresh_commands); the compiled passes read mode and
+        # value only, so after a compiled set_commands these are made when first asked for.
+        self._velocity_goal = np.zeros((2, m))
+        self._effort_goal = np.zeros((2, m))
+        self._is_velocity = np.zeros((2, m), dtype=np.bool_)
+        self._is_effort = np.zeros((2, m), dtype=np.bool_)
+        self._joint_arrays_stale = False
+        # Scratch of read_into: never handed out, so reused by every read.
+        self._sin_plus_zero = np.empty(m)
+        self._yaw_rad = np.empty(m)
+        # Whether the last physics step already renormalised the headings (see step).
+        self._heading_renormalised = False
+        # Whether x_m and y_m are views of the plant-wide arrays (see bind_positions).
+        self._positions_bound = False
+
+    def bind_positions(self, plant_x_m: FloatArray, plant_y_m: FloatArray) -> None:
+        """Keep the positions in the plant-wide arrays when the group's rows allow it.
+
+        A compiled group whose robots are consecutive makes ``x_m`` and ``y_m`` views of
+        the plant's rows (every pass updates them in place), so ``finish_advance`` has
+        nothing to copy out. Call before :meth:`reset`.
+
+        Args:
+            plant_x_m: (N,) plant-wide x positions.
+            plant_y_m: (N,) plant-wide y positions.
+        """
+        rows = self.robot_index
+        self._positions_bound = (
+            self.compiled and isinstance(rows, slice) and rows.step == 1 and self.size > 0
+        )
+        if self._positions_bound:
+            self.x_m = plant_x_m[rows]
+            self.y_m = plant_y_m[rows]
 
     def _coefficients(self, dt_s: float) -> _StepCoefficients:
         if dt_s == self._nominal_step_s:
@@ -471,16 +1131,22 @@ class _ModelGroup(abc.ABC):
             where=self.time_constant_s > 0,
         )
         max_change_m_s = self.max_accel_m_s2 * dt_s
+        lag_fraction = -np.expm1(-ratio)  # τ = 0: no lag, fraction 1
         return _StepCoefficients(
-            lag_fraction=-np.expm1(-ratio),  # τ = 0: no lag, fraction 1
+            lag_fraction=lag_fraction,
             max_speed_change_m_s=max_change_m_s,
             max_speed_change_floor_m_s=np.maximum(max_change_m_s, np.finfo(np.float64).tiny),
+            shared=_same_bits(lag_fraction, max_change_m_s),
         )
 
     def reset(self, x_m: FloatArray, y_m: FloatArray, yaw_rad: FloatArray) -> None:
         """Put every robot at rest at the given pose with disabled joints."""
-        self.x_m = x_m.copy()
-        self.y_m = y_m.copy()
+        if self._positions_bound:
+            self.x_m[...] = x_m
+            self.y_m[...] = y_m
+        else:
+            self.x_m = x_m.copy()
+            self.y_m = y_m.copy()
         self.heading_cos = np.cos(yaw_rad)
         self.heading_sin = np.sin(yaw_rad)
         self.yaw_rate_rad_s = np.zeros(self.size)
@@ -488,12 +1154,87 @@ class _ModelGroup(abc.ABC):
         self.disable(slice(None))
         self._reset_motion()
 
+    @property
+    def mode(self) -> Int8Array:
+        """(2, M) command modes (a view: assigning into it changes the commands)."""
+        return self._mode_pairs.T
+
+    @mode.setter
+    def mode(self, mode: Int8Array) -> None:
+        self._mode_pairs[...] = mode.T
+
+    @property
+    def value(self) -> FloatArray:
+        """(2, M) command values (a view: assigning into it changes the commands)."""
+        return self._value_pairs.T
+
+    @value.setter
+    def value(self, value: FloatArray) -> None:
+        self._value_pairs[...] = value.T
+
     def set_commands(self, mode: Int8Array, value: FloatArray) -> None:
-        """Take this model's joints from flat, already filtered (J,) commands."""
+        """Take this model's joints from flat, already filtered (J,) commands.
+
+        Args:
+            mode: (J,) command modes of every joint of the plant.
+            value: (J,) command values.
+        """
+        if not self.compiled:
+            self.set_commands_reference(mode, value)
+            return
+        # A robot's two joints are neighbours in the flat axis (_check_spec): as (N, 2)
+        # pairs, the group's rows are one block copy (a gather for scattered robots).
+        rows = self.robot_index
+        mode_pairs = np.reshape(mode, (-1, 2))
+        value_pairs = np.reshape(value, (-1, 2))
+        self._mode_pairs[...] = mode_pairs[rows]
+        self._value_pairs[...] = value_pairs[rows]
+        n_velocity, n_effort = _count_modes(self._mode_pairs)
+        self.all_velocity = n_velocity == 2 * self.size
+        self.any_effort = n_effort > 0
+        self._joint_arrays_stale = True
+        self._derive_body_goals()
+
+    def set_commands_reference(self, mode: Int8Array, value: FloatArray) -> None:
+        """:meth:`set_commands` as numpy passes (the reference of the compiled pass)."""
         first, second = self.joint_index
         self.mode = np.stack((mode[first], mode[second]))
         self.value = np.stack((value[first], value[second]))
         self._refresh_commands()
+
+    @abc.abstractmethod
+    def _derive_body_goals(self) -> None:
+        """Derive what the model's compiled steps need from new commands, if anything."""
+
+    @property
+    def is_velocity(self) -> BoolArray:
+        """(2, M) joints in VELOCITY mode."""
+        self._update_joint_arrays()
+        return self._is_velocity
+
+    @property
+    def is_effort(self) -> BoolArray:
+        """(2, M) joints in EFFORT mode."""
+        self._update_joint_arrays()
+        return self._is_effort
+
+    @property
+    def velocity_goal(self) -> FloatArray:
+        """(2, M) velocity goals: the value in VELOCITY mode, else 0."""
+        self._update_joint_arrays()
+        return self._velocity_goal
+
+    @property
+    def effort_goal(self) -> FloatArray:
+        """(2, M) effort goals: the value in EFFORT mode, else 0."""
+        self._update_joint_arrays()
+        return self._effort_goal
+
+    def _update_joint_arrays(self) -> None:
+        """Make the per-joint arrays of the last compiled ``set_commands`` (numpy passes)."""
+        if self._joint_arrays_stale:
+            self._joint_arrays_stale = False
+            self._refresh_joint_arrays()
 
     def disable(self, rows: Index) -> None:
         """Zero goals for some robots (faulted, deactivated, or just re-armed)."""
@@ -502,23 +1243,30 @@ class _ModelGroup(abc.ABC):
         self._refresh_commands()
 
     def _refresh_commands(self) -> None:
-        self.is_velocity = self.mode == CommandMode.VELOCITY
-        self.is_effort = self.mode == CommandMode.EFFORT
-        self.any_effort = bool(self.is_effort.any())
-        self.all_velocity = bool(self.is_velocity.all())
-        # A disabled joint has velocity goal 0, so the lag brings it to rest.
-        self.velocity_goal = np.where(self.is_velocity, self.value, 0.0)
-        self.effort_goal = np.where(self.is_effort, self.value, 0.0)
+        self._joint_arrays_stale = False
+        self._refresh_joint_arrays()
+        self.any_effort = bool(self._is_effort.any())
+        self.all_velocity = bool(self._is_velocity.all())
 
-    def step(self, dt_s: float, noise: FloatArray | None) -> None:
+    def _refresh_joint_arrays(self) -> None:
+        self._is_velocity = self.mode == CommandMode.VELOCITY
+        self._is_effort = self.mode == CommandMode.EFFORT
+        # A disabled joint has velocity goal 0, so the lag brings it to rest.
+        self._velocity_goal = np.where(self._is_velocity, self.value, 0.0)
+        self._effort_goal = np.where(self._is_effort, self.value, 0.0)
+
+    def step(self, dt_s: float, noise: FloatArray | None, *, last: bool = False) -> None:
         """Integrate one physics step.
 
         Args:
             dt_s: Step length (s), > 0.
             noise: (2, M) perturbations (m/s) of each wheel's rim speed (diff drive) or of
                 each world velocity component (point mass), or ``None``.
+            last: The last step of an advance: a compiled step may then renormalise the
+                headings on the way (``finish_advance`` does it otherwise).
         """
-        self._step(dt_s, self._coefficients(dt_s), noise)
+        self._heading_renormalised = False
+        self._step(dt_s, self._coefficients(dt_s), noise, last)
         self._last_step_s = dt_s
 
     def renormalise_heading(self) -> None:
@@ -527,13 +1275,38 @@ class _ModelGroup(abc.ABC):
         self.heading_cos /= length
         self.heading_sin /= length
 
-    def finish_advance(self, elapsed_s: float) -> None:
+    def finish_advance(
+        self, elapsed_s: float, plant_x_m: FloatArray, plant_y_m: FloatArray
+    ) -> None:
         """Work done once per ``advance`` rather than every physics step.
+
+        Renormalises the headings (unless the last step did) and writes the group's
+        positions into the plant-wide arrays at its rows.
 
         Args:
             elapsed_s: Plant time the advance covered (s), > 0.
+            plant_x_m: (N,) plant-wide x positions, written at this group's rows.
+            plant_y_m: (N,) plant-wide y positions, written at this group's rows.
         """
-        self.renormalise_heading()
+        renormalise = not self._heading_renormalised
+        self._heading_renormalised = False
+        # Still views of these very arrays? (A copied plant's are copies: they go out.)
+        bound = self._positions_bound and self.x_m.base is plant_x_m and self.y_m.base is plant_y_m
+        if not self.compiled:
+            self.renormalise_heading()
+            plant_x_m[self.robot_index] = self.x_m
+            plant_y_m[self.robot_index] = self.y_m
+        elif renormalise or not bound:
+            _finish_kernel(
+                _NO_ROBOTS if bound else self.robots,
+                renormalise,
+                self.heading_cos,
+                self.heading_sin,
+                self.x_m,
+                self.y_m,
+                plant_x_m,
+                plant_y_m,
+            )
 
     def joint_effort(self, estimate: FloatArray) -> FloatArray:
         """(2, M) reported efforts: commanded in EFFORT, ``estimate`` in VELOCITY, else 0."""
@@ -548,7 +1321,7 @@ class _ModelGroup(abc.ABC):
         flat[second] = per_joint[1]
 
     def fill_pose(self, attitude_rpy_rad: FloatArray, angular_velocity: FloatArray) -> None:
-        """Write yaw and yaw rate into the plant-wide (N, 3) arrays."""
+        """Write yaw and yaw rate into the plant-wide (N, 3) arrays (numpy reference)."""
         rows = self.robot_index
         if isinstance(rows, slice):  # straight into the plant-wide arrays (views)
             np.arctan2(self.heading_sin + 0.0, self.heading_cos, out=attitude_rpy_rad[rows, 2])
@@ -556,13 +1329,42 @@ class _ModelGroup(abc.ABC):
             attitude_rpy_rad[rows, 2] = heading_yaw_rad(self.heading_cos, self.heading_sin)
         angular_velocity[rows, 2] = self.yaw_rate_rad_s
 
+    def read_into(self, records: _PlantRecords, out: _StateArrays) -> None:
+        """Write every field of this group's rows of a ``read`` into fresh arrays.
+
+        The compiled pass of what ``ReducedOrderPlant._read_reference`` does with numpy
+        (the plant-wide copies, :meth:`fill_pose` and :meth:`fill_state`), then the yaw.
+        numpy's ``arctan2`` (its SIMD loop) differs from libm's ``atan2``, which a compiled
+        pass would call, by an ulp on about 1 % of the angles, and is several times faster:
+        the yaw stays the numpy pass of :func:`heading_yaw_rad`.
+
+        Args:
+            records: The plant-wide time, positions and health.
+            out: The arrays of the state being read (from ``np.empty``): every element of
+                this group's rows is written.
+        """
+        # Into a contiguous buffer first: the read pass then writes whole attitude rows.
+        np.add(self.heading_sin, 0.0, out=self._sin_plus_zero)  # −0.0 → 0.0: never −π
+        np.arctan2(self._sin_plus_zero, self.heading_cos, out=self._yaw_rad)
+        self._read_kernel(records, out)
+
+    @abc.abstractmethod
+    def _read_kernel(self, records: _PlantRecords, out: _StateArrays) -> None:
+        """Run this model's compiled read pass (see :meth:`read_into`)."""
+
     @abc.abstractmethod
     def _reset_motion(self) -> None:
         """Zero every velocity and joint position."""
 
     @abc.abstractmethod
-    def _step(self, dt_s: float, coefficients: _StepCoefficients, noise: FloatArray | None) -> None:
-        """Integrate one physics step with precomputed coefficients."""
+    def _step(
+        self,
+        dt_s: float,
+        coefficients: _StepCoefficients,
+        noise: FloatArray | None,
+        last: bool = False,
+    ) -> None:
+        """Integrate one physics step with precomputed coefficients (``last``: see step)."""
 
     @abc.abstractmethod
     def fill_state(
@@ -585,8 +1387,10 @@ class _DiffDriveGroup(_ModelGroup):
     lag on (v, ω_z).
     """
 
-    def __init__(self, spec: PlantSpec, robots: IntArray, physics_step_s: float) -> None:
-        super().__init__(spec, robots, physics_step_s)
+    def __init__(
+        self, spec: PlantSpec, robots: IntArray, physics_step_s: float, *, compiled: bool = True
+    ) -> None:
+        super().__init__(spec, robots, physics_step_s, compiled=compiled)
         members = [spec.robots[int(i)] for i in robots]
         self.wheel_radius_m = np.array([robot.wheel_radius_m for robot in members])
         self.half_track_m = 0.5 * np.array([robot.track_width_m for robot in members])
@@ -601,7 +1405,21 @@ class _DiffDriveGroup(_ModelGroup):
         )
         self._speed_goal_m_s = np.zeros(self.size)
         self._yaw_rate_goal_rad_s = np.zeros(self.size)
-        self._has_effort = np.zeros(self.size, dtype=np.bool_)
+        self._has_effort_flags = np.zeros(self.size, dtype=np.bool_)
+        # The compiled step writes the new headings here and swaps them in: the arrays a
+        # step replaces are never handed out, so the next step can overwrite them.
+        self._spare_heading_cos = np.empty(self.size)
+        self._spare_heading_sin = np.empty(self.size)
+        # Parameters each compiled pass reads per robot, unless the group shares them.
+        self._limits_shared = _same_bits(
+            self._per_track, self.max_turn_rate_rad_s, self.max_speed_m_s
+        )
+        self._inertia_shared = _same_bits(
+            self.half_track_m,
+            self._per_wheel_radius,
+            self._half_torque_per_accel,
+            self._rim_torque_per_yaw_accel,
+        )
         self._reset_motion()
 
     def _reset_motion(self) -> None:
@@ -612,12 +1430,31 @@ class _DiffDriveGroup(_ModelGroup):
         self._speed_before_m_s = np.zeros(m)
         self._yaw_rate_before_rad_s = np.zeros(m)
 
+    def _derive_body_goals(self) -> None:
+        _body_goals_kernel(
+            self._mode_pairs,
+            self._value_pairs,
+            self.wheel_radius_m,
+            self._per_track,
+            self._speed_goal_m_s,
+            self._yaw_rate_goal_rad_s,
+        )
+
+    @property
+    def _has_effort(self) -> BoolArray:
+        """(M,) robots with a wheel in EFFORT mode."""
+        self._update_joint_arrays()
+        return self._has_effort_flags
+
+    def _refresh_joint_arrays(self) -> None:
+        super()._refresh_joint_arrays()
+        self._has_effort_flags = self._is_effort[0] | self._is_effort[1]
+
     def _refresh_commands(self) -> None:
         super()._refresh_commands()
         rim_goal_m_s = self.velocity_goal * self.wheel_radius_m
         self._speed_goal_m_s = 0.5 * (rim_goal_m_s[0] + rim_goal_m_s[1])
         self._yaw_rate_goal_rad_s = (rim_goal_m_s[1] - rim_goal_m_s[0]) * self._per_track
-        self._has_effort = self.is_effort[0] | self.is_effort[1]
 
     def _wheel_speeds(self, speed_m_s: FloatArray, yaw_rate_rad_s: FloatArray) -> FloatArray:
         """(2, M) wheel speeds (rad/s) of body velocities."""
@@ -657,19 +1494,29 @@ class _DiffDriveGroup(_ModelGroup):
             yaw_rate_rad_s, (rim_m_s[1] - rim_m_s[0]) * self._per_track, where=self._has_effort
         )
 
-    def _step(self, dt_s: float, coefficients: _StepCoefficients, noise: FloatArray | None) -> None:
-        if self.any_effort:
+    def _step(
+        self,
+        dt_s: float,
+        coefficients: _StepCoefficients,
+        noise: FloatArray | None,
+        last: bool = False,
+    ) -> None:
+        if self.any_effort or not self.compiled:
             self._step_reference(dt_s, coefficients, noise)
             return
-        # One compiled pass (the numpy passes of _step_reference, fused: at 100,000 robots
-        # and 0.1 s steps they cost ≈ 11 ms, the pass ≈ 3 ms; the same state to the bit).
-        m = self.size
-        speed_m_s = np.empty(m)
-        yaw_rate_rad_s = np.empty(m)
-        heading_cos = np.empty(m)
-        heading_sin = np.empty(m)
+        # One compiled pass (the numpy passes of _step_reference and, on the last step of
+        # an advance, renormalise_heading, fused: at 100,000 robots ≈ 0.5 ms with 0.01 s
+        # steps and ≈ 1.3 ms with 0.1 s ones, against ≈ 2.9 and ≈ 4.3 ms; the same state
+        # to the bit). The new velocities go where the previous step's "before" values
+        # were, the new headings into the spare pair: no allocation, and no array is both
+        # read and written by it.
+        speed_m_s = self._speed_before_m_s
+        yaw_rate_rad_s = self._yaw_rate_before_rad_s
+        heading_cos = self._spare_heading_cos
+        heading_sin = self._spare_heading_sin
         _diff_drive_step_kernel(
             dt_s,
+            coefficients.shared and self._limits_shared,
             coefficients.lag_fraction,
             coefficients.max_speed_change_m_s,
             self._speed_goal_m_s,
@@ -687,15 +1534,19 @@ class _DiffDriveGroup(_ModelGroup):
             self.y_m,
             self.distance_m,
             self.turned_rad,
+            last,
             speed_m_s,
             yaw_rate_rad_s,
             heading_cos,
             heading_sin,
         )
+        self._heading_renormalised = last
         self._speed_before_m_s = self.speed_m_s
         self._yaw_rate_before_rad_s = self.yaw_rate_rad_s
         self.speed_m_s = speed_m_s
         self.yaw_rate_rad_s = yaw_rate_rad_s
+        self._spare_heading_cos = self.heading_cos
+        self._spare_heading_sin = self.heading_sin
         self.heading_cos = heading_cos
         self.heading_sin = heading_sin
 
@@ -781,6 +1632,32 @@ class _DiffDriveGroup(_ModelGroup):
         rim_torque_n_m *= self._rim_torque_per_yaw_accel
         self._scatter(joint_effort, half_torque_n_m, rim_torque_n_m, estimate=True)
 
+    def _read_kernel(self, records: _PlantRecords, out: _StateArrays) -> None:
+        _diff_drive_read_kernel(
+            self.robots,
+            self._contiguous,
+            self._inertia_shared,
+            self.all_velocity,
+            *records,
+            self.heading_cos,
+            self.heading_sin,
+            self.speed_m_s,
+            self.yaw_rate_rad_s,
+            self._speed_before_m_s,
+            self._yaw_rate_before_rad_s,
+            self.distance_m,
+            self.turned_rad,
+            self.half_track_m,
+            self._per_wheel_radius,
+            1.0 / self._last_step_s,
+            self._half_torque_per_accel,
+            self._rim_torque_per_yaw_accel,
+            self._mode_pairs,
+            self._value_pairs,
+            self._yaw_rad,
+            *out,
+        )
+
     def _scatter_wheels(self, flat: FloatArray, along: FloatArray, turn: FloatArray) -> None:
         """Write wheel values (rad, rad/s) of body values (m and rad, or m/s and rad/s)."""
         rim = turn * self.half_track_m
@@ -811,16 +1688,29 @@ class _DiffDriveGroup(_ModelGroup):
 class _PointMassGroup(_ModelGroup):
     """Planar point masses driven by world-frame velocity or force components."""
 
-    def __init__(self, spec: PlantSpec, robots: IntArray, physics_step_s: float) -> None:
-        super().__init__(spec, robots, physics_step_s)
+    def __init__(
+        self, spec: PlantSpec, robots: IntArray, physics_step_s: float, *, compiled: bool = True
+    ) -> None:
+        super().__init__(spec, robots, physics_step_s, compiled=compiled)
         self._max_speed_floor_m_s = np.maximum(self.max_speed_m_s, np.finfo(np.float64).tiny)
+        self._mass_shared = _same_bits(self.mass_kg)
         self._reset_motion()
 
     def _reset_motion(self) -> None:
         self.velocity_m_s = np.zeros((2, self.size))
         self._velocity_before_m_s = np.zeros((2, self.size))
 
-    def _step(self, dt_s: float, coefficients: _StepCoefficients, noise: FloatArray | None) -> None:
+    def _derive_body_goals(self) -> None:
+        # The point-mass step is numpy passes over the (2, M) goals, made when it asks.
+        return
+
+    def _step(
+        self,
+        dt_s: float,
+        coefficients: _StepCoefficients,
+        noise: FloatArray | None,
+        last: bool = False,
+    ) -> None:
         velocity = self.velocity_m_s
         new_velocity = self.velocity_goal - velocity
         new_velocity *= coefficients.lag_fraction
@@ -849,12 +1739,32 @@ class _PointMassGroup(_ModelGroup):
         self._velocity_before_m_s = velocity
         self.velocity_m_s = new_velocity
 
-    def finish_advance(self, elapsed_s: float) -> None:
+    def finish_advance(
+        self, elapsed_s: float, plant_x_m: FloatArray, plant_y_m: FloatArray
+    ) -> None:
         """Turn the heading toward the direction of travel, at most max_turn_rate · elapsed.
 
         The heading of a point mass does not act on its motion, so it is updated once per
-        ``advance`` rather than every physics step.
+        ``advance`` rather than every physics step. The positions then go to the
+        plant-wide arrays, as for every group.
         """
+        self._turn_heading(elapsed_s)
+        if self.compiled:
+            _finish_kernel(
+                self.robots,
+                False,
+                self.heading_cos,
+                self.heading_sin,
+                self.x_m,
+                self.y_m,
+                plant_x_m,
+                plant_y_m,
+            )
+        else:
+            plant_x_m[self.robot_index] = self.x_m
+            plant_y_m[self.robot_index] = self.y_m
+
+    def _turn_heading(self, elapsed_s: float) -> None:
         vx, vy = self.velocity_m_s
         cos_h, sin_h = self.heading_cos, self.heading_sin
         speed_m_s = np.sqrt(vx * vx + vy * vy)
@@ -892,6 +1802,24 @@ class _PointMassGroup(_ModelGroup):
         accel_m_s2 = (self.velocity_m_s - self._velocity_before_m_s) / self._last_step_s
         estimate = self.mass_kg * (accel_m_s2 + ROLLING_DAMPING_1_S * self.velocity_m_s)
         self.scatter_joints(joint_effort, self.joint_effort(estimate))
+
+    def _read_kernel(self, records: _PlantRecords, out: _StateArrays) -> None:
+        _point_mass_read_kernel(
+            self.robots,
+            *records,
+            self.yaw_rate_rad_s,
+            self.x_m,
+            self.y_m,
+            self.velocity_m_s,
+            self._velocity_before_m_s,
+            self._last_step_s,
+            0 if self._mass_shared else 1,
+            self.mass_kg,
+            self._mode_pairs,
+            self._value_pairs,
+            self._yaw_rad,
+            *out,
+        )
 
 
 def _check_spec(spec: PlantSpec) -> None:
@@ -956,6 +1884,9 @@ class ReducedOrderPlant(LifecyclePlant):
             ``point_mass`` with the joints :func:`controller.robot_models.build_spec` lays
             out.
         setup: Initial poses, seed, physics step and options (see the module docstring).
+        compiled: Run ``read``, ``write`` and ``advance`` as the compiled passes (the
+            default). False runs the numpy formulations they fuse instead, the references
+            the tests compare them with: the same states to the bit, only slower.
 
     Raises:
         SpecError: the spec has a robot this plant cannot simulate, the setup does not
@@ -975,8 +1906,9 @@ class ReducedOrderPlant(LifecyclePlant):
         ...     plant.write(commands); plant.advance(0.01); state = plant.read()
     """
 
-    def __init__(self, spec: PlantSpec, setup: PlantSetup) -> None:
+    def __init__(self, spec: PlantSpec, setup: PlantSetup, *, compiled: bool = True) -> None:
         super().__init__(spec)
+        self._compiled = compiled
         setup.check(spec)
         _check_spec(spec)
         unknown = set(setup.options) - set(KNOWN_OPTIONS)
@@ -1000,7 +1932,9 @@ class ReducedOrderPlant(LifecyclePlant):
             if robots.size:
                 self._group_of_robot[robots] = len(self._groups)
                 self._row_in_group[robots] = np.arange(robots.size)
-                self._groups.append(group_class(spec, robots, self._physics_step_s))
+                self._groups.append(
+                    group_class(spec, robots, self._physics_step_s, compiled=compiled)
+                )
 
         self._time_s = 0.0
         self._rng = np.random.default_rng(setup.seed)
@@ -1012,6 +1946,7 @@ class ReducedOrderPlant(LifecyclePlant):
         self._reasons = [""] * n
         self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
         self._n_faulted = 0
+        self._faulted_joints = np.zeros(0, dtype=np.intp)  # joints of FAULT robots
         self._contacts = ContactTracker(spec.radius_m)
         self.contact_events = 0
 
@@ -1027,6 +1962,7 @@ class ReducedOrderPlant(LifecyclePlant):
         yaw_rad = np.asarray(self._setup.initial_yaw_rad, dtype=np.float64)
         for group in self._groups:
             rows = group.robots
+            group.bind_positions(self._x_m, self._y_m)
             group.reset(self._x_m[rows], self._y_m[rows], yaw_rad[rows])
         self._check_contacts()
         self._fire_due_faults(self._time_s)
@@ -1049,6 +1985,44 @@ class ReducedOrderPlant(LifecyclePlant):
     # ---- read / write / advance -----------------------------------------------------------
 
     def _on_read(self) -> PlantState:
+        if not self._compiled:
+            return self._read_reference()
+        n, n_joints = self.spec.n_robots, self.spec.n_joints
+        # Fresh arrays every read (the state must not alias what the plant mutates later);
+        # the group passes write every element, so none needs zeroing first.
+        out = _StateArrays(
+            position_world_m=np.empty((n, 3)),
+            attitude_rpy_rad=np.empty((n, 3)),
+            velocity_world_m_s=np.empty((n, 3)),
+            angular_velocity_world_rad_s=np.empty((n, 3)),
+            joint_position=np.empty(n_joints),
+            joint_velocity=np.empty(n_joints),
+            joint_effort=np.empty(n_joints),
+            health=np.empty(n, dtype=np.int8),
+            last_good_time_s=np.empty(n),
+        )
+        records = _PlantRecords(
+            self._time_s, self._x_m, self._y_m, self._z_m, self._health, self._fault_time_s
+        )
+        for group in self._groups:
+            group.read_into(records, out)
+        return PlantState(
+            time_s=self._time_s,
+            position_world_m=out.position_world_m,
+            attitude_rpy_rad=out.attitude_rpy_rad,
+            velocity_world_m_s=out.velocity_world_m_s,
+            angular_velocity_world_rad_s=out.angular_velocity_world_rad_s,
+            joint_position=out.joint_position,
+            joint_velocity=out.joint_velocity,
+            joint_effort=out.joint_effort,
+            health=out.health,
+            health_reason=self._reasons_tuple,
+            last_good_time_s=out.last_good_time_s,
+            contact_pairs=self._contacts.pairs,
+        )
+
+    def _read_reference(self) -> PlantState:
+        """``read`` as whole-array numpy passes: the reference of the compiled read."""
         n, n_joints = self.spec.n_robots, self.spec.n_joints
         position = np.empty((n, 3))
         position[:, 0] = self._x_m
@@ -1081,6 +2055,18 @@ class ReducedOrderPlant(LifecyclePlant):
         )
 
     def _on_write(self, commands: JointCommands) -> None:
+        if not self._compiled:
+            self._write_reference(commands)
+            return
+        if self._n_faulted:
+            # As _write_reference does, by the joints of the faulted robots it keeps.
+            commands.mode[self._faulted_joints] = CommandMode.DISABLED
+            commands.value[self._faulted_joints] = 0.0
+        for group in self._groups:
+            group.set_commands(commands.mode, commands.value)
+
+    def _write_reference(self, commands: JointCommands) -> None:
+        """``write``'s hook as whole-array numpy passes: the reference of the compiled one."""
         if self._n_faulted:
             # A robot may have faulted after the reading the safety filter used. Disable it
             # here too, in place: these arrays are the filter's fresh output, which write()
@@ -1089,7 +2075,7 @@ class ReducedOrderPlant(LifecyclePlant):
             commands.mode[faulted] = CommandMode.DISABLED
             commands.value[faulted] = 0.0
         for group in self._groups:
-            group.set_commands(commands.mode, commands.value)
+            group.set_commands_reference(commands.mode, commands.value)
 
     def _on_advance(self, until_s: float) -> None:
         start_s = self._time_s
@@ -1114,18 +2100,19 @@ class ReducedOrderPlant(LifecyclePlant):
                 noise = None
                 if self._noise_std_m_s > 0.0:
                     noise = self._rng.standard_normal((2, group.size)) * self._noise_std_m_s
-                group.step(dt_s, noise)
+                group.step(dt_s, noise, last=k == n_steps - 1)
         self._time_s = float(until_s)
         self._fire_due_faults(self._time_s)
         if n_steps:
             for group in self._groups:
-                group.finish_advance(until_s - start_s)
-                self._x_m[group.robot_index] = group.x_m
-                self._y_m[group.robot_index] = group.y_m
+                group.finish_advance(until_s - start_s, self._x_m, self._y_m)
             self._check_contacts()
 
     def _check_contacts(self) -> None:
-        self._contacts.update(self._x_m, self._y_m)
+        if self._compiled:
+            self._contacts.update(self._x_m, self._y_m)
+        else:
+            self._contacts.update_reference(self._x_m, self._y_m)
         self.contact_events = self._contacts.events
 
     # ---- health -----------------------------------------------------------------------------
@@ -1147,8 +2134,14 @@ class ReducedOrderPlant(LifecyclePlant):
         self._reasons[robot_index] = reason
         self._reasons_tuple = tuple(self._reasons)
         self._n_faulted += 1
+        self._update_faulted_joints()
         group = self._groups[self._group_of_robot[robot_index]]
         group.disable(np.array([self._row_in_group[robot_index]]))
+
+    def _update_faulted_joints(self) -> None:
+        self._faulted_joints = np.flatnonzero(
+            self._health[self.spec.joint_robot_index] == Health.FAULT
+        )
 
     def _fire_due_faults(self, time_s: float) -> None:
         tolerance_s = _STEP_TOLERANCE * self._physics_step_s
@@ -1204,5 +2197,6 @@ class ReducedOrderPlant(LifecyclePlant):
         self._reasons[index] = ""
         self._reasons_tuple = tuple(self._reasons)
         self._n_faulted -= 1
+        self._update_faulted_joints()
         group = self._groups[self._group_of_robot[index]]
         group.disable(np.array([self._row_in_group[index]]))
