@@ -115,7 +115,7 @@ _HASH_MULTIPLIER: Final = np.uint64(0x9E3779B97F4A7C15)
 def choose_cell_size(
     x: FloatArray, y: FloatArray, k_effective: float, view_radius_m: float
 ) -> float:
-    """Cell side for :func:`knn_in_radius`: about the distance of the k-th neighbour.
+    """Cell side for :func:`search_cells`: about the distance of the k-th neighbour.
 
     Cells as wide as the view radius make each robot test every robot within about 1.5
     view radii; when neighbours are much closer than the view radius that is far more
@@ -288,10 +288,21 @@ def search_cells(
     out_index: IntArray,
     out_distance: FloatArray,
 ) -> None:
-    """The search of :func:`knn_in_radius` for the robots at positions ``first…end − 1``.
+    """The k nearest visible neighbours of the robots at positions ``first…end − 1``.
 
-    Separate from :func:`knn_in_radius` so that a caller may split the robots between
-    threads (the benchmark measures that).
+    Robots are sorted into a cell list (:func:`build_cell_list`, cells sized by
+    :func:`choose_cell_size`). For each robot, rings of cells (Chebyshev distance 0, 1,
+    2, … from its cell) are searched until the nearest point outside the rings searched
+    so far is beyond the view radius, or beyond the k-th best distance found. A robot's
+    own cell comes first and its members in increasing index order, so a crowd of
+    coincident robots costs O(k) per robot, not O(N): once k neighbours at distance 0 are
+    found, nothing can displace them (an equal distance loses to a lower index).
+
+    The visibility tests are those of the O(N²) reference, operation for operation:
+    ``d = sqrt(dx² + dy²) ≤ view_radius_m`` and, with a limited view,
+    ``dx·fx + dy·fy ≥ cos(fov/2)·d − 1e-12``; neighbours are ordered by (d, index).
+    The caller builds the cell list; :func:`search_cells_split` splits the robots between
+    threads.
 
     Args:
         first: First position in cell order to search for.
@@ -451,77 +462,12 @@ def search_cells(
             out_distance[i, m] = best_distance[m]
 
 
-@_compiled()
-def knn_in_radius(
-    x: FloatArray,
-    y: FloatArray,
-    forward_x: FloatArray,
-    forward_y: FloatArray,
-    limited_view: bool,
-    cos_half_fov: float,
-    view_fraction: float,
-    active: BoolArray,
-    view_radius_m: float,
-    out_index: IntArray,
-    out_distance: FloatArray,
-) -> float:
-    """The k nearest visible neighbours of every robot, written into prefilled rows.
-
-    Robots are sorted into a cell list (:func:`build_cell_list`, cells sized by
-    :func:`choose_cell_size`). For each robot, rings of cells (Chebyshev distance 0, 1,
-    2, … from its cell) are searched until the nearest point outside the rings searched
-    so far is beyond the view radius, or beyond the k-th best distance found. A robot's
-    own cell comes first and its members in increasing index order, so a crowd of
-    coincident robots costs O(k) per robot, not O(N): once k neighbours at distance 0 are
-    found, nothing can displace them (an equal distance loses to a lower index).
-
-    The visibility tests are those of the O(N²) reference, operation for operation:
-    ``d = sqrt(dx² + dy²) ≤ view_radius_m`` and, with a limited view,
-    ``dx·fx + dy·fy ≥ cos(fov/2)·d − 1e-12``; neighbours are ordered by (d, index).
-
-    Args:
-        x: (N,) finite positions x, in metres.
-        y: (N,) finite positions y, in metres.
-        forward_x: (N,) heading unit vectors x (used with a limited view).
-        forward_y: (N,) heading unit vectors y.
-        limited_view: Whether the field-of-view test applies.
-        cos_half_fov: Cosine of half the field of view.
-        view_fraction: Fraction of the full circle the field of view covers (sizes cells).
-        active: (N,) robots that look.
-        view_radius_m: Largest visible distance, in metres.
-        out_index: (N, k) −1 prefilled; receives neighbour indices, nearest first.
-        out_distance: (N, k) inf prefilled; receives their distances, in metres.
-
-    Returns:
-        The cell side used, in metres (0 when there is nothing to search).
-    """
-    n = x.size
-    if n < 2:
-        return 0.0
-    cell_m = choose_cell_size(x, y, out_index.shape[1] / view_fraction, view_radius_m)
-    order, fraction_x, fraction_y, cell_key, cell_start, n_y = build_cell_list(x, y, cell_m)
-    search_cells(
-        0,
-        n,
-        order,
-        fraction_x,
-        fraction_y,
-        cell_key,
-        cell_start,
-        n_y,
-        x[order],
-        y[order],
-        forward_x,
-        forward_y,
-        limited_view,
-        cos_half_fov,
-        active,
-        view_radius_m,
-        cell_m,
-        out_index,
-        out_distance,
-    )
-    return cell_m
+@_split_compiled()
+def search_cells_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`search_cells` over positions ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        search_cells(lo, hi, *args)
 
 
 # --- the neighbour search reused between updates: a Verlet candidate list ---------------
@@ -531,7 +477,7 @@ def knn_in_radius(
 # relative to each other since the list was built, its k nearest at the build first.
 # Each update then only scans that short list (skipping every candidate whose build
 # distance, less what the two robots may have moved, is beyond the k-th best found): the
-# exact answer of :func:`knn_in_radius`, at a fraction of its cost, until robots have
+# exact answer of :func:`search_cells`, at a fraction of its cost, until robots have
 # moved too far and the list is rebuilt with one ring search over the cell list.
 
 

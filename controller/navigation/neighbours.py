@@ -210,17 +210,43 @@ def find_neighbours(
         [[1, -1], [0, 2], [1, -1]]
     """
     query = _validated(position_xy_m, k, view_radius_m, heading_rad, fov_rad, active)
-    result = query.empty()
-    _kernels.knn_in_radius(
-        query.x,
-        query.y,
+    return _search_afresh(query, query.empty())
+
+
+def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
+    """:func:`find_neighbours` into prefilled ``result``: a cell list, then its ring search.
+
+    The search (:func:`~controller.navigation._kernels.search_cells`) may be split over
+    threads.
+    """
+    n = query.n_robots
+    if n < 2:
+        return result
+    cell_m = _kernels.choose_cell_size(
+        query.x, query.y, query.k / query.view_fraction, query.view_radius_m
+    )
+    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
+        query.x, query.y, cell_m
+    )
+    run_rows(
+        _kernels.search_cells,
+        _kernels.search_cells_split,
+        n,
+        order,
+        fraction_x,
+        fraction_y,
+        cell_key,
+        cell_start,
+        n_y,
+        query.x[order],
+        query.y[order],
         query.forward_x,
         query.forward_y,
         query.limited_view,
         query.cos_half_fov,
-        query.view_fraction,
         query.active,
         query.view_radius_m,
+        cell_m,
         result.index,
         result.distance_m,
     )
@@ -446,20 +472,7 @@ class NeighbourTracker:
     # --- helpers --------------------------------------------------------------------------
 
     def _fresh(self, query: _Query, result: Neighbourhood) -> Neighbourhood:
-        _kernels.knn_in_radius(
-            query.x,
-            query.y,
-            query.forward_x,
-            query.forward_y,
-            query.limited_view,
-            query.cos_half_fov,
-            query.view_fraction,
-            query.active,
-            query.view_radius_m,
-            result.index,
-            result.distance_m,
-        )
-        return result
+        return _search_afresh(query, result)
 
     def _adapt_skin(self, move_per_update_m: float) -> None:
         low, high = _SKIN_RANGE_FRACTION

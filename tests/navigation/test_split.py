@@ -21,6 +21,7 @@ from controller.hal.types import PlantState
 from controller.navigation import _kernels, _split
 from controller.navigation.desired import DesiredVelocity
 from controller.navigation.herding import HerdingParameters, herding_terms
+from controller.navigation.neighbours import find_neighbours
 from tests.navigation.test_fused_navigation import _herd_arguments, _herd_outputs
 
 N_ROBOTS = 2 * _split.MIN_ROWS_TO_SPLIT + 37  # above the threshold, not a multiple of 64
@@ -267,3 +268,19 @@ def test_split_candidate_lists_equal_the_serial_ones(crowded: bool) -> None:
         np.testing.assert_array_equal(split[0], serial[0])
         np.testing.assert_array_equal(split[1][:total], serial[1][:total])
         np.testing.assert_array_equal(split[2][:total], serial[2][:total])
+
+
+@pytest.mark.parametrize("fov_deg", [360.0, 200.0])
+def test_a_split_fresh_search_equals_the_serial_one(fov_deg: float) -> None:
+    _needs_threads()
+    rng = np.random.default_rng(5)
+    position = rng.uniform(0.0, 150.0, (N_ROBOTS, 2))
+    position[:40] = position[0]  # coincident robots
+    heading = rng.uniform(-np.pi, np.pi, N_ROBOTS)
+    active = rng.random(N_ROBOTS) < 0.95
+    options = {"k": 6, "view_radius_m": 5.0, "fov_rad": np.radians(fov_deg)}
+    split = find_neighbours(position, heading_rad=heading, active=active, **options)
+    _split.set_threads(1)
+    serial = find_neighbours(position, heading_rad=heading, active=active, **options)
+    np.testing.assert_array_equal(split.index, serial.index)
+    np.testing.assert_array_equal(split.distance_m, serial.distance_m)
