@@ -9,9 +9,10 @@ Prints one JSON object per line per measured case:
   k nearest within a view radius), compiled cell list against the straightforward O(N²)
   numpy reference run in this process (``ratio`` = reference time / compiled time, only
   where the reference fits in time: N ≤ 10,000), whether both give the same answer
-  (``agree``, exact equality, also with a limited field of view), and the same compiled
-  search split over 2 threads (numba ``prange``; ``parallel_speedup``: the library splits
-  the tracker's scan, not this fresh search, see ``controller.navigation._split``);
+  (``agree``, exact equality, also with a limited field of view; ``compiled_ms`` with the
+  library's choice of threads), and its ring search alone, serial and forced split over
+  the threads the library may use (``parallel_speedup``, ``search_threads``; see
+  ``controller.navigation._split``);
   and ``tracker``: the neighbour tracker the herding term uses (candidate lists reused
   between updates), over a moving scene at 100 Hz and at 10 Hz, against the fresh search
   on the same positions, with its own agreement check (see :func:`bench_tracker`);
@@ -177,23 +178,8 @@ def compile_times() -> dict[str, Any]:
     }
 
 
-def _parallel_search() -> Callable[..., None]:
-    """The compiled search split over threads with numba's prange (benchmark only)."""
-    from numba import njit, prange
-
-    @njit(parallel=True, nogil=True)
-    def search(n_chunks, order, *arguments):
-        # arguments: search_cells's, from fraction_x on.
-        n = order.size
-        size = (n + n_chunks - 1) // n_chunks
-        for chunk in prange(n_chunks):
-            _kernels.search_cells(chunk * size, min(n, (chunk + 1) * size), order, *arguments)
-
-    return search
-
-
 def bench_neighbours(
-    n: int, visibility: dict[str, Any], seconds: float, machine: dict[str, Any], parallel: Any
+    n: int, visibility: dict[str, Any], seconds: float, machine: dict[str, Any]
 ) -> dict[str, Any]:
     _, position3, yaw = _scene(n)
     position = np.ascontiguousarray(position3[:, :2])
@@ -233,7 +219,8 @@ def bench_neighbours(
     else:
         result.update(reference_ms=None, ratio=None, agree=None, note="reference O(N²) skipped")
     result.update(tracker=bench_tracker(position, yaw, options, seconds))
-    # The same search split over 2 threads, to document why the library stays serial.
+    # The ring search alone, serial and split over this process's threads (the library's
+    # split form, forced: find_neighbours above chose by measuring).
     x = np.ascontiguousarray(position[:, 0])
     y = np.ascontiguousarray(position[:, 1])
     active = np.ones(n, dtype=np.bool_)
@@ -249,8 +236,10 @@ def bench_neighbours(
     def serial() -> None:
         _kernels.search_cells(0, n, order, *arguments)
 
+    threads = max(split_threads(), 2)
+
     def threaded() -> None:
-        parallel(16, order, *arguments)
+        _kernels.search_cells_split(threads, n, order, *arguments)
 
     threaded()
     serial_s = float(np.median(_timed(serial, seconds=seconds / 2)))
@@ -258,7 +247,8 @@ def bench_neighbours(
     result.update(
         cell_m=round(cell, 4),
         search_serial_ms=round(serial_s * 1e3, 4),
-        search_2_threads_ms=round(threaded_s * 1e3, 4),
+        search_split_ms=round(threaded_s * 1e3, 4),
+        search_threads=threads,
         parallel_speedup=round(serial_s / threaded_s, 2),
         load_average=_load(),
         machine=machine,
@@ -461,19 +451,10 @@ def main() -> None:
         visibility = {"k": DEFAULT_K, "view_radius_m": DEFAULT_VIEW_RADIUS_M, "fov_deg": 360.0}
     if not args.skip_compile:
         print(json.dumps({**compile_times(), "machine": machine}), flush=True)
-    start = time.perf_counter()
-    parallel = _parallel_search()
-    probe = np.random.default_rng(0).random((50, 2))
-    x, y = np.ascontiguousarray(probe[:, 0]), np.ascontiguousarray(probe[:, 1])
-    order, fx, fy, key, cell_start, n_y = _kernels.build_cell_list(x, y, 0.5)
-    arguments = (fx, fy, key, cell_start, n_y, x[order], y[order], x, y, False, -1.0)
-    arguments += (np.ones(50, np.bool_), 0.5, 0.5, np.full((50, 3), -1, np.intp))
-    parallel(2, order, *arguments, np.full((50, 3), np.inf))
-    parallel_compile_s = time.perf_counter() - start
     costs: dict[str, list[float]] = {}
     for n in args.sizes:
-        line = bench_neighbours(n, visibility, args.seconds, machine, parallel)
-        line.update(herding=herding, herding_source=found, parallel_compile_s=parallel_compile_s)
+        line = bench_neighbours(n, visibility, args.seconds, machine)
+        line.update(herding=herding, herding_source=found)
         print(json.dumps(line), flush=True)
         costs.setdefault("neighbours", []).append(line["compiled_ms"])
         for configuration in ("nav_every_tick", "nav_10hz", "all_10hz"):
