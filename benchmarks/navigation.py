@@ -358,8 +358,14 @@ def bench_tick(
                 ):
                     parts[name] += end - begin
 
-        for index in range(2 * every):  # warm up: first projection, caches
+        # Warm up for a quarter of the measuring time (at least two navigation updates):
+        # first projection, caches, the allocator's steady state and the split choices,
+        # so that the figures are those of a long run.
+        warm_until = time.perf_counter() + seconds / 4
+        index = 0
+        while index < 2 * every or time.perf_counter() < warm_until or index % every:
             tick(index, record=False)
+            index += 1
         cycles = 0
         cycle_times: list[float] = []
         deadline = time.perf_counter() + seconds
