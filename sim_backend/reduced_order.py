@@ -180,6 +180,24 @@ _VELOCITY_CODE: Final = int(CommandMode.VELOCITY)
 _EFFORT_CODE: Final = int(CommandMode.EFFORT)
 
 
+def _half_angle_series_of(half_sq: Any, short: bool) -> tuple[Any, Any]:
+    """sinc(θ/2) and cos(θ/2) by Taylor series from (θ/2)², of a float or an array.
+
+    Horner form: sinc = 1 − h²/6 + h⁴/120 − h⁶/5040, cos = 1 − h²/2 + h⁴/24 − h⁶/720, the
+    h⁶ terms dropped when ``short``. One formulation for :func:`half_angle_terms` (arrays)
+    and the compiled step (one robot at a time), so both give the same bits.
+    """
+    if short:
+        sinc_half = half_sq * (1.0 / 120.0)
+        cos_half = half_sq * (1.0 / 24.0)
+    else:
+        sinc_half = (half_sq * (-1.0 / 5040.0) + 1.0 / 120.0) * half_sq
+        cos_half = (half_sq * (-1.0 / 720.0) + 1.0 / 24.0) * half_sq
+    sinc_half = (sinc_half - 1.0 / 6.0) * half_sq + 1.0
+    cos_half = (cos_half - 0.5) * half_sq + 1.0
+    return sinc_half, cos_half
+
+
 def half_angle_terms(angle_rad: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """sin(θ/2), cos(θ/2) and sinc(θ/2) = sin(θ/2)/(θ/2) of many angles θ.
 
@@ -197,23 +215,8 @@ def half_angle_terms(angle_rad: FloatArray) -> tuple[FloatArray, FloatArray, Flo
     half = 0.5 * angle_rad
     half_sq = half * half
     largest_sq = float(half_sq.max(initial=0.0))
-    # Horner form, in place: sinc = 1 − h²/6 + h⁴/120 − h⁶/5040, cos = 1 − h²/2 + h⁴/24 − h⁶/720.
-    if largest_sq <= _SHORT_SERIES_MAX_HALF_ANGLE_RAD**2:
-        sinc_half = half_sq * (1.0 / 120.0)
-        cos_half = half_sq * (1.0 / 24.0)
-    else:
-        sinc_half = half_sq * (-1.0 / 5040.0)
-        sinc_half += 1.0 / 120.0
-        sinc_half *= half_sq
-        cos_half = half_sq * (-1.0 / 720.0)
-        cos_half += 1.0 / 24.0
-        cos_half *= half_sq
-    sinc_half -= 1.0 / 6.0
-    sinc_half *= half_sq
-    sinc_half += 1.0
-    cos_half -= 0.5
-    cos_half *= half_sq
-    cos_half += 1.0
+    short = largest_sq <= _SHORT_SERIES_MAX_HALF_ANGLE_RAD**2
+    sinc_half, cos_half = _half_angle_series_of(half_sq, short)
     if largest_sq > _SERIES_MAX_HALF_ANGLE_RAD**2:
         large = np.flatnonzero(half_sq > _SERIES_MAX_HALF_ANGLE_RAD**2)
         sinc_half[large] = np.sin(half[large]) / half[large]
@@ -261,26 +264,8 @@ def _lag_and_limit(
     out_yaw_rate_rad_s[a] = yaw_rate
 
 
-@njit(inline="always", nogil=True, error_model="numpy")
-def _half_angle_series(half_sq: float, short: bool) -> tuple[float, float]:
-    """sinc(θ/2) and cos(θ/2) of :func:`half_angle_terms`'s series, from (θ/2)²."""
-    if short:
-        sinc_half = half_sq * (1.0 / 120.0)
-        cos_half = half_sq * (1.0 / 24.0)
-    else:
-        sinc_half = half_sq * (-1.0 / 5040.0)
-        sinc_half += 1.0 / 120.0
-        sinc_half *= half_sq
-        cos_half = half_sq * (-1.0 / 720.0)
-        cos_half += 1.0 / 24.0
-        cos_half *= half_sq
-    sinc_half -= 1.0 / 6.0
-    sinc_half *= half_sq
-    sinc_half += 1.0
-    cos_half -= 0.5
-    cos_half *= half_sq
-    cos_half += 1.0
-    return sinc_half, cos_half
+_half_angle_series = njit(inline="always", nogil=True, error_model="numpy")(_half_angle_series_of)
+""":func:`_half_angle_series_of` compiled, for one robot at a time inside the kernels."""
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
