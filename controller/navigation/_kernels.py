@@ -1856,6 +1856,20 @@ def herding_votes(
         out_speed[a] = max(reference_speed_m_s[a] + speed_gain_per_s * along, 0.0)
 
 
+@_compiled(inline=True)
+def _vector_length(x: float, y: float) -> float:
+    """``|(x, y)|``: the square root of the square, ``hypot`` only where it under- or overflows.
+
+    As in :func:`_herd_target`: within an ulp of ``hypot``, which is a libm call costing
+    several times as much; every vote's length is taken here, so the fused passes and the
+    vote loop agree to the bit.
+    """
+    square = x * x + y * y
+    if _SMALLEST_SQUARE < square < _LARGEST_SQUARE:
+        return math.sqrt(square)
+    return math.hypot(x, y)
+
+
 @_compiled()
 def vote_weights(
     vector: FloatArray,
@@ -1881,14 +1895,7 @@ def vote_weights(
     """
     for a in range(vector.shape[0]):
         if votes[a] and active[a]:
-            x = vector[a, 0]
-            y = vector[a, 1]
-            square = x * x + y * y
-            # As in _herd_target: the square root unless the square under- or overflows.
-            if _SMALLEST_SQUARE < square < _LARGEST_SQUARE:
-                length = math.sqrt(square)
-            else:
-                length = math.hypot(x, y)
+            length = _vector_length(vector[a, 0], vector[a, 1])
             reference = max(reference_speed_m_s[a], min_reference_speed_m_s)
             out_weight[a] = weight * min(length / reference, 1.0)
         else:
@@ -1897,28 +1904,30 @@ def vote_weights(
 
 @_compiled(inline=True)
 def _vote_weight(
-    x: float,
-    y: float,
+    length: float,
     reference_speed_m_s: float,
     votes: bool,
     weight: float,
     min_reference_speed_m_s: float,
 ) -> float:
-    """One robot of :func:`vote_weights` (``votes``: has neighbours and is active)."""
+    """One robot of :func:`vote_weights` (``votes``: has neighbours and is active).
+
+    ``length`` is :func:`_vector_length` of the vote's vector.
+    """
     if not votes:
         return 0.0
-    square = x * x + y * y
-    # As in _herd_target: the square root unless the square under- or overflows.
-    in_range = _SMALLEST_SQUARE < square < _LARGEST_SQUARE
-    length = math.sqrt(square) if in_range else math.hypot(x, y)
     reference = max(reference_speed_m_s, min_reference_speed_m_s)
     return float(weight * min(length / reference, 1.0))
 
 
 @_compiled(inline=True)
-def _add_vote(x: float, y: float, w: float, gate: float, gated: bool) -> tuple[float, float, float]:
-    """One robot's vote as :func:`accumulate_vote` adds it: ``(scale·x, scale·y, w)``."""
-    length = math.hypot(x, y)
+def _add_vote(
+    x: float, y: float, length: float, w: float, gate: float, gated: bool
+) -> tuple[float, float, float]:
+    """One robot's vote as :func:`accumulate_vote` adds it: ``(scale·x, scale·y, w)``.
+
+    ``length`` is :func:`_vector_length` of ``(x, y)``.
+    """
     counts = math.isfinite(length) and length >= _NO_DIRECTION_NORM
     if not (math.isfinite(w) and w > 0.0):
         w = 0.0
@@ -2010,8 +2019,9 @@ def herding_vote_sums(
         by = velocity[a, 1] + kp_per_s * ey + kd * error_rate[a, 1]
         along = ex * math.cos(heading_rad[a]) + ey * math.sin(heading_rad[a])
         herd_speed = max(reference + speed_gain_per_s * along, 0.0)
-        w = _vote_weight(bx, by, reference, votes, herding_weight, min_reference_speed_m_s)
-        x, y, w = _add_vote(bx, by, w, gate, True)
+        length = _vector_length(bx, by)
+        w = _vote_weight(length, reference, votes, herding_weight, min_reference_speed_m_s)
+        x, y, w = _add_vote(bx, by, length, w, gate, True)
         dx += x
         dy += y
         if math.isfinite(herd_speed):
@@ -2023,8 +2033,9 @@ def herding_vote_sums(
         if matching:
             mx = mean_velocity[a, 0]
             my = mean_velocity[a, 1]
-            w = _vote_weight(mx, my, reference, votes, matching_weight, min_reference_speed_m_s)
-            x, y, w = _add_vote(mx, my, w, gate, True)
+            length = _vector_length(mx, my)
+            w = _vote_weight(length, reference, votes, matching_weight, min_reference_speed_m_s)
+            x, y, w = _add_vote(mx, my, length, w, gate, True)
             dx += x
             dy += y
         out_dx[a] = dx
@@ -2212,7 +2223,7 @@ def accumulate_vote(
     for a in range(direction.shape[0]):
         x = direction[a, 0]
         y = direction[a, 1]
-        length = math.hypot(x, y)
+        length = _vector_length(x, y)
         counts = math.isfinite(length) and length >= _NO_DIRECTION_NORM
         w = weight[a]
         if not (math.isfinite(w) and w > 0.0):
