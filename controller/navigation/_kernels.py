@@ -1727,7 +1727,9 @@ def herd_neighbourhood(
                 square = sq[j, r]
                 distance = math.sqrt(square)
                 inverse = 1.0 / distance
-                raw[j, r] = 1.0 / max(distance, floor_m)
+                # 1 / max(d, floor_m) is 1 / d wherever it is read: a block in which a kept
+                # neighbour is nearer than floor_m is computed by the per-robot code.
+                raw[j, r] = inverse
                 target_x[j, r] = bx[j, r] + spacing_m * (-rx[j, r] * inverse)
                 target_y[j, r] = by[j, r] + spacing_m * (-ry[j, r] * inverse)
                 fits = _SMALLEST_SQUARE < square < _LARGEST_SQUARE and distance >= floor_m
