@@ -2260,6 +2260,7 @@ def steer_and_clamp(
     speed_sum: FloatArray,
     speed_weight: FloatArray,
     has_terms: bool,
+    wanted_rad: FloatArray,
     path_speed_m_s: FloatArray,
     speed_limit_m_s: FloatArray,
     nominal_speed_m_s: float,
@@ -2290,6 +2291,10 @@ def steer_and_clamp(
         speed_sum: (N,) weighted sum of speeds; read only when ``has_terms``.
         speed_weight: (N,) sum of speed weights; read only when ``has_terms``.
         has_terms: Whether any term besides path following voted.
+        wanted_rad: (N,) numpy's ``arctan2`` of ``(dy, dx)`` with terms, else of the path
+            direction: its SIMD loop is about 9 times as fast as libm's ``atan2`` and
+            differs from it by at most an ulp. Where ``d`` has no direction the pass takes
+            libm's ``atan2`` of the path direction itself.
         path_speed_m_s: (N,) the path term's speeds (used without terms).
         speed_limit_m_s: (N,) the braking profile.
         nominal_speed_m_s: The nominal speed.
@@ -2314,14 +2319,14 @@ def steer_and_clamp(
             y = dy[a]
             request = speed_sum[a] / speed_weight[a]
             if _has_direction(x, y):
-                wanted = math.atan2(y, x)
+                wanted = wanted_rad[a]
             else:
                 wanted = math.atan2(direction[a, 1], direction[a, 0])
             if not math.isfinite(request):
                 request = nominal_speed_m_s
             request = min(request, speed_limit_m_s[a])
         else:
-            wanted = math.atan2(direction[a, 1], direction[a, 0])
+            wanted = wanted_rad[a]
             request = path_speed_m_s[a]
         error = _wrap_one(wanted - yaw)
         request = request * max(math.cos(error), 0.0)

@@ -112,6 +112,29 @@ def _limit_array(values: npt.ArrayLike, name: str) -> FloatArray:
     return array
 
 
+def wanted_heading_rad(
+    path_direction_xy: FloatArray,
+    sums: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None,
+) -> FloatArray:
+    """(N,) the heading of the summed votes ``d``, else of the path direction, in rad.
+
+    numpy's ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a
+    compiled pass calls, and within an ulp of it), for ``_kernels.steer_and_clamp``'s
+    ``wanted_rad``. Where ``d`` is not finite the angle is NaN, and the pass does not read it.
+
+    Args:
+        path_direction_xy: (N, 2) the path term's unit directions.
+        sums: ``(dx, dy, speed_sum, speed_weight)`` of the votes, or None without terms.
+    """
+    if sums is None:
+        x, y = path_direction_xy[:, 0], path_direction_xy[:, 1]
+    else:
+        x, y = sums[0], sums[1]
+    with np.errstate(invalid="ignore"):
+        wanted: FloatArray = np.arctan2(y, x)
+    return wanted
+
+
 class NavigationController:
     """Desired velocity of every robot: path following, edges, mobility clamps.
 
@@ -339,6 +362,7 @@ class NavigationController:
         heading = np.empty(n)
         speed = np.empty(n)
         dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
+        wanted = wanted_heading_rad(target.direction_xy, sums)
         run_rows(
             _kernels.steer_and_clamp,
             _kernels.steer_and_clamp_split,
@@ -349,6 +373,7 @@ class NavigationController:
             speed_sum,
             speed_weight,
             sums is not None,
+            wanted,
             target.speed_m_s,
             target.speed_limit_m_s,
             self._parameters.nominal_speed_m_s,
