@@ -238,6 +238,23 @@ def set_threads(threads: int | None, *, adaptive: bool = True) -> None:
         _SPLITTER.timings.clear()
 
 
+def helper_threads_allowed() -> bool:
+    """Whether navigation may run work on a thread of its own beside the caller's.
+
+    False on a single core, and when one thread was asked for (:func:`set_threads` ``(1)``
+    or :data:`THREADS_ENVIRONMENT_VARIABLE` ``=1``): "one thread" means one. Unlike
+    splitting, this needs no thread-safe numba layer (the helper runs serial kernels).
+
+    Raises:
+        ValueError: a bad value of :data:`THREADS_ENVIRONMENT_VARIABLE`.
+    """
+    requested = _SPLITTER.requested
+    if requested is None:
+        requested = requested_threads()
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return (cores or 1) >= 2 and requested != 1
+
+
 def split_threads() -> int:
     """Threads a large pass may be split over in this process (1: never split)."""
     return _SPLITTER.chunks()

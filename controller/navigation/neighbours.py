@@ -46,8 +46,8 @@ from typing import Final
 import numpy as np
 
 from controller.hal.types import BoolArray, FloatArray, IntArray
-from controller.navigation import _kernels
-from controller.navigation._split import run_rows
+from controller.navigation import _background, _kernels
+from controller.navigation._split import MIN_ROWS_TO_SPLIT, helper_threads_allowed, run_rows
 
 _FULL_VIEW_RAD: Final = 2.0 * math.pi
 # A field of view this close to 2π is the full circle (no cone test).
@@ -328,6 +328,26 @@ _FRESH_UPDATES_WHEN_SHORT_LIVED: Final = 32
 _TARGET_LIFETIME_UPDATES: Final = 16
 _SKIN_RANGE_FRACTION: Final = (0.05, 0.25)
 _INITIAL_SKIN_FRACTION: Final = 0.1
+# With builds in the background, the next lists are started once the relative-motion
+# bound has used this fraction of the current lists' skin: they are then ready (a build
+# takes a few calls' time) well before the current ones run out.
+_BACKGROUND_START_FRACTION: Final = 0.5
+
+
+class _ListStorage:
+    """The arrays one build of candidate lists (by robot) lives in, kept between builds."""
+
+    def __init__(self) -> None:
+        self.candidate = np.empty(0, dtype=np.int32)
+        self.distance = np.empty(0)
+
+    def room_for(self, total: int, n: int) -> None:
+        """Make room for ``total`` candidates of ``n`` robots (new arrays only if needed)."""
+        if self.candidate.size < total or self.candidate.size > 2 * total + n:
+            # Room to grow: a fresh array costs a page fault per 4 KiB on first use.
+            room = total + total // 4 + n
+            self.candidate = np.empty(room, dtype=np.int32)
+            self.distance = np.empty(room)
 
 
 class NeighbourTracker:
@@ -371,32 +391,56 @@ class NeighbourTracker:
     call against ≈ 4 ms. At 10 Hz the lists would last only ≈ 5 calls there, so the
     tracker falls back to fresh searches and costs what they cost (ratio 0.8–1.0).
 
+    Builds in the background: for a large group (``MIN_ROWS_TO_SPLIT`` robots or more) on
+    a machine with a second core, once the bound has used half the skin, the next lists
+    are built on a helper thread (:mod:`controller.navigation._background`) from a copy
+    of that call's positions, while the current lists go on answering; the next call
+    after the build takes them, and a call whose lists ran out first waits for them. A
+    rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's thread: a
+    100 Hz loop missed its period at every rebuild. Lists built from earlier positions
+    are still exact: each call bounds the motion since *their* build. Off with one thread
+    (:func:`~controller.navigation._split.set_threads` ``(1)``, ``HERDSMAN_THREADS=1``).
+
     Args:
         k: Most neighbours per robot (≥ 1).
         view_radius_m: Largest distance at which a robot sees another (> 0), in metres.
         fov_rad: Full angle of the forward field of view, in (0, 2π], in rad.
+        background: Whether to build lists on the helper thread; None (the default):
+            for large groups where a helper thread is allowed, as above.
 
     Raises:
         ValueError: bad ``k``, radius or field of view.
     """
 
-    def __init__(self, *, k: int, view_radius_m: float, fov_rad: float = _FULL_VIEW_RAD) -> None:
+    def __init__(
+        self,
+        *,
+        k: int,
+        view_radius_m: float,
+        fov_rad: float = _FULL_VIEW_RAD,
+        background: bool | None = None,
+    ) -> None:
         probe = np.zeros((0, 2))
         query = _validated(probe, k, view_radius_m, np.zeros(0), fov_rad, None)
         self._k = query.k
         self._view_radius_m = query.view_radius_m
         self._fov_rad = float(fov_rad)
+        self._background = background
         self._skin_m = _INITIAL_SKIN_FRACTION * self._view_radius_m
         self._capacity_per_robot = _CANDIDATES_PER_ROBOT
-        # Candidate storage, kept between builds (a build replaces the lists that use it).
+        # Build scratch in cell order, kept between builds (one build runs at a time).
         # Positions in cell order fit 32 bits (N < 2³¹ robots): half the memory traffic.
         self._candidate = np.empty(0, dtype=np.int32)
         self._candidate_distance = np.empty(0)
-        self._by_robot = np.empty(0, dtype=np.int32)
-        self._by_robot_distance = np.empty(0)
+        # Two stores for the lists by robot: the next build fills the one the lists in
+        # use do not live in.
+        self._storage = (_ListStorage(), _ListStorage())
         self._lists: _CandidateLists | None = None
+        self._pending: _background.Pending[_CandidateLists | None] | None = None
+        self._started_for: _CandidateLists | None = None  # lists a build was started from
         self._fresh_updates_left = 0
         self._builds = 0
+        self._taken_from_background = 0
         self._moved = np.zeros(2)  # largest displacement, largest relative bound
 
     @property
@@ -406,11 +450,12 @@ class NeighbourTracker:
 
     @property
     def builds(self) -> int:
-        """How many times the candidate lists were built so far."""
+        """How many times the candidate lists were built (or a build started) so far."""
         return self._builds
 
     def reset(self) -> None:
         """Drop the candidate lists (the next call builds them)."""
+        self._settle_pending()
         self._lists = None
 
     def find(
@@ -442,13 +487,18 @@ class NeighbourTracker:
         if self._fresh_updates_left > 0:
             self._fresh_updates_left -= 1
             return self._fresh(query, query.empty())
-        lists = self._lists
+        if self._pending is not None and self._pending.done():
+            self._take_pending()
         # The scan of the lists writes every element (padding included), so its output
         # needs no filling; the other paths get filled arrays.
         result = query.unfilled()
-        if lists is not None and lists.n_robots == n and lists.query(query, self._moved, result):
-            lists.updates += 1
+        if self._answer_from_lists(query, result):
             return result
+        if self._pending is not None:  # the next lists are on their way: wait for them
+            self._take_pending()
+            if self._answer_from_lists(query, result):
+                return result
+        lists = self._lists
         result = query.empty()
         if lists is not None and lists.n_robots == n:
             # How fast the bound grew over the list's life (the refused call included).
@@ -460,7 +510,18 @@ class NeighbourTracker:
                 self._lists = None
                 self._fresh_updates_left = _FRESH_UPDATES_WHEN_SHORT_LIVED
                 return self._fresh(query, result)
-        lists = self._build(query)
+        self._builds += 1
+        lists = self._build(
+            query.x,
+            query.y,
+            query.k,
+            not query.limited_view,
+            query.k / query.view_fraction,
+            query.view_radius_m,
+            self._skin_m,
+            self._free_storage(),
+            True,
+        )
         self._lists = lists
         if lists is None:
             self._fresh_updates_left = _FRESH_UPDATES_AFTER_OVERFLOW
@@ -474,20 +535,104 @@ class NeighbourTracker:
     def _fresh(self, query: _Query, result: Neighbourhood) -> Neighbourhood:
         return _search_afresh(query, result)
 
+    def _answer_from_lists(self, query: _Query, result: Neighbourhood) -> bool:
+        """Fill ``result`` from the current lists if they are still valid."""
+        lists = self._lists
+        if lists is None or lists.n_robots != query.n_robots:
+            return False
+        if not lists.query(query, self._moved, result):
+            return False
+        lists.updates += 1
+        self._start_next_build(query, lists)
+        return True
+
+    def _builds_in_background(self, n: int) -> bool:
+        if self._background is not None:
+            return self._background
+        return n >= MIN_ROWS_TO_SPLIT and helper_threads_allowed()
+
+    def _start_next_build(self, query: _Query, lists: _CandidateLists) -> None:
+        """Start building the next lists on the helper thread, once these are half used.
+
+        Their positions are a snapshot of this call's; the current lists answer until the
+        new ones are taken (the next call after they are done), or until they run out
+        (the call then waits for the new ones).
+        """
+        if (
+            self._pending is not None
+            or lists is self._started_for
+            or self._moved[1] < _BACKGROUND_START_FRACTION * lists.skin_m
+            or not self._builds_in_background(query.n_robots)
+        ):
+            return
+        self._started_for = lists
+        growth_m = float(self._moved[1]) / lists.updates
+        self._adapt_skin(growth_m)
+        if not self._skin_m > _MIN_LIFETIME_UPDATES * growth_m:
+            return  # short-lived lists: the refused call decides (fresh searches)
+        self._builds += 1
+        self._pending = _background.submit(
+            self._build,
+            query.x.copy(),  # may be a view of the caller's array, updated in place
+            query.y.copy(),
+            query.k,
+            not query.limited_view,
+            query.k / query.view_fraction,
+            query.view_radius_m,
+            self._skin_m,
+            self._free_storage(),
+            False,
+        )
+
+    def _take_pending(self) -> None:
+        """Make the background build's lists the current ones (if it gave any)."""
+        pending = self._pending
+        self._pending = None
+        if pending is None or pending.lost():
+            return
+        lists = pending.result()  # re-raises what the build raised
+        if lists is not None:
+            self._lists = lists
+            self._taken_from_background += 1
+
+    def _settle_pending(self) -> None:
+        """Forget a background build, once it has ended (it writes into a store)."""
+        if self._pending is not None:
+            self._pending.settle()
+            self._pending = None
+
+    def _free_storage(self) -> _ListStorage:
+        """The store the current lists do not live in."""
+        first, second = self._storage
+        lists = self._lists
+        return second if lists is not None and lists.storage is first else first
+
     def _adapt_skin(self, move_per_update_m: float) -> None:
         low, high = _SKIN_RANGE_FRACTION
         # Shrinks at most by half per build: robots starting from rest move slowly at first.
         wanted = max(_TARGET_LIFETIME_UPDATES * move_per_update_m, 0.5 * self._skin_m)
         self._skin_m = min(max(wanted, low * self._view_radius_m), high * self._view_radius_m)
 
-    def _build(self, query: _Query) -> _CandidateLists | None:
-        """Candidate lists for the positions of ``query``; None if they do not fit."""
-        self._builds += 1
-        x, y = query.x, query.y
-        n = query.n_robots
-        radius_m = query.view_radius_m
-        skin_m = self._skin_m
-        k_effective = query.k / query.view_fraction
+    def _build(
+        self,
+        x: FloatArray,
+        y: FloatArray,
+        k: int,
+        full_view: bool,
+        k_effective: float,
+        radius_m: float,
+        skin_m: float,
+        storage: _ListStorage,
+        split: bool,
+    ) -> _CandidateLists | None:
+        """Candidate lists for positions ``x, y``, in ``storage``; None if they do not fit.
+
+        Runs on the caller's thread or on the helper thread, never two at once; it reads
+        only its arguments and writes only the build scratch, ``storage`` and
+        ``_capacity_per_robot``. ``split``: the collection may be split over threads (not
+        on the helper thread, which is to take one core only).
+        """
+        n = x.size
         cell_m = _kernels.choose_cell_size(x, y, k_effective, radius_m)
         order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
             x, y, cell_m
@@ -501,6 +646,23 @@ class NeighbourTracker:
         if not skin_m > 2.0 * slack_m:  # coordinates so large that rounding eats the skin
             return None
         start = np.empty(n + 1, dtype=np.intp)
+        arguments = (
+            order,
+            fraction_x,
+            fraction_y,
+            cell_key,
+            cell_start,
+            n_y,
+            sorted_x,
+            sorted_y,
+            k,
+            full_view,
+            radius_m,
+            skin_m,
+            cell_m,
+            slack_m,
+            start,
+        )
         while True:
             capacity = n * self._capacity_per_robot
             if self._candidate.size < capacity or self._candidate.size > 2 * capacity:
@@ -508,47 +670,32 @@ class NeighbourTracker:
                 self._candidate_distance = np.empty(capacity)
             candidate = self._candidate
             distance = self._candidate_distance
-            total = run_rows(
-                _kernels.collect_candidates_range,
-                _kernels.collect_candidates_split,
-                n,
-                order,
-                fraction_x,
-                fraction_y,
-                cell_key,
-                cell_start,
-                n_y,
-                sorted_x,
-                sorted_y,
-                query.k,
-                not query.limited_view,
-                radius_m,
-                skin_m,
-                cell_m,
-                slack_m,
-                start,
-                candidate,
-                distance,
-            )
+            if not split:
+                total = _kernels.collect_candidates_range(0, n, *arguments, candidate, distance)
+            else:
+                total = run_rows(
+                    _kernels.collect_candidates_range,
+                    _kernels.collect_candidates_split,
+                    n,
+                    *arguments,
+                    candidate,
+                    distance,
+                )
             if total >= 0:
                 break
             if self._capacity_per_robot >= _MAX_CANDIDATES_PER_ROBOT:
                 return None
             self._capacity_per_robot = min(2 * self._capacity_per_robot, _MAX_CANDIDATES_PER_ROBOT)
         by_robot_start = np.empty(n + 1, dtype=np.intp)
-        if self._by_robot.size < total or self._by_robot.size > 2 * total + n:
-            # Room to grow: a fresh array costs a page fault per 4 KiB on first use.
-            room = total + total // 4 + n
-            self._by_robot = np.empty(room, dtype=np.int32)
-            self._by_robot_distance = np.empty(room)
+        storage.room_for(total, n)
         _kernels.candidates_by_robot(
             order,
             start,
             candidate,
             distance,
             by_robot_start,
-            self._by_robot,
-            self._by_robot_distance,
+            storage.candidate,
+            storage.distance,
         )
         # Tiles twice the widest candidate radius: a robot that is a candidate of i, or can
         # be among its neighbours while nobody moved more than (T − R) / 2, stood in the
@@ -572,8 +719,7 @@ class NeighbourTracker:
             skin_m=skin_m,
             slack_m=slack_m,
             start=by_robot_start,
-            candidate=self._by_robot,
-            distance=self._by_robot_distance,
+            storage=storage,
         )
 
 
@@ -592,8 +738,7 @@ class _CandidateLists:
         skin_m: float,
         slack_m: float,
         start: IntArray,
-        candidate: _kernels.Int32Array,
-        distance: FloatArray,
+        storage: _ListStorage,
     ) -> None:
         self.build_x = build_x
         self.build_y = build_y
@@ -604,8 +749,9 @@ class _CandidateLists:
         self.skin_m = skin_m
         self.slack_m = slack_m
         self.start = start
-        self.candidate = candidate
-        self.distance = distance
+        self.storage = storage
+        self.candidate = storage.candidate
+        self.distance = storage.distance
         self.updates = 0
         self._scratch = np.empty((tile_reference.size, 4))
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import time
 
 import numpy as np
 import pytest
@@ -184,3 +186,102 @@ def test_any_motion_gives_the_reference_answer(
     positions = _walk(start, 12, step_m, seed=seed)
     tracker = NeighbourTracker(k=k, view_radius_m=radius_m, fov_rad=fov_rad)
     _run(tracker, positions, reference=True, fov_rad=fov_rad, seed=seed)
+
+
+# --- lists built on the helper thread ---------------------------------------------------
+
+
+def _slow_builds(monkeypatch: pytest.MonkeyPatch, delay_s: float, error: bool = False) -> None:
+    """Make every build on the helper thread (``split`` False) slow, or fail."""
+    build = NeighbourTracker._build
+
+    def slow(self: NeighbourTracker, *args: object) -> object:
+        if args[-1] is False:  # the helper thread's build
+            time.sleep(delay_s)
+            if error:
+                raise RuntimeError("the build failed")
+        return build(self, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(NeighbourTracker, "_build", slow)
+
+
+@pytest.mark.parametrize("fov_deg", [360.0, 120.0])
+def test_lists_built_in_the_background_give_the_reference_answer(fov_deg: float) -> None:
+    fov_rad = math.radians(fov_deg)
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0, fov_rad=fov_rad, background=True)
+    start = np.random.default_rng(11).uniform(0.0, 30.0, (300, 2))
+    _run(tracker, _walk(start, 100, 0.004, seed=12), reference=False, fov_rad=fov_rad)
+    assert tracker._taken_from_background >= 2  # the helper's lists answered, and agreed
+
+
+def test_lists_late_from_the_background_are_waited_for(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Builds slower than the lists' life: a call whose lists ran out waits for the next.
+    _slow_builds(monkeypatch, 0.02)
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0, background=True)
+    start = np.random.default_rng(13).uniform(0.0, 25.0, (200, 2))
+    _run(tracker, _walk(start, 60, 0.006, seed=14), reference=False)
+    assert tracker._taken_from_background >= 1
+
+
+def test_a_failed_background_build_is_raised_by_the_next_call_that_needs_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    _slow_builds(monkeypatch, 0.0, error=True)
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0, background=True)
+    start = np.random.default_rng(15).uniform(0.0, 25.0, (200, 2))
+    positions = _walk(start, 60, 0.006, seed=16)
+
+    def walk() -> None:
+        for position in positions:
+            tracker.find(position)
+
+    with pytest.raises(RuntimeError, match="the build failed"):
+        walk()
+
+
+def test_reset_waits_for_a_background_build(monkeypatch: pytest.MonkeyPatch) -> None:
+    _slow_builds(monkeypatch, 0.05)
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0, background=True)
+    positions = _walk(np.random.default_rng(17).uniform(0.0, 25.0, (200, 2)), 40, 0.006, 18)
+    for position in positions[:20]:
+        tracker.find(position)
+        if tracker._pending is not None:
+            break
+    assert tracker._pending is not None
+    tracker.reset()
+    assert tracker._pending is None
+    _run(tracker, positions[20:], reference=False)
+
+
+def test_a_child_forked_during_a_background_build_answers_without_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    _slow_builds(monkeypatch, 0.3)
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0, background=True)
+    positions = _walk(np.random.default_rng(19).uniform(0.0, 25.0, (200, 2)), 40, 0.006, 20)
+    first = 0
+    while tracker._pending is None:
+        tracker.find(positions[first])
+        first += 1
+    assert not tracker._pending.done()
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: the helper thread and its build did not come along
+        os.close(read)
+        code = 1
+        try:
+            lost = tracker._pending is not None and tracker._pending.lost()
+            for position in positions[first:]:
+                got = tracker.find(position)
+                _assert_same(got, find_neighbours(position, k=4, view_radius_m=3.0))
+            os.write(write, str(lost).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+    with os.fdopen(read) as pipe:
+        reported = pipe.read()
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert reported == "True"  # the child knew its build was lost, and built its own
+    _run(tracker, positions[first:], reference=False)  # the parent still gets its build

@@ -21,7 +21,7 @@ from controller.hal.types import PlantState
 from controller.navigation import _kernels, _split
 from controller.navigation.desired import DesiredVelocity
 from controller.navigation.herding import HerdingParameters, herding_terms
-from controller.navigation.neighbours import find_neighbours
+from controller.navigation.neighbours import NeighbourTracker, find_neighbours
 from tests.navigation.test_fused_navigation import _herd_arguments, _herd_outputs
 
 N_ROBOTS = 2 * _split.MIN_ROWS_TO_SPLIT + 37  # above the threshold, not a multiple of 64
@@ -178,6 +178,25 @@ def test_the_environment_variable_sets_the_threads(
 ) -> None:
     monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
     assert _split.requested_threads() == threads
+
+
+@pytest.mark.parametrize(
+    ("value", "set_to", "allowed"),
+    [("auto", None, True), ("1", None, False), ("auto", 1, False), ("1", 2, True)],
+)
+def test_one_thread_means_no_helper_thread_either(
+    monkeypatch: pytest.MonkeyPatch, value: str, set_to: int | None, allowed: bool
+) -> None:
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0, 1}, raising=False)
+    monkeypatch.setenv(_split.THREADS_ENVIRONMENT_VARIABLE, value)
+    if set_to is not None:
+        _split.set_threads(set_to)
+    assert _split.helper_threads_allowed() is allowed
+    tracker = NeighbourTracker(k=6, view_radius_m=5.0)
+    assert tracker._builds_in_background(_split.MIN_ROWS_TO_SPLIT) is allowed
+    assert not tracker._builds_in_background(_split.MIN_ROWS_TO_SPLIT - 1)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _: {0}, raising=False)
+    assert not _split.helper_threads_allowed()
 
 
 @pytest.mark.parametrize("value", ["two", "0", "-1", "1.5"])
