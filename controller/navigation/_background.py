@@ -26,6 +26,7 @@ _Result = TypeVar("_Result")
 _lock = threading.Lock()
 _executor: ThreadPoolExecutor | None = None
 _generation = 0  # bumped in a forked child: work submitted before the fork is lost
+_running = 0  # work submitted and not yet ended (in this process)
 
 
 class Pending(Generic[_Result]):
@@ -69,18 +70,38 @@ def submit(function: Callable[..., _Result], *args: object) -> Pending[_Result]:
     Returns:
         The pending work.
     """
-    global _executor
+    global _executor, _running
     with _lock:
         if _executor is None:
             _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="herdsman-nav")
-        return Pending(_executor.submit(function, *args), _generation)
+        _running += 1
+        future = _executor.submit(function, *args)
+        pending = Pending(future, _generation)
+    future.add_done_callback(_ended)
+    return pending
+
+
+def busy() -> bool:
+    """Whether the helper thread has work (it then holds a core).
+
+    The row kernels stay serial meanwhile (:func:`controller.navigation._split.run_rows`):
+    a split pass would wait for a thread sharing the other core with the helper.
+    """
+    return _running > 0
+
+
+def _ended(_: Future[object]) -> None:
+    global _running
+    with _lock:
+        _running -= 1
 
 
 def _after_fork_in_child() -> None:
     # The worker thread was not copied into the child: forget it, and its work.
-    global _executor, _generation, _lock
+    global _executor, _generation, _lock, _running
     _executor = None
     _generation += 1
+    _running = 0
     _lock = threading.Lock()
 
 

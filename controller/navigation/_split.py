@@ -26,6 +26,8 @@ When a call is split
   now and then tries the other once to follow a change of load (every
   :data:`PROBE_EVERY` calls after a switch, up to :data:`MAX_PROBE_EVERY` while the
   tries lose).
+* Not while the helper thread builds (:mod:`controller.navigation._background`): the
+  other core is then the helper's, and a split pass would wait for its second thread.
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
   :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
 
@@ -42,6 +44,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
+
+from controller.navigation import _background
 
 THREADS_ENVIRONMENT_VARIABLE: Final = "HERDSMAN_THREADS"
 """``auto`` (the default: split where it pays, on every core this process may use) or a
@@ -275,7 +279,7 @@ def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:
     if n < MIN_ROWS_TO_SPLIT:
         return kernel(0, n, *args)
     chunks = _SPLITTER.chunks()
-    if chunks <= 1:
+    if chunks <= 1 or (_background.busy() and _SPLITTER.adaptive):
         return kernel(0, n, *args)
     if not _SPLITTER.adaptive:
         return split(chunks, n, *args)

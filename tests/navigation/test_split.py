@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -18,7 +19,7 @@ from hypothesis import strategies as st
 
 from benchmarks.reduced_order import build_scene
 from controller.hal.types import PlantState
-from controller.navigation import _kernels, _split
+from controller.navigation import _background, _kernels, _split
 from controller.navigation.desired import DesiredVelocity
 from controller.navigation.herding import HerdingParameters, herding_terms
 from controller.navigation.neighbours import NeighbourTracker, find_neighbours
@@ -170,6 +171,37 @@ def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
     _split.set_threads(1)
     _split.run_rows(kernel, split, 10 * _split.MIN_ROWS_TO_SPLIT, rows)
     assert calls == ["serial", "split", "serial"]
+
+
+def test_passes_stay_serial_while_the_helper_thread_builds(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+
+    def kernel(lo: int, hi: int) -> None:
+        calls.append("serial")
+
+    def split(chunks: int, n: int) -> None:
+        calls.append("split")
+
+    _split.set_threads(2, adaptive=False)
+    monkeypatch.setattr(_split._SPLITTER, "threads", 2)
+    release = threading.Event()
+    pending = _background.submit(release.wait)
+    try:
+        assert _background.busy()
+        _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT)  # forced: splits anyway
+        _split.set_threads(2)
+        monkeypatch.setattr(_split._SPLITTER, "threads", 2)
+        for _ in range(3):  # adaptive: serial while the helper works, nothing timed
+            _split.run_rows(kernel, split, _split.MIN_ROWS_TO_SPLIT)
+        assert _split.split_choices() == {}
+    finally:
+        release.set()
+        pending.settle()
+    assert calls == ["split", "serial", "serial", "serial"]
+    deadline = time.monotonic() + 5.0
+    while _background.busy() and time.monotonic() < deadline:  # its callback runs after
+        time.sleep(0.001)
+    assert not _background.busy()
 
 
 @pytest.mark.parametrize(("value", "threads"), [("auto", None), ("", None), ("1", 1), ("3", 3)])
