@@ -19,7 +19,7 @@ import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 _Result = TypeVar("_Result")
 
@@ -90,7 +90,7 @@ def busy() -> bool:
     return _running > 0
 
 
-def _ended(_: Future[object]) -> None:
+def _ended(_: Future[Any]) -> None:
     global _running
     with _lock:
         _running -= 1
