@@ -1825,7 +1825,8 @@ def herding_votes(
     velocity: FloatArray,
     error: FloatArray,
     error_rate: FloatArray,
-    heading_rad: FloatArray,
+    heading_sin: FloatArray,
+    heading_cos: FloatArray,
     reference_speed_m_s: FloatArray,
     kp_per_s: float,
     kd: float,
@@ -1843,7 +1844,8 @@ def herding_votes(
         velocity: (N, 2) robot velocities, in m/s.
         error: (N, 2) position errors e, in metres.
         error_rate: (N, 2) error rates ė, in m/s.
-        heading_rad: (N,) headings, in rad.
+        heading_sin: (N,) sines of the headings (``_trig.sin_cos_into``).
+        heading_cos: (N,) their cosines.
         reference_speed_m_s: (N,) the path term's speeds v_ref, in m/s.
         kp_per_s: k_p, in 1/s.
         kd: k_d, dimensionless.
@@ -1854,7 +1856,7 @@ def herding_votes(
     for a in range(velocity.shape[0]):
         out_direction[a, 0] = velocity[a, 0] + kp_per_s * error[a, 0] + kd * error_rate[a, 0]
         out_direction[a, 1] = velocity[a, 1] + kp_per_s * error[a, 1] + kd * error_rate[a, 1]
-        along = error[a, 0] * math.cos(heading_rad[a]) + error[a, 1] * math.sin(heading_rad[a])
+        along = error[a, 0] * heading_cos[a] + error[a, 1] * heading_sin[a]
         out_speed[a] = max(reference_speed_m_s[a] + speed_gain_per_s * along, 0.0)
 
 
@@ -1957,7 +1959,8 @@ def herding_vote_sums(
     mean_velocity: FloatArray,
     has_neighbours: BoolArray,
     active: BoolArray,
-    heading_rad: FloatArray,
+    heading_sin: FloatArray,
+    heading_cos: FloatArray,
     reference_speed_m_s: FloatArray,
     kp_per_s: float,
     kd: float,
@@ -1993,7 +1996,8 @@ def herding_vote_sums(
         mean_velocity: (N, 2) the neighbours' mean velocities, in m/s.
         has_neighbours: (N,) robots with a visible neighbour.
         active: (N,) robots being navigated.
-        heading_rad: (N,) headings, in rad.
+        heading_sin: (N,) sines of the headings (``_trig.sin_cos_into``).
+        heading_cos: (N,) their cosines.
         reference_speed_m_s: (N,) the path term's speeds v_ref, in m/s.
         kp_per_s: k_p, in 1/s.
         kd: k_d, dimensionless.
@@ -2019,7 +2023,7 @@ def herding_vote_sums(
         ey = error[a, 1]
         bx = velocity[a, 0] + kp_per_s * ex + kd * error_rate[a, 0]
         by = velocity[a, 1] + kp_per_s * ey + kd * error_rate[a, 1]
-        along = ex * math.cos(heading_rad[a]) + ey * math.sin(heading_rad[a])
+        along = ex * heading_cos[a] + ey * heading_sin[a]
         herd_speed = max(reference + speed_gain_per_s * along, 0.0)
         length = _vector_length(bx, by)
         w = _vote_weight(length, reference, votes, herding_weight, min_reference_speed_m_s)
@@ -2261,6 +2265,7 @@ def steer_and_clamp(
     speed_weight: FloatArray,
     has_terms: bool,
     wanted_rad: FloatArray,
+    wanted_cos_error: FloatArray,
     path_speed_m_s: FloatArray,
     speed_limit_m_s: FloatArray,
     nominal_speed_m_s: float,
@@ -2295,6 +2300,9 @@ def steer_and_clamp(
             direction: its SIMD loop is about 9 times as fast as libm's ``atan2`` and
             differs from it by at most an ulp. Where ``d`` has no direction the pass takes
             libm's ``atan2`` of the path direction itself.
+        wanted_cos_error: (N,) ``cos(wanted_rad − yaw_rad)`` (``_trig.sin_cos_into``), the
+            factor on the requested speed; where ``d`` has no direction the pass takes
+            libm's cosine of its own heading error.
         path_speed_m_s: (N,) the path term's speeds (used without terms).
         speed_limit_m_s: (N,) the braking profile.
         nominal_speed_m_s: The nominal speed.
@@ -2320,16 +2328,18 @@ def steer_and_clamp(
             request = speed_sum[a] / speed_weight[a]
             if _has_direction(x, y):
                 wanted = wanted_rad[a]
+                cos_error = wanted_cos_error[a]
             else:
                 wanted = math.atan2(direction[a, 1], direction[a, 0])
+                cos_error = math.cos(_wrap_one(wanted - yaw))
             if not math.isfinite(request):
                 request = nominal_speed_m_s
             request = min(request, speed_limit_m_s[a])
         else:
             wanted = wanted_rad[a]
+            cos_error = wanted_cos_error[a]
             request = path_speed_m_s[a]
-        error = _wrap_one(wanted - yaw)
-        request = request * max(math.cos(error), 0.0)
+        request = request * max(cos_error, 0.0)
         # limits.clamp_to_mobility, one robot.
         max_speed = max_speed_m_s[a] if max_speed_m_s[a] > 0.0 else 0.0
         accel = max_accel_m_s2[a] if max_accel_m_s2[a] > 0.0 else 0.0

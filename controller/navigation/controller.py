@@ -52,7 +52,7 @@ import numpy.typing as npt
 
 from controller.hal.errors import SpecError
 from controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
-from controller.navigation import _kernels
+from controller.navigation import _kernels, _trig
 from controller.navigation._split import run_rows
 from controller.navigation.desired import DesiredVelocity
 from controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
@@ -112,19 +112,26 @@ def _limit_array(values: npt.ArrayLike, name: str) -> FloatArray:
     return array
 
 
-def wanted_heading_rad(
+def wanted_heading(
     path_direction_xy: FloatArray,
     sums: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None,
-) -> FloatArray:
-    """(N,) the heading of the summed votes ``d``, else of the path direction, in rad.
+    yaw_rad: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """The heading of the summed votes (else of the path) and the cosine of its error.
 
-    numpy's ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a
-    compiled pass calls, and within an ulp of it), for ``_kernels.steer_and_clamp``'s
-    ``wanted_rad``. Where ``d`` is not finite the angle is NaN, and the pass does not read it.
+    Returns ``(wanted_rad, cos_error)``, (N,) each: the heading of ``d`` (else of the path
+    direction), in rad, and the cosine of its difference from the current yaw.
+
+    For ``_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
+    ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a compiled
+    pass calls, and within an ulp of it) and :func:`~controller.navigation._trig.sin_cos_into`
+    (SIMD, within two ulps of libm's cosine). Where ``d`` is not finite the angle is NaN,
+    and the pass does not read it.
 
     Args:
         path_direction_xy: (N, 2) the path term's unit directions.
         sums: ``(dx, dy, speed_sum, speed_weight)`` of the votes, or None without terms.
+        yaw_rad: (N,) current headings, in rad.
     """
     if sums is None:
         x, y = path_direction_xy[:, 0], path_direction_xy[:, 1]
@@ -132,7 +139,11 @@ def wanted_heading_rad(
         x, y = sums[0], sums[1]
     with np.errstate(invalid="ignore"):
         wanted: FloatArray = np.arctan2(y, x)
-    return wanted
+        error = wanted - yaw_rad
+    sine = np.empty(error.shape[0])
+    cosine = np.empty(error.shape[0])
+    _trig.sin_cos_into(error, sine, cosine)
+    return wanted, cosine
 
 
 class NavigationController:
@@ -362,7 +373,7 @@ class NavigationController:
         heading = np.empty(n)
         speed = np.empty(n)
         dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
-        wanted = wanted_heading_rad(target.direction_xy, sums)
+        wanted, wanted_cos_error = wanted_heading(target.direction_xy, sums, yaw)
         run_rows(
             _kernels.steer_and_clamp,
             _kernels.steer_and_clamp_split,
@@ -374,6 +385,7 @@ class NavigationController:
             speed_weight,
             sums is not None,
             wanted,
+            wanted_cos_error,
             target.speed_m_s,
             target.speed_limit_m_s,
             self._parameters.nominal_speed_m_s,

@@ -150,7 +150,7 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.hal.types import BoolArray, FloatArray, IntArray
-from controller.navigation import _kernels
+from controller.navigation import _kernels, _trig
 from controller.navigation._split import run_rows
 from controller.navigation.neighbours import Neighbourhood, NeighbourTracker
 from controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
@@ -504,6 +504,18 @@ def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
     return array
 
 
+def _heading_sin_cos(context: NavigationContext, n: int) -> tuple[FloatArray, FloatArray]:
+    """(N,) sines and cosines of the headings, for the herding speed's ``e · f``.
+
+    In one SIMD pass (:func:`controller.navigation._trig.sin_cos_into`, within two ulps of
+    libm): libm's pair was three quarters of the vote pass.
+    """
+    sine = np.empty(n)
+    cosine = np.empty(n)
+    _trig.sin_cos_into(_per_robot(context.heading_rad, n), sine, cosine)
+    return sine, cosine
+
+
 def _vote_weights(
     vector_xy: FloatArray,
     reference_speed_m_s: FloatArray,
@@ -636,7 +648,7 @@ class HerdingTerm:
             self._velocity_xy_m_s(context),
             state.error_xy_m,
             state.error_rate_xy_m_s,
-            _per_robot(context.heading_rad, n),
+            *_heading_sin_cos(context, n),
             reference,
             parameters.kp_per_s,
             parameters.kd,
@@ -700,7 +712,7 @@ class HerdingTerm:
             state.mean_velocity_xy_m_s,
             state.has_neighbours,
             np.asarray(context.active, dtype=np.bool_),
-            _per_robot(context.heading_rad, n),
+            *_heading_sin_cos(context, n),
             _per_robot(target.speed_m_s, n),
             parameters.kp_per_s,
             parameters.kd,

@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from controller.hal.types import BoolArray, FloatArray
 from controller.navigation import _kernels
-from controller.navigation.controller import wanted_heading_rad
+from controller.navigation.controller import wanted_heading
 from controller.navigation.desired import MIN_VECTOR_NORM, DesiredVelocity, wrap_angle
 from controller.navigation.limits import clamp_to_mobility
 
@@ -169,7 +169,7 @@ def _compiled_steer(
         speed_sum,
         speed_weight,
         sums is not None,
-        wanted_heading_rad(path_direction, sums),
+        *wanted_heading(path_direction, sums, yaw),
         path_speed,
         speed_limit,
         nominal,
