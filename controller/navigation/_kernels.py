@@ -1234,12 +1234,67 @@ def _foot_one(table: FloatArray, j: int, x: float, y: float) -> float:
     return float((wx * ex + wy * ey) * table[j, INVERSE_LENGTH_SQ])
 
 
+PROJECTION_FALLBACK: Final = -1.0
+"""What :func:`project` returns when a point is not finite (its outputs are unusable);
+a distance is never negative."""
+
+NO_START: Final = -1
+"""A walk's start segment meaning "no start": the point has no hint (see :func:`project`)."""
+
+
+@_compiled()
+def hint_segments(
+    lo: int,
+    hi: int,
+    hint: FloatArray,
+    wrap: int,
+    length_m: float,
+    table: FloatArray,
+    bucket_per_m: float,
+    bucket_segment: IntArray,
+    buckets_exact: bool,
+    out_segment: IntArray,
+) -> bool:
+    """Segment each hinted walk of hints ``[lo, hi)`` starts from, in one pass.
+
+    The segment of each hint as :func:`locate` finds it, and :data:`NO_START` where the
+    hint is not finite (no hint): the finiteness test of the hints is folded in here
+    instead of numpy passes before. A pass of its own rather than fused into
+    :func:`project`: measured, the two passes are faster than one fused (the walk's
+    branches keep the processor from overlapping the table look-ups of many hints).
+
+    Returns:
+        False (outputs unusable) if a finite hint could not be brought onto the path by
+        the fast wrap: the caller then wraps exactly (see ``CatmullRomPath._locate``).
+    """
+    for m in range(lo, hi):
+        h = hint[m]
+        if not math.isfinite(h):
+            out_segment[m] = NO_START
+            continue
+        on_path, ok = _bring_onto_path(h, wrap, length_m)
+        if not ok:
+            return False
+        segment, _ = _locate_one(on_path, table, bucket_per_m, bucket_segment, buckets_exact)
+        out_segment[m] = segment
+    return True
+
+
+@_split_compiled()
+def hint_segments_split(chunks: int, n: int, *args: Any) -> bool:
+    """:func:`hint_segments` over hints ``[0, n)`` in ``chunks`` chunks: True if all were."""
+    failed = 0
+    for chunk in prange(chunks):
+        lo, hi = _chunk_rows(chunk, chunks, n, 1)
+        failed += 0 if hint_segments(lo, hi, *args) else 1
+    return failed == 0
+
+
 @_compiled()
 def project(
     lo: int,
     hi: int,
-    x: FloatArray,
-    y: FloatArray,
+    points: FloatArray,
     start_segment: IntArray,
     max_steps: int,
     closed: bool,
@@ -1252,19 +1307,44 @@ def project(
     out_closest: FloatArray,
     out_tangent: FloatArray,
     out_distance: FloatArray,
-) -> None:
+) -> float:
     """Walk from each start segment to the nearest local minimum, then project there.
 
     Per point, exactly the steps of ``CatmullRomPath._walk`` followed by ``_feet`` (see
     there): step to the neighbouring segment while the point projects off the current
     one's end toward it, stop inside a segment, where steps reverse, at an open path's end
     or after ``max_steps``; then the foot on that segment or the neighbour it leads to.
-    Points ``[lo, hi)`` only.
+    Points ``[lo, hi)`` of the (n, 2) ``points`` only, read in place (any strides).
+
+    A point whose start is :data:`NO_START` (no hint) gets an infinite distance, so the
+    global search replaces its row (its other outputs are NaN until then). The walk's
+    body is written out here rather than in an inlined helper: measured, a helper taking
+    this many arrays made the pass several times slower.
+
+    Returns:
+        The largest distance of a point from its foot (+inf if a point has no start, 0
+        for no points), so the caller looks for points beyond the half width only if
+        there are any (a running maximum costs the pass far less than a count); or
+        :data:`PROJECTION_FALLBACK` (outputs unusable) if a point is not finite, which
+        spares the caller a numpy pass over the points.
     """
+    farthest_m = 0.0
     for m in range(lo, hi):
-        px = x[m]
-        py = y[m]
+        px = points[m, 0]
+        py = points[m, 1]
+        if not (math.isfinite(px) and math.isfinite(py)):
+            return PROJECTION_FALLBACK
         j = start_segment[m]
+        if j == NO_START:
+            out_s[m] = math.nan
+            out_lateral[m] = math.nan
+            out_closest[m, 0] = math.nan
+            out_closest[m, 1] = math.nan
+            out_tangent[m, 0] = math.nan
+            out_tangent[m, 1] = math.nan
+            out_distance[m] = math.inf
+            farthest_m = math.inf
+            continue
         previous = 0
         for taken in range(max_steps + 1):
             raw = (
@@ -1296,21 +1376,28 @@ def project(
         tx, ty = _tangent_one(table, j, t)
         ox = px - cx
         oy = py - cy
+        distance = math.sqrt(ox * ox + oy * oy)
         out_s[m] = s
         out_lateral[m] = tx * oy - ty * ox
         out_closest[m, 0] = cx
         out_closest[m, 1] = cy
         out_tangent[m, 0] = tx
         out_tangent[m, 1] = ty
-        out_distance[m] = math.sqrt(ox * ox + oy * oy)
+        out_distance[m] = distance
+        farthest_m = max(farthest_m, distance)
+    return farthest_m
 
 
 @_split_compiled()
-def project_split(chunks: int, n: int, *args: Any) -> None:
-    """:func:`project` over robots ``[0, n)`` in ``chunks`` chunks."""
+def project_split(chunks: int, n: int, *args: Any) -> float:
+    """:func:`project` over robots ``[0, n)`` in ``chunks`` chunks: the same result."""
+    farthest_m = np.empty(chunks)
     for chunk in prange(chunks):
         lo, hi = _chunk_rows(chunk, chunks, n, 1)
-        project(lo, hi, *args)
+        farthest_m[chunk] = project(lo, hi, *args)
+    if (farthest_m < 0.0).any():
+        return PROJECTION_FALLBACK
+    return float(farthest_m.max())
 
 
 # --- herding ----------------------------------------------------------------------------

@@ -55,6 +55,12 @@ results are reproduced to the bit; ``tests/navigation/test_path_kernels.py`` kee
 formulation as the reference). Measured on the development machine (2 cores) for 100,000
 robots on a closed course: a hinted projection 11.5 → 3.5 ms, ``point_at`` 2.5 → 1.1 ms,
 ``tangent_at`` 2.8 → 1.4 ms.
+
+A hinted projection is two compiled passes, the hints' segments and the walks from them,
+and they check the inputs as they go (finite points, which hints are missing, whether any
+point is beyond the edge): the numpy passes that did this took a quarter of the projection
+at 10,000 robots (0.33 → 0.25 ms there). The two passes stay separate: fused, they measured
+slower.
 """
 
 from __future__ import annotations
@@ -705,41 +711,43 @@ class CatmullRomPath:
         points = np.asarray(points_xy, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 2:
             raise ValueError(f"points_xy must have shape (N, 2), got {points.shape}")
-        if not np.isfinite(points).all():
-            raise ValueError("points_xy must be finite")
-        if not hint_window_m > 0.0:
-            raise ValueError(f"hint_window_m must be positive, got {hint_window_m}")
         n = points.shape[0]
-        x = np.ascontiguousarray(points[:, 0])
-        y = np.ascontiguousarray(points[:, 1])
-        feet: _Feet | None = None
-        if hint_s_m is not None:
-            hint = np.asarray(hint_s_m, dtype=np.float64)
-            if hint.shape != (n,):
-                raise ValueError(f"hint_s_m must have shape ({n},), got {hint.shape}")
-            finite = np.isfinite(hint)
-            if finite.all() and n:
-                start, _, _ = self._locate(hint)
-                feet = self._feet(x, y, start, hint_window_m)
-            elif finite.any():
-                start = np.zeros(n, dtype=np.intp)
-                hinted = np.flatnonzero(finite)
-                start[hinted], _, _ = self._locate(hint[hinted])
-                feet = self._feet(x, y, start, hint_window_m)
-                feet.distance_m[~finite] = np.inf
+        hint: FloatArray | None = None
+        if (
+            type(hint_s_m) is np.ndarray
+            and hint_s_m.dtype == np.float64
+            and hint_s_m.shape == (n,)
+            and hint_window_m > 0.0
+        ):
+            # A well-formed hinted call (every tick of navigation) leaves the finiteness of
+            # the points to its compiled pass instead of a numpy pass over them.
+            hint = hint_s_m
+        else:  # the checks, in the order their errors are raised
+            if not np.isfinite(points).all():
+                raise ValueError("points_xy must be finite")
+            if not hint_window_m > 0.0:
+                raise ValueError(f"hint_window_m must be positive, got {hint_window_m}")
+            if hint_s_m is not None:
+                hint = np.asarray(hint_s_m, dtype=np.float64)
+                if hint.shape != (n,):
+                    raise ValueError(f"hint_s_m must have shape ({n},), got {hint.shape}")
+        feet, farthest_m = (
+            (None, math.inf) if hint is None else self._hinted_feet(points, hint, hint_window_m)
+        )
         if feet is None:
             searched = np.arange(n)
             if not n:
-                feet = self._feet(x, y, searched, hint_window_m)
-        else:
+                feet, _ = self._feet(points, searched, hint_window_m)
+        elif farthest_m > self._half_width_m:
             searched = np.flatnonzero(feet.distance_m > self._half_width_m)
+        else:  # every point within the half width of its hinted foot: nothing to search
+            searched = np.zeros(0, dtype=np.intp)
         if searched.size:
             _, nearest = self._tree.query(points[searched])
             start = np.minimum(np.asarray(nearest, dtype=np.intp), self._segment_length_m.size - 1)
             # The nearest sample starts a segment and the closest point is on it or on the
             # one before: a window of a few segments is all the descent needs.
-            xs, ys = x[searched], y[searched]
-            found = self._feet(xs, ys, start, 4.0 * self._sample_spacing_m)
+            found, _ = self._feet(points[searched], start, 4.0 * self._sample_spacing_m)
             if feet is None:
                 feet = found
             else:
@@ -754,7 +762,55 @@ class CatmullRomPath:
             tangent_xy=feet.tangent_xy,
         )
 
-    def _feet(self, x: FloatArray, y: FloatArray, start: IntArray, window_m: float) -> _Feet:
+    def _hinted_feet(
+        self, points: FloatArray, hint: FloatArray, window_m: float
+    ) -> tuple[_Feet, float]:
+        """The hinted search of :meth:`project`, and the largest distance it left.
+
+        Two compiled passes: the segment of every hint
+        (:func:`controller.navigation._kernels.hint_segments`; none where a hint is not
+        finite), then the walks from them (:meth:`_feet`), which check the points. A point
+        without a hint gets an infinite distance, so the global search replaces it.
+
+        Args:
+            points: (n, 2) points, in metres.
+            hint: (n,) previous arc lengths (non-finite: none).
+            window_m: Largest arc length to walk.
+
+        Returns:
+            ``(feet, farthest_m)``: the hinted feet and the largest distance of a point from
+            its foot (+inf if a point has no hint).
+
+        Raises:
+            ValueError: a point that is not finite.
+        """
+        n = hint.size
+        start = np.empty(n, dtype=np.int64)
+        if not run_rows(
+            _kernels.hint_segments,
+            _kernels.hint_segments_split,
+            n,
+            hint,
+            self._wrap_mode,
+            self._length_m,
+            self._table,
+            self._bucket_per_m,
+            self._bucket_segment_i64,
+            self._buckets_exact,
+            start,
+        ):
+            # A hint the fast wrap cannot bring onto the path: every finite hint is wrapped
+            # exactly, as _locate does for a query.
+            start.fill(_kernels.NO_START)
+            hinted = np.flatnonzero(np.isfinite(hint))
+            start[hinted], _, _ = self._locate(hint[hinted])
+        return self._feet(points, start, window_m)
+
+    def _max_walk_steps(self, window_m: float) -> int:
+        # Segments are never longer than the spacing, so this many steps stay in the window.
+        return max(1, math.ceil(window_m / self._sample_spacing_m))
+
+    def _feet(self, points: FloatArray, start: IntArray, window_m: float) -> tuple[_Feet, float]:
         """Walk from ``start`` to the nearest local minimum of distance and project there.
 
         The local descent steps to the neighbouring polyline segment while the point's
@@ -775,39 +831,43 @@ class CatmullRomPath:
         Compiled (:func:`controller.navigation._kernels.project`): one pass per point.
 
         Args:
-            x: (n,) point x, in metres.
-            y: (n,) point y, in metres.
-            start: (n,) segment each walk starts from.
+            points: (n, 2) points, in metres (any strides: the kernel reads them in place).
+            start: (n,) segment each walk starts from (``_kernels.NO_START``: none, the
+                point's distance is then infinite).
             window_m: Largest arc length to walk.
+
+        Returns:
+            ``(feet, farthest_m)``: the feet, and the largest distance of a point from its
+            foot (+inf if a point has no start, 0 for no points).
+
+        Raises:
+            ValueError: a point that is not finite (the kernel checks them as it goes).
         """
-        n = x.size
-        feet = _Feet(
-            s_m=np.empty(n),
-            lateral_m=np.empty(n),
-            closest_xy_m=np.empty((n, 2)),
-            tangent_xy=np.empty((n, 2)),
-            distance_m=np.empty(n),
+        n = points.shape[0]
+        feet = _Feet.empty(n)
+        farthest_m = float(
+            run_rows(
+                _kernels.project,
+                _kernels.project_split,
+                n,
+                points,
+                np.ascontiguousarray(start, dtype=np.int64),
+                self._max_walk_steps(window_m),
+                self._closed,
+                self._length_m,
+                self._table,
+                self._before_segment,
+                self._after_segment,
+                feet.s_m,
+                feet.lateral_m,
+                feet.closest_xy_m,
+                feet.tangent_xy,
+                feet.distance_m,
+            )
         )
-        run_rows(
-            _kernels.project,
-            _kernels.project_split,
-            n,
-            np.ascontiguousarray(x),
-            np.ascontiguousarray(y),
-            np.ascontiguousarray(start, dtype=np.int64),
-            max(1, math.ceil(window_m / self._sample_spacing_m)),
-            self._closed,
-            self._length_m,
-            self._table,
-            self._before_segment,
-            self._after_segment,
-            feet.s_m,
-            feet.lateral_m,
-            feet.closest_xy_m,
-            feet.tangent_xy,
-            feet.distance_m,
-        )
-        return feet
+        if farthest_m == _kernels.PROJECTION_FALLBACK:
+            raise ValueError("points_xy must be finite")
+        return feet, farthest_m
 
 
 @dataclass
@@ -819,6 +879,17 @@ class _Feet:
     closest_xy_m: FloatArray
     tangent_xy: FloatArray
     distance_m: FloatArray
+
+    @classmethod
+    def empty(cls, n: int) -> _Feet:
+        """Uninitialised results for n points (fresh arrays: a projection hands them out)."""
+        return cls(
+            s_m=np.empty(n),
+            lateral_m=np.empty(n),
+            closest_xy_m=np.empty((n, 2)),
+            tangent_xy=np.empty((n, 2)),
+            distance_m=np.empty(n),
+        )
 
     def replace(self, index: IntArray, other: _Feet, other_index: IntArray) -> None:
         """Overwrite entries ``index`` with ``other``'s entries ``other_index``."""

@@ -131,6 +131,24 @@ class PathFollowing:
         self._keep_lane = keep_lane
         # A kept lane lies where the edge urge is still zero.
         self._lane_limit_m = path.half_width_m - self._edge_margin_m
+        # What ``_kernels.follow_path`` reads besides the robots' arrays, gathered once (the
+        # path does not change): a tick then passes them on without looking each one up.
+        self._follow_constants = (
+            path.half_width_m,
+            self._edge_margin_m,
+            self._lookahead_m,
+            self._return_lead_m,
+            self._keep_lane,
+            self._lane_limit_m,
+            self._nominal_speed_m_s,
+            path.wrap_mode,
+            path.closed,
+            path.length_m,
+            *path.arc_length_tables,
+        )
+        # The decelerations broadcast to the last group size seen: a read-only view, so
+        # every call may share it, made once instead of every tick.
+        self._decel_per_robot: tuple[int, FloatArray] | None = None
 
     @property
     def path(self) -> CatmullRomPath:
@@ -201,12 +219,7 @@ class PathFollowing:
         velocity = np.asarray(velocity_xy_m_s, dtype=np.float64)
         if velocity.shape != (n, 2):
             raise ValueError(f"velocity_xy_m_s must have shape ({n}, 2), got {velocity.shape}")
-        try:
-            decel = np.broadcast_to(self._braking_decel_m_s2, (n,))
-        except ValueError:
-            raise ValueError(
-                f"braking_decel_m_s2 has shape {self._braking_decel_m_s2.shape}, expected ({n},)"
-            ) from None
+        decel = self._decelerations(n)
         s = projection.s_m
         position = np.asarray(position_xy_m, dtype=np.float64)
         direction = np.empty((n, 2))
@@ -231,17 +244,7 @@ class PathFollowing:
             projection.lateral_m,
             projection.tangent_xy,
             decel,
-            path.half_width_m,
-            self._edge_margin_m,
-            self._lookahead_m,
-            self._return_lead_m,
-            self._keep_lane,
-            self._lane_limit_m,
-            self._nominal_speed_m_s,
-            path.wrap_mode,
-            path.closed,
-            path.length_m,
-            *path.arc_length_tables,
+            *self._follow_constants,
             urgency,
             outside,
             target,
@@ -291,6 +294,24 @@ class PathFollowing:
             along_track_speed_m_s=along,
             lateral_speed_m_s=across,
         )
+
+    def _decelerations(self, n: int) -> FloatArray:
+        """(n,) braking decelerations, the scalar one broadcast (a read-only view).
+
+        Raises:
+            ValueError: per-robot decelerations of another length than n.
+        """
+        cached = self._decel_per_robot
+        if cached is not None and cached[0] == n:
+            return cached[1]
+        try:
+            decel = np.broadcast_to(self._braking_decel_m_s2, (n,))
+        except ValueError:
+            raise ValueError(
+                f"braking_decel_m_s2 has shape {self._braking_decel_m_s2.shape}, expected ({n},)"
+            ) from None
+        self._decel_per_robot = (n, decel)
+        return decel
 
     def _targets(self, s_m: FloatArray, lateral_m: FloatArray, urgency: FloatArray) -> FloatArray:
         """(N, 2) target points: the look-ahead point, slid toward the return point."""

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.navigation.path import CatmullRomPath
+from controller.navigation.path import CatmullRomPath, PathProjection
 from tests.navigation.courses import circle_points, hairpin_points, hill_points, loop_points
 
 
@@ -362,3 +362,84 @@ def test_projection_of_no_robots_is_empty() -> None:
     projection = path.project(np.zeros((0, 2)), hint_s_m=np.zeros(0))
     assert projection.s_m.shape == (0,)
     assert projection.closest_xy_m.shape == (0, 2)
+
+
+def _projection_bytes(projection: PathProjection) -> list[bytes]:
+    return [
+        np.ascontiguousarray(array).tobytes()
+        for array in (
+            projection.s_m,
+            projection.lateral_m,
+            projection.closest_xy_m,
+            projection.tangent_xy,
+        )
+    ]
+
+
+def _scattered_on(path: CatmullRomPath, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points within about a half width of the course, and their exact arc lengths."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(0.0, path.length_m, n)
+    points = path.point_at(s)[:, :2] + rng.normal(0.0, path.half_width_m / 2.0, (n, 2))
+    return points, path.project(points).s_m
+
+
+def test_a_hinted_projection_checks_its_inputs_in_order() -> None:
+    path = CatmullRomPath(loop_points(), closed=True)
+    points, s = _scattered_on(path, 50, seed=11)
+    bad = points.copy()
+    bad[31, 1] = np.inf
+    # The hinted pass checks the points itself; its error is the one numpy's check gave,
+    # whatever the hints, and comes before the errors about the hints.
+    for hint in (s, np.full(50, np.nan), np.full(50, 1e300), s[:-1]):
+        with pytest.raises(ValueError, match="points_xy must be finite"):
+            path.project(bad, hint_s_m=hint)
+    with pytest.raises(ValueError, match="hint_window_m must be positive"):
+        path.project(points, hint_s_m=s[:-1], hint_window_m=0.0)
+    with pytest.raises(ValueError, match=r"hint_s_m must have shape \(50,\), got \(49,\)"):
+        path.project(points, hint_s_m=s[:-1])
+
+
+def test_hints_of_any_array_type_give_the_same_projection() -> None:
+    path = CatmullRomPath(hill_points(), closed=False)
+    points, s = _scattered_on(path, 300, seed=12)
+    hint = s + 0.4
+    expected = _projection_bytes(path.project(points, hint_s_m=hint))
+    # A list, and a strided view of the points (read in place by the compiled pass).
+    strided = np.zeros((300, 3))
+    strided[:, :2] = points
+    assert _projection_bytes(path.project(points.tolist(), hint_s_m=hint.tolist())) == expected
+    assert _projection_bytes(path.project(strided[:, :2], hint_s_m=hint)) == expected
+    assert _projection_bytes(path.project(points, hint_s_m=list(hint))) == expected
+
+
+def test_points_without_a_hint_project_as_if_no_hints_were_given() -> None:
+    path = CatmullRomPath(hairpin_points(), closed=False)
+    points, s = _scattered_on(path, 400, seed=13)
+    unhinted = path.project(points)
+    everything_missing = path.project(points, hint_s_m=np.full(400, np.nan))
+    assert _projection_bytes(everything_missing) == _projection_bytes(unhinted)
+    hint = s.copy()
+    hint[::3] = np.nan
+    hint[1::7] = -np.inf
+    missing = ~np.isfinite(hint)
+    some_missing = path.project(points, hint_s_m=hint)
+    for got, want in zip(
+        (some_missing.s_m, some_missing.lateral_m, some_missing.closest_xy_m),
+        (unhinted.s_m, unhinted.lateral_m, unhinted.closest_xy_m),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got[missing], want[missing])
+    assert np.isfinite(some_missing.s_m).all()
+
+
+def test_each_projection_returns_arrays_of_its_own() -> None:
+    path = CatmullRomPath(loop_points(), closed=True)
+    points, s = _scattered_on(path, 200, seed=14)
+    first = path.project(points, hint_s_m=s)
+    kept = _projection_bytes(first)
+    second = path.project(points + 1.0, hint_s_m=s)
+    assert _projection_bytes(first) == kept  # a later call did not overwrite them
+    for a in (first.s_m, first.lateral_m, first.closest_xy_m, first.tangent_xy):
+        for b in (second.s_m, second.lateral_m, second.closest_xy_m, second.tangent_xy):
+            assert not np.shares_memory(a, b)

@@ -149,3 +149,41 @@ def test_shapes_are_checked() -> None:
     following = _following(_straight())
     with pytest.raises(ValueError, match="velocity_xy_m_s"):
         following.compute(np.zeros((2, 2)), np.zeros((3, 2)))
+
+
+def test_each_update_returns_arrays_of_its_own() -> None:
+    # A navigation controller keeps the last result, and users may hold any: a later
+    # update must not write into them.
+    path = CatmullRomPath(loop_points(), closed=True)
+    following = _following(path)
+    rng = np.random.default_rng(3)
+    position = path.point_at(rng.uniform(0.0, path.length_m, 50))[:, :2]
+    velocity = rng.normal(0.0, 1.0, (50, 2))
+    first = following.compute(position, velocity)
+    names = [name for name in vars(first) if name != "projection"]
+    kept = {name: getattr(first, name).copy() for name in names}
+    second = following.compute(position + 2.0, -velocity, first.projection.s_m)
+    for name in names:
+        np.testing.assert_array_equal(getattr(first, name), kept[name])
+        for other in names:
+            assert not np.shares_memory(getattr(first, name), getattr(second, other))
+
+
+def test_braking_decelerations_fit_every_group_size() -> None:
+    scalar = _following(_straight(), braking_decel_m_s2=2.0)
+    per_robot = PathFollowing(
+        _straight(),
+        nominal_speed_m_s=NOMINAL_M_S,
+        lookahead_s=LOOKAHEAD_S,
+        edge_margin_m=1.0,
+        braking_decel_m_s2=np.array([0.5, 2.0, 8.0]),
+    )
+    near_end = np.array([[99.0, 0.0], [99.0, 0.0], [99.0, 0.0], [99.0, 0.0]])
+    for n in (3, 4, 3):  # the scalar one broadcast to each size in turn
+        limit = scalar.compute(near_end[:n], np.zeros((n, 2))).speed_limit_m_s
+        np.testing.assert_allclose(limit, math.sqrt(2.0 * 2.0 * 1.0))
+    for _ in range(2):  # checked on every call, not only the first
+        limit = per_robot.compute(near_end[:3], np.zeros((3, 2))).speed_limit_m_s
+        np.testing.assert_allclose(limit, np.sqrt(2.0 * np.array([0.5, 2.0, 8.0])))
+        with pytest.raises(ValueError, match=r"braking_decel_m_s2 has shape \(3,\), expected"):
+            per_robot.compute(near_end, np.zeros((4, 2)))

@@ -20,6 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.hal.types import FloatArray, IntArray
+from controller.navigation import _kernels, _split
 from controller.navigation.path import DEFAULT_HINT_WINDOW_M, CatmullRomPath, PathProjection
 from tests.navigation.courses import circle_points, hairpin_points, hill_points, loop_points
 
@@ -447,3 +448,97 @@ def test_the_reference_is_not_the_compiled_code() -> None:
         assert "_kernels" not in getattr(_NumpyReference, name).__code__.co_names
         assert "_on_path" not in getattr(_NumpyReference, name).__code__.co_names
     assert math.isfinite(_NumpyReference(COURSES[0]).point_at(np.array([1.0]))[0, 0])
+
+
+@pytest.mark.parametrize("path", [COURSES[0], COURSES[3]], ids=[COURSE_IDS[0], COURSE_IDS[3]])
+def test_huge_hints_on_a_closed_path_take_the_exact_wrap(path: CatmullRomPath) -> None:
+    # The compiled pass gives up on a hint its fast wrap cannot bring onto the path; every
+    # hint is then wrapped exactly, as the numpy implementation does.
+    reference = _NumpyReference(path)
+    points = _scatter(path, 500, seed=5, spread_m=path.half_width_m)
+    hint = reference.project(points).s_m + 3.0 * path.length_m
+    hint[7] = 1e17
+    hint[11] = -1e300
+    hint[13] = np.nan
+    _assert_same_projection(
+        path.project(points, hint_s_m=hint), reference.project(points, hint_s_m=hint)
+    )
+
+
+def _split_or_skip() -> None:
+    _split.set_threads(2, adaptive=False)
+    if _split.split_threads() < 2:
+        pytest.skip("no thread-safe numba threading layer (OpenMP or TBB) on this machine")
+
+
+@pytest.mark.parametrize("path", COURSES[:3], ids=COURSE_IDS[:3])
+def test_split_projection_passes_give_the_serial_bits(path: CatmullRomPath) -> None:
+    try:
+        _split_or_skip()
+        n = 3001
+        points = _scatter(path, n, seed=6, spread_m=path.half_width_m)
+        hint = _NumpyReference(path).project(points).s_m + 0.3
+        hint[::13] = np.nan  # no start: the projection's placeholders and infinite distance
+        arc_tables = (
+            path._wrap_mode,
+            path._length_m,
+            path._table,
+            path._bucket_per_m,
+            path._bucket_segment_i64,
+            path._buckets_exact,
+        )
+        walk_tables = (
+            path._max_walk_steps(DEFAULT_HINT_WINDOW_M),
+            path._closed,
+            path._length_m,
+            path._table,
+            path._before_segment,
+            path._after_segment,
+        )
+        start = np.empty(n, dtype=np.int64)
+        assert _kernels.hint_segments(0, n, hint, *arc_tables, start)
+        assert (start[::13] == _kernels.NO_START).all()
+        serial = _feet_outputs(n)
+        farthest_m = _kernels.project(0, n, points, start, *walk_tables, *serial)
+        assert farthest_m == np.inf
+        hinted = np.flatnonzero(start != _kernels.NO_START)
+        hinted_points, hinted_start = points[hinted], start[hinted]
+        hinted_feet = _feet_outputs(hinted.size)
+        hinted_farthest_m = _kernels.project(
+            0, hinted.size, hinted_points, hinted_start, *walk_tables, *hinted_feet
+        )
+        assert 0.0 < hinted_farthest_m == hinted_feet[-1].max() < np.inf
+        not_finite = points.copy()
+        not_finite[n - 5, 0] = np.nan
+        for chunks in (2, 3, 5):
+            split_start = np.empty(n, dtype=np.int64)
+            assert _kernels.hint_segments_split(chunks, n, hint, *arc_tables, split_start)
+            np.testing.assert_array_equal(split_start, start)
+            split = _feet_outputs(n)
+            assert _kernels.project_split(chunks, n, points, start, *walk_tables, *split) == (
+                farthest_m
+            )
+            for got, expected in zip(split, serial, strict=True):
+                assert got.tobytes() == expected.tobytes()
+            # Without the unhinted points the largest distance is finite, and the same.
+            assert (
+                _kernels.project_split(
+                    chunks, hinted.size, hinted_points, hinted_start, *walk_tables, *hinted_feet
+                )
+                == hinted_farthest_m
+            )
+            # A point that is not finite: both give up.
+            assert (
+                _kernels.project_split(chunks, n, not_finite, start, *walk_tables, *split)
+                == _kernels.PROJECTION_FALLBACK
+            )
+        assert (
+            _kernels.project(0, n, not_finite, start, *walk_tables, *serial)
+            == _kernels.PROJECTION_FALLBACK
+        )
+    finally:
+        _split.set_threads(None)
+
+
+def _feet_outputs(n: int) -> tuple[FloatArray, ...]:
+    return (np.empty(n), np.empty(n), np.empty((n, 2)), np.empty((n, 2)), np.empty(n))

@@ -76,7 +76,7 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
     _run_group(ticks=6)
     assert set(_split.split_choices()) == {
         "collect_candidates_range",
-        "locate",
+        "hint_segments",
         "scan_candidates",
         "herd_neighbourhood",
         "herding_vote_sums",
