@@ -1575,12 +1575,10 @@ def herd_neighbourhood_rows(
     position: FloatArray,
     velocity: FloatArray,
     found_index: IntArray,
-    found_distance: FloatArray,
     spacing_m: float,
     floor_m: float,
     normal: FloatArray,
-    out_index: IntArray,
-    out_distance: FloatArray,
+    out_visible: BoolArray,
     out_herd: FloatArray,
     out_error: FloatArray,
     out_error_rate: FloatArray,
@@ -1593,8 +1591,8 @@ def herd_neighbourhood_rows(
     ``end − 1``: what that kernel falls back to for a block with an unusual row (a
     coincident neighbour, a square distance out of range), and its reference in the tests.
 
-    For robot a: drop the hidden neighbours of its row of ``found_index`` and move the
-    others to the front in their order (:func:`_is_hidden`); then, over the kept ones,
+    For robot a: mark which neighbours of its row of ``found_index`` are visible (real
+    and not hidden, :func:`_is_hidden`); then, over the visible ones in their order,
     eq. 3's herding position h with its normalised weights w (:func:`_herd_target`), the
     position error ``e = h − x_a``, the error rate ``ė = Σ w_i v_i − v_a`` and the plain
     mean velocity ``v̄`` of the neighbours (velocity matching). A robot without a visible
@@ -1606,12 +1604,11 @@ def herd_neighbourhood_rows(
         position: (N, 2) finite positions, in metres.
         velocity: (N, 2) finite velocities, in m/s.
         found_index: (N, k) neighbours from the search, −1 padded.
-        found_distance: (N, k) their distances, in metres.
         spacing_m: The spacing D, in metres.
         floor_m: Distance below which a neighbour weighs as if that far, in metres (> 0).
         normal: (N, 2) direction used for a coincident neighbour.
-        out_index: (N, k) −1 prefilled; receives the visible neighbours, compacted.
-        out_distance: (N, k) inf prefilled; receives their distances, in metres.
+        out_visible: (N, k) receives which entries of ``found_index`` are visible
+            (:func:`compact_visible` makes the neighbourhood of them).
         out_herd: (N, 2) receives h, in metres.
         out_error: (N, 2) receives e, in metres.
         out_error_rate: (N, 2) receives ė, in m/s.
@@ -1633,10 +1630,10 @@ def herd_neighbourhood_rows(
         total = 0.0
         for j in range(k):
             b = found_index[a, j]
-            if b < 0 or _is_hidden(rx, ry, sq, j):
+            visible = not (b < 0 or _is_hidden(rx, ry, sq, j))
+            out_visible[a, j] = visible
+            if not visible:
                 continue
-            out_index[a, count] = b
-            out_distance[a, count] = found_distance[a, j]
             # x_a − x_b is exactly −(x_b − x_a): rounding to nearest is symmetric.
             target_x[count], target_y[count], raw[count] = _herd_target(
                 position, a, b, -rx[j], -ry[j], sq[j], spacing_m, floor_m, normal
@@ -1693,12 +1690,10 @@ def herd_neighbourhood(
     position: FloatArray,
     velocity: FloatArray,
     found_index: IntArray,
-    found_distance: FloatArray,
     spacing_m: float,
     floor_m: float,
     normal: FloatArray,
-    out_index: IntArray,
-    out_distance: FloatArray,
+    out_visible: BoolArray,
     out_herd: FloatArray,
     out_error: FloatArray,
     out_error_rate: FloatArray,
@@ -1707,9 +1702,9 @@ def herd_neighbourhood(
 ) -> None:
     """Everything herding needs per (robot, neighbour), for blocks of robots at once.
 
-    For each robot a of ``[lo, hi)``: drop the hidden neighbours of its row of
-    ``found_index`` and move the others to the front in their order (:func:`_is_hidden`);
-    then, over the kept ones, eq. 3's herding position h with its normalised weights w
+    For each robot a of ``[lo, hi)``: mark which neighbours of its row of ``found_index``
+    are visible (real and not hidden, :func:`_is_hidden`); then, over the visible ones in
+    their order, eq. 3's herding position h with its normalised weights w
     (:func:`_herd_target`), the position error ``e = h − x_a``, the error rate
     ``ė = Σ w_i v_i − v_a`` and the plain mean velocity ``v̄`` of the neighbours (velocity
     matching). A robot without a visible neighbour gets ``h = x_a`` and ``e = ė = v̄ = 0``.
@@ -1733,12 +1728,12 @@ def herd_neighbourhood(
         position: (N, 2) finite positions, in metres.
         velocity: (N, 2) finite velocities, in m/s.
         found_index: (N, k) neighbours from the search, −1 padded.
-        found_distance: (N, k) their distances, in metres.
         spacing_m: The spacing D, in metres.
         floor_m: Distance below which a neighbour weighs as if that far, in metres (> 0).
         normal: (N, 2) direction used for a coincident neighbour.
-        out_index: (N, k) receives the visible neighbours, compacted, −1 padded.
-        out_distance: (N, k) receives their distances, in metres, inf padded.
+        out_visible: (N, k) receives which entries of ``found_index`` are visible. The
+            neighbourhood they make (:func:`compact_visible`) is built only when asked
+            for: writing it here, 16 bytes per entry, was a sixth of the pass.
         out_herd: (N, 2) receives h, in metres.
         out_error: (N, 2) receives e, in metres.
         out_error_rate: (N, 2) receives ė, in m/s.
@@ -1822,22 +1817,16 @@ def herd_neighbourhood(
                 fits = _SMALLEST_SQUARE < square < _LARGEST_SQUARE and distance >= floor_m
                 usual &= fits or not keep[j, r]
         if not (usual and floor_m >= _COINCIDENT_M):
-            for a in range(first, end):
-                for j in range(k):
-                    out_index[a, j] = -1
-                    out_distance[a, j] = math.inf
             herd_neighbourhood_rows(
                 first,
                 end,
                 position,
                 velocity,
                 found_index,
-                found_distance,
                 spacing_m,
                 floor_m,
                 normal,
-                out_index,
-                out_distance,
+                out_visible,
                 out_herd,
                 out_error,
                 out_error_rate,
@@ -1852,18 +1841,10 @@ def herd_neighbourhood(
             for r in range(m):
                 total[r] += raw[j, r] if keep[j, r] else -0.0
                 count[r] += 1.0 if keep[j, r] else 0.0
-        # Compacted neighbour lists.
         for r in range(m):
             a = first + r
-            c = 0
             for j in range(k):
-                if keep[j, r]:
-                    out_index[a, c] = found_index[a, j]
-                    out_distance[a, c] = found_distance[a, j]
-                    c += 1
-            for j in range(c, k):
-                out_index[a, j] = -1
-                out_distance[a, j] = math.inf
+                out_visible[a, j] = keep[j, r]
         # Weighted sums over the slots in order; a dropped slot adds −0.0.
         for r in range(m):
             has = total[r] > 0.0
@@ -1905,6 +1886,36 @@ def herd_neighbourhood_split(chunks: int, n: int, *args: Any) -> None:
     for chunk in prange(chunks):
         lo, hi = _chunk_rows(chunk, chunks, n, _HERD_BLOCK)
         herd_neighbourhood(lo, hi, *args)
+
+
+@_compiled()
+def compact_visible(
+    found_index: IntArray,
+    found_distance: FloatArray,
+    visible: BoolArray,
+    out_index: IntArray,
+    out_distance: FloatArray,
+) -> None:
+    """The visible entries of each row moved to its front in their order, then padding.
+
+    Args:
+        found_index: (N, k) neighbours from the search, −1 padded.
+        found_distance: (N, k) their distances, in metres.
+        visible: (N, k) which entries are visible (from :func:`herd_neighbourhood`).
+        out_index: (N, k) receives the visible neighbours, compacted, −1 padded.
+        out_distance: (N, k) receives their distances, in metres, inf padded.
+    """
+    n, k = found_index.shape
+    for a in range(n):
+        count = 0
+        for j in range(k):
+            if visible[a, j]:
+                out_index[a, count] = found_index[a, j]
+                out_distance[a, count] = found_distance[a, j]
+                count += 1
+        for j in range(count, k):
+            out_index[a, j] = -1
+            out_distance[a, j] = math.inf
 
 
 @_compiled()

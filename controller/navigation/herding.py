@@ -275,12 +275,13 @@ class HerdPositions:
     has_neighbours: BoolArray
 
 
-@dataclass(frozen=True)
+@dataclass
 class _HerdState:
     """What one update's neighbourhood gives both terms (computed once per context).
 
     Attributes:
-        neighbourhood: The visible herd mates, compacted (global indices).
+        found: The herd mates the search found (global indices).
+        visible: (N, k) which entries of ``found`` are visible (not hidden).
         herd_xy_m: (N, 2) herding positions h, in m (a robot's own without neighbours).
         error_xy_m: (N, 2) e = h − x, in m (0 without neighbours).
         error_rate_xy_m_s: (N, 2) ė = Σ w_i v_i − v, in m/s (0 without neighbours).
@@ -289,12 +290,30 @@ class _HerdState:
         has_neighbours: (N,) whether a robot sees at least one neighbour.
     """
 
-    neighbourhood: Neighbourhood
+    found: Neighbourhood
+    visible: BoolArray
     herd_xy_m: FloatArray
     error_xy_m: FloatArray
     error_rate_xy_m_s: FloatArray
     mean_velocity_xy_m_s: FloatArray
     has_neighbours: BoolArray
+    _compacted: Neighbourhood | None = None
+
+    @property
+    def neighbourhood(self) -> Neighbourhood:
+        """The visible herd mates, compacted (global indices); built at the first ask.
+
+        Navigation itself never needs it: only callers asking who herded with whom.
+        """
+        if self._compacted is None:
+            n, k = self.visible.shape
+            index = np.empty((n, k), dtype=np.intp)
+            distance = np.empty((n, k))
+            _kernels.compact_visible(
+                self.found.index, self.found.distance_m, self.visible, index, distance
+            )
+            self._compacted = Neighbourhood(index, distance)
+        return self._compacted
 
 
 def _check_indices(index: IntArray, n: int) -> None:
@@ -746,8 +765,11 @@ class HerdingTerm:
             np.float64, copy=False
         )
         n, k = found.index.shape
-        index = np.empty((n, k), dtype=np.intp)  # the kernel pads them
-        distance = np.empty((n, k))
+        found = Neighbourhood(
+            np.ascontiguousarray(found.index, dtype=np.intp),
+            np.ascontiguousarray(found.distance_m, dtype=np.float64),
+        )
+        visible = np.empty((n, k), dtype=np.bool_)
         herd = np.empty((n, 2))
         error = np.empty((n, 2))
         error_rate = np.empty((n, 2))
@@ -760,13 +782,11 @@ class HerdingTerm:
             n,
             position,
             velocity,
-            np.ascontiguousarray(found.index, dtype=np.intp),
-            np.ascontiguousarray(found.distance_m, dtype=np.float64),
+            found.index,
             spacing_m,
             WEIGHT_DISTANCE_FLOOR_FRACTION * spacing_m,
             left_normal,
-            index,
-            distance,
+            visible,
             herd,
             error,
             error_rate,
@@ -774,7 +794,8 @@ class HerdingTerm:
             has,
         )
         state = _HerdState(
-            neighbourhood=Neighbourhood(index, distance),
+            found=found,
+            visible=visible,
             herd_xy_m=herd,
             error_xy_m=error,
             error_rate_xy_m_s=error_rate,

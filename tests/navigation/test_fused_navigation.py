@@ -87,13 +87,11 @@ def _herd_arguments(
         position[rng.random(n) < 0.1] += 1e-12
     velocity = rng.normal(0.0, 1.0, (n, 2))
     index = np.full((n, k), -1, dtype=np.intp)
-    distance = np.full((n, k), np.inf)
     for a in range(n):
         others = np.delete(np.arange(n), a)
         d = np.hypot(*(position[others] - position[a]).T)
         order = np.lexsort((others, d))[:k]
         index[a, : order.size] = others[order]
-        distance[a, : order.size] = d[order]
     index[rng.random((n, k)) < 0.1] = -1  # padding anywhere in a row
     angle = rng.uniform(-np.pi, np.pi, n)
     normal = np.column_stack([-np.sin(angle), np.cos(angle)])
@@ -102,7 +100,6 @@ def _herd_arguments(
         position,
         velocity,
         index,
-        distance,
         spacing_m,
         WEIGHT_DISTANCE_FLOOR_FRACTION * spacing_m,
         normal,
@@ -112,8 +109,7 @@ def _herd_arguments(
 def _herd_outputs(n: int, k: int) -> tuple[np.ndarray[Any, Any], ...]:
     # Garbage in the outputs: every element must be written.
     return (
-        np.full((n, k), 7, dtype=np.intp),
-        np.full((n, k), 7.0),
+        np.random.default_rng(n).random((n, k)) < 0.5,
         np.full((n, 2), 7.0),
         np.full((n, 2), 7.0),
         np.full((n, 2), 7.0),
@@ -134,8 +130,6 @@ def test_the_blocked_herding_pass_equals_the_per_robot_one(
 ) -> None:
     arguments = _herd_arguments(np.random.default_rng(seed), n, k, crowded=crowded)
     expected = _herd_outputs(n, k)
-    expected[0][:] = -1  # the per-robot kernel wants them prefilled
-    expected[1][:] = np.inf
     _kernels.herd_neighbourhood_rows(0, n, *arguments, *expected)
     got = _herd_outputs(n, k)
     _kernels.herd_neighbourhood(0, n, *arguments, *got)
