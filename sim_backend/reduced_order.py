@@ -22,6 +22,9 @@ diff drives ≈ 0.47 ms instead of ≈ 0.97 ms, of 100,000 ≈ 4.9 ms instead of
 in ``benchmarks/navigation.py``'s loop (navigation with herding every 10 ms, one 10 ms
 physics step), the plant's part at 10,000 robots ≈ 0.50 ms a tick instead of ≈ 1.03 ms
 (``read`` ≈ 0.22 ms, ``write`` ≈ 0.17 ms with the safety filter, ``advance`` ≈ 0.11 ms).
+Since the safety filter's fast path and the one-pass ``set_commands`` (commands copied,
+counted and turned into body goals at once), ``write`` ≈ 0.06 ms of such a tick instead
+of ≈ 0.12 ms, measured A/B in the same loop (minimum of 300 ticks).
 
 Models (per robot; ``dt`` is the physics step, ``τ`` the motor time constant,
 ``c`` = :data:`ROLLING_DAMPING_1_S`)
@@ -174,6 +177,8 @@ _INFINITY_BITS: Final = 0x7FF0_0000_0000_0000
 """The bits of +inf: a float64's magnitude bits beyond these are a NaN's."""
 _NO_ROBOTS: Final = np.zeros(0, dtype=np.intp)
 """No rows: ``_finish_kernel`` then copies no positions out."""
+_NO_BODY_GOALS: Final = np.zeros(0)
+"""Stands in for the body-goal arrays of a group without them (never read)."""
 # Plain ints for the compiled passes (numba freezes globals when it compiles).
 _OK_CODE: Final = int(Health.OK)
 _VELOCITY_CODE: Final = int(CommandMode.VELOCITY)
@@ -533,6 +538,28 @@ def _count_modes(mode: Any) -> tuple[int, int]:
     return n_velocity, n_effort
 
 
+@njit(inline="always", nogil=True, error_model="numpy")
+def _body_goals_of(
+    left_mode: int,
+    right_mode: int,
+    left_value: float,
+    right_value: float,
+    wheel_radius_m: float,
+    per_track: float,
+) -> tuple[float, float]:
+    """One robot's (v*, ω*_z) from its wheel commands: the operations of ``_refresh_commands``.
+
+    With the wheel goals ω* (the value in VELOCITY mode, else 0): ``0.5 (r ω*_L + r ω*_R)``
+    and ``(r ω*_R − r ω*_L) / b``. One formulation for every compiled pass that takes
+    commands, so they give the same bits.
+    """
+    left_goal = left_value if left_mode == _VELOCITY_CODE else 0.0
+    right_goal = right_value if right_mode == _VELOCITY_CODE else 0.0
+    rim_left_m_s = left_goal * wheel_radius_m
+    rim_right_m_s = right_goal * wheel_radius_m
+    return 0.5 * (rim_left_m_s + rim_right_m_s), (rim_right_m_s - rim_left_m_s) * per_track
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _body_goals_kernel(
     mode: Any,
@@ -544,17 +571,117 @@ def _body_goals_kernel(
 ) -> None:
     """The body goals of ``_DiffDriveGroup._refresh_commands`` from (M, 2) commands.
 
-    The same operations: with the wheel goals ω* (the value in VELOCITY mode, else 0),
-    ``0.5 (r ω*_L + r ω*_R)`` and ``(r ω*_R − r ω*_L) / b``. A loop simple enough (two
+    The operations of :func:`_body_goals_of`, robot by robot. A loop simple enough (two
     outputs, no reduction) for the compiler to vectorise.
     """
     for a in range(mode.shape[0]):
-        left_goal = value[a, 0] if mode[a, 0] == _VELOCITY_CODE else 0.0
-        right_goal = value[a, 1] if mode[a, 1] == _VELOCITY_CODE else 0.0
-        rim_left_m_s = left_goal * wheel_radius_m[a]
-        rim_right_m_s = right_goal * wheel_radius_m[a]
-        speed_goal_m_s[a] = 0.5 * (rim_left_m_s + rim_right_m_s)
-        yaw_rate_goal_rad_s[a] = (rim_right_m_s - rim_left_m_s) * per_track[a]
+        speed_goal_m_s[a], yaw_rate_goal_rad_s[a] = _body_goals_of(
+            mode[a, 0], mode[a, 1], value[a, 0], value[a, 1], wheel_radius_m[a], per_track[a]
+        )
+
+
+@njit(inline="always", nogil=True, error_model="numpy")
+def _take_command_row(a: int, row: int, body_goals: bool, arrays: Any) -> tuple[int, int]:
+    """Robot ``a`` (plant row ``row``) of :func:`_take_commands_kernel`.
+
+    Returns how many of its two joints are in VELOCITY mode and how many in EFFORT mode.
+    """
+    (
+        mode,
+        value,
+        mode_pairs,
+        value_pairs,
+        wheel_radius_m,
+        per_track,
+        speed_goal_m_s,
+        yaw_rate_goal_rad_s,
+    ) = arrays
+    left_mode = mode[2 * row]
+    right_mode = mode[2 * row + 1]
+    left_value = value[2 * row]
+    right_value = value[2 * row + 1]
+    mode_pairs[a, 0] = left_mode
+    mode_pairs[a, 1] = right_mode
+    value_pairs[a, 0] = left_value
+    value_pairs[a, 1] = right_value
+    if body_goals:
+        speed_goal_m_s[a], yaw_rate_goal_rad_s[a] = _body_goals_of(
+            left_mode, right_mode, left_value, right_value, wheel_radius_m[a], per_track[a]
+        )
+    n_velocity = (left_mode == _VELOCITY_CODE) + (right_mode == _VELOCITY_CODE)
+    n_effort = (left_mode == _EFFORT_CODE) + (right_mode == _EFFORT_CODE)
+    return n_velocity, n_effort
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _take_commands_kernel(
+    robots: Any,
+    contiguous: bool,
+    mode: Any,
+    value: Any,
+    mode_pairs: Any,
+    value_pairs: Any,
+    body_goals: bool,
+    wheel_radius_m: Any,
+    per_track: Any,
+    speed_goal_m_s: Any,
+    yaw_rate_goal_rad_s: Any,
+) -> tuple[int, int]:
+    """A compiled ``set_commands`` in one pass: the group's rows of flat (J,) commands.
+
+    What the block copy into ``mode_pairs`` and ``value_pairs``, :func:`_count_modes`
+    and (with ``body_goals``, for the diff drives) :func:`_body_goals_kernel` do, fused:
+    the same values, each robot's commands read once. ``contiguous``: the group's rows
+    are ``robots[0] + a`` (the loop then indexes views by its counter, and vectorises).
+
+    Returns:
+        The number of the group's joints in VELOCITY mode and in EFFORT mode.
+    """
+    m = robots.size
+    n_velocity = 0
+    n_effort = 0
+    if not contiguous:
+        arrays = (
+            mode,
+            value,
+            mode_pairs,
+            value_pairs,
+            wheel_radius_m,
+            per_track,
+            speed_goal_m_s,
+            yaw_rate_goal_rad_s,
+        )
+        for a in range(m):
+            velocity, effort = _take_command_row(a, robots[a], body_goals, arrays)
+            n_velocity += velocity
+            n_effort += effort
+        return n_velocity, n_effort
+    # Consecutive rows: flat loops over views from the group's first joint, each simple
+    # enough to vectorise (one loop per robot measured ≈ 1.8× slower at 10,000 robots).
+    first = robots[0] if m else 0
+    pairs = slice(2 * first, 2 * (first + m))
+    group_mode = mode[pairs]
+    group_value = value[pairs]
+    flat_mode = mode_pairs.reshape(-1)
+    flat_value = value_pairs.reshape(-1)
+    for joint in range(2 * m):
+        code = group_mode[joint]
+        flat_mode[joint] = code
+        n_velocity += code == _VELOCITY_CODE
+        n_effort += code == _EFFORT_CODE
+    for joint in range(2 * m):
+        flat_value[joint] = group_value[joint]
+    if body_goals:
+        for a in range(m):
+            speed_goal_m_s[a], yaw_rate_goal_rad_s[a] = _body_goals_of(
+                group_mode[2 * a],
+                group_mode[2 * a + 1],
+                group_value[2 * a],
+                group_value[2 * a + 1],
+                wheel_radius_m[a],
+                per_track[a],
+            )
+    return n_velocity, n_effort
 
 
 @njit(inline="always", nogil=True, error_model="numpy")
@@ -1041,6 +1168,8 @@ class _ModelGroup(abc.ABC):
         # Consecutive robots: compiled passes then address rows as robots[0] + a.
         rows = self.robot_index
         self._contiguous = isinstance(rows, slice) and rows.step == 1
+        # The flat commands a compiled set_commands reads unchecked (see set_commands).
+        self._joint_shape = (spec.n_joints,)
         # _check_spec verified the layout: two joints per robot, in robot order.
         self.joint_index = (_compact_index(2 * robots), _compact_index(2 * robots + 1))
         members = [spec.robots[int(i)] for i in robots]
@@ -1160,6 +1289,10 @@ class _ModelGroup(abc.ABC):
     def set_commands(self, mode: Int8Array, value: FloatArray) -> None:
         """Take this model's joints from flat, already filtered (J,) commands.
 
+        Contiguous int8 modes and float64 values of the plant's J joints (what ``write``
+        passes) take one compiled pass (:func:`_take_commands_kernel`: ≈ 14 µs instead of
+        ≈ 21 µs at 10,000 diff drives); anything else the numpy copies it fuses.
+
         Args:
             mode: (J,) command modes of every joint of the plant.
             value: (J,) command values.
@@ -1167,18 +1300,32 @@ class _ModelGroup(abc.ABC):
         if not self.compiled:
             self.set_commands_reference(mode, value)
             return
-        # A robot's two joints are neighbours in the flat axis (_check_spec): as (N, 2)
-        # pairs, the group's rows are one block copy (a gather for scattered robots).
-        rows = self.robot_index
-        mode_pairs = np.reshape(mode, (-1, 2))
-        value_pairs = np.reshape(value, (-1, 2))
-        self._mode_pairs[...] = mode_pairs[rows]
-        self._value_pairs[...] = value_pairs[rows]
-        n_velocity, n_effort = _count_modes(self._mode_pairs)
+        if (
+            type(mode) is np.ndarray
+            and type(value) is np.ndarray
+            and mode.dtype == np.int8
+            and value.dtype == np.float64
+            and mode.shape == self._joint_shape
+            and value.shape == self._joint_shape
+            and mode.flags.c_contiguous
+            and value.flags.c_contiguous
+        ):
+            # What the plant's write passes (the safety filter's fresh arrays): one pass.
+            n_velocity, n_effort = self._take_commands(mode, value)
+        else:
+            # Anything else as numpy would take it (casts, broadcasting, its errors).
+            # A robot's two joints are neighbours in the flat axis (_check_spec): as (N, 2)
+            # pairs, the group's rows are one block copy (a gather for scattered robots).
+            rows = self.robot_index
+            mode_pairs = np.reshape(mode, (-1, 2))
+            value_pairs = np.reshape(value, (-1, 2))
+            self._mode_pairs[...] = mode_pairs[rows]
+            self._value_pairs[...] = value_pairs[rows]
+            n_velocity, n_effort = _count_modes(self._mode_pairs)
+            self._derive_body_goals()
         self.all_velocity = n_velocity == 2 * self.size
         self.any_effort = n_effort > 0
         self._joint_arrays_stale = True
-        self._derive_body_goals()
 
     def set_commands_reference(self, mode: Int8Array, value: FloatArray) -> None:
         """:meth:`set_commands` as numpy passes (the reference of the compiled pass)."""
@@ -1190,6 +1337,14 @@ class _ModelGroup(abc.ABC):
     @abc.abstractmethod
     def _derive_body_goals(self) -> None:
         """Derive what the model's compiled steps need from new commands, if anything."""
+
+    @abc.abstractmethod
+    def _take_commands(self, mode: Int8Array, value: FloatArray) -> tuple[int, int]:
+        """Take flat (J,) commands in one compiled pass (:func:`_take_commands_kernel`).
+
+        The block copy, the mode counts and :meth:`_derive_body_goals`'s work at once;
+        returns the number of the group's joints in VELOCITY mode and in EFFORT mode.
+        """
 
     @property
     def is_velocity(self) -> BoolArray:
@@ -1424,6 +1579,22 @@ class _DiffDriveGroup(_ModelGroup):
             self._speed_goal_m_s,
             self._yaw_rate_goal_rad_s,
         )
+
+    def _take_commands(self, mode: Int8Array, value: FloatArray) -> tuple[int, int]:
+        counts: tuple[int, int] = _take_commands_kernel(
+            self.robots,
+            self._contiguous,
+            mode,
+            value,
+            self._mode_pairs,
+            self._value_pairs,
+            True,
+            self.wheel_radius_m,
+            self._per_track,
+            self._speed_goal_m_s,
+            self._yaw_rate_goal_rad_s,
+        )
+        return counts
 
     @property
     def _has_effort(self) -> BoolArray:
@@ -1689,6 +1860,22 @@ class _PointMassGroup(_ModelGroup):
         # The point-mass step is numpy passes over the (2, M) goals, made when it asks.
         return
 
+    def _take_commands(self, mode: Int8Array, value: FloatArray) -> tuple[int, int]:
+        counts: tuple[int, int] = _take_commands_kernel(
+            self.robots,
+            self._contiguous,
+            mode,
+            value,
+            self._mode_pairs,
+            self._value_pairs,
+            False,
+            _NO_BODY_GOALS,
+            _NO_BODY_GOALS,
+            _NO_BODY_GOALS,
+            _NO_BODY_GOALS,
+        )
+        return counts
+
     def _step(
         self,
         dt_s: float,
@@ -1908,6 +2095,9 @@ class ReducedOrderPlant(LifecyclePlant):
         self._next_fault = 0
 
         n = spec.n_robots
+        # The spec is frozen: its sizes, read every tick, are kept as plain ints.
+        self._n_robots = n
+        self._n_joints = spec.n_joints
         models = np.array([robot.model for robot in spec.robots], dtype=object)
         self._groups: list[_ModelGroup] = []
         self._group_of_robot = np.zeros(n, dtype=np.intp)
@@ -1972,26 +2162,27 @@ class ReducedOrderPlant(LifecyclePlant):
     def _on_read(self) -> PlantState:
         if not self._compiled:
             return self._read_reference()
-        n, n_joints = self.spec.n_robots, self.spec.n_joints
+        n, n_joints = self._n_robots, self._n_joints
         # Fresh arrays every read (the state must not alias what the plant mutates later);
-        # the group passes write every element, so none needs zeroing first.
+        # the group passes write every element, so none needs zeroing first. Positional:
+        # in _StateArrays's field order (keywords cost ≈ 0.5 µs a read).
         out = _StateArrays(
-            position_world_m=np.empty((n, 3)),
-            attitude_rpy_rad=np.empty((n, 3)),
-            velocity_world_m_s=np.empty((n, 3)),
-            angular_velocity_world_rad_s=np.empty((n, 3)),
-            joint_position=np.empty(n_joints),
-            joint_velocity=np.empty(n_joints),
-            joint_effort=np.empty(n_joints),
-            health=np.empty(n, dtype=np.int8),
-            last_good_time_s=np.empty(n),
+            np.empty((n, 3)),
+            np.empty((n, 3)),
+            np.empty((n, 3)),
+            np.empty((n, 3)),
+            np.empty(n_joints),
+            np.empty(n_joints),
+            np.empty(n_joints),
+            np.empty(n, dtype=np.int8),
+            np.empty(n),
         )
         records = _PlantRecords(
             self._time_s, self._x_m, self._y_m, self._z_m, self._health, self._fault_time_s
         )
         for group in self._groups:
             group.read_into(records, out)
-        return PlantState(
+        return PlantState.assemble(
             time_s=self._time_s,
             position_world_m=out.position_world_m,
             attitude_rpy_rad=out.attitude_rpy_rad,
@@ -2075,7 +2266,8 @@ class ReducedOrderPlant(LifecyclePlant):
             n_steps = math.ceil(exact_steps)  # the last step is shorter
         for k in range(n_steps):
             step_start_s = start_s + k * step_s
-            self._fire_due_faults(step_start_s)
+            if self._next_fault < len(self._scheduled_faults):  # mostly none left: no call
+                self._fire_due_faults(step_start_s)
             dt_s = step_s if k < n_steps - 1 else until_s - step_start_s
             if abs(dt_s - step_s) <= _STEP_TOLERANCE * step_s:
                 dt_s = step_s  # reuse the cached coefficients despite rounding
@@ -2087,7 +2279,8 @@ class ReducedOrderPlant(LifecyclePlant):
                     noise = self._rng.standard_normal((2, group.size)) * self._noise_std_m_s
                 group.step(dt_s, noise, last=k == n_steps - 1)
         self._time_s = float(until_s)
-        self._fire_due_faults(self._time_s)
+        if self._next_fault < len(self._scheduled_faults):
+            self._fire_due_faults(self._time_s)
         if n_steps:
             for group in self._groups:
                 group.finish_advance(until_s - start_s, self._x_m, self._y_m)

@@ -26,12 +26,8 @@ from typing import Any, Protocol, Self, runtime_checkable
 import numpy as np
 
 from controller.hal.errors import LifecycleError, SpecError
-from controller.hal.safety import filter_commands
-from controller.hal.types import FloatArray, Health, JointCommands, PlantSpec, PlantState
-
-# Comparing an int8 array with the IntEnum member goes through Python's enum machinery
-# (about 2.7 µs for 105 robots against 0.5 µs with the plain int): same result, every tick.
-_FAULT_CODE = int(Health.FAULT)
+from controller.hal.safety import filter_commands_by_health, warm_kernels
+from controller.hal.types import FloatArray, JointCommands, PlantSpec, PlantState
 
 
 class LifecycleState(enum.Enum):
@@ -41,6 +37,12 @@ class LifecycleState(enum.Enum):
     INACTIVE = "inactive"
     ACTIVE = "active"
     FINALIZED = "finalized"
+
+
+# The states read(), write() and advance() need, looked up once: an enum member is a class
+# attribute lookup through the enum machinery (≈ 70 ns each), and these run every tick.
+_ACTIVE = LifecycleState.ACTIVE
+_CONFIGURED = (LifecycleState.INACTIVE, LifecycleState.ACTIVE)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -173,6 +175,8 @@ class LifecyclePlant(abc.ABC):
     def activate(self) -> None:
         """Accept commands from the measured state on (INACTIVE → ACTIVE)."""
         self._require("activate()", LifecycleState.INACTIVE)
+        # The safety filter's compiled passes are loaded now, not in a tick that needs one.
+        warm_kernels()
         self._on_activate()
         self._last_state = self._on_read()
         self._lifecycle = LifecycleState.ACTIVE
@@ -198,29 +202,31 @@ class LifecyclePlant(abc.ABC):
 
     def read(self) -> PlantState:
         """Every robot's state (INACTIVE or ACTIVE)."""
-        self._require("read()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        if self._lifecycle not in _CONFIGURED:  # _require's test, without its call per tick
+            self._require("read()", *_CONFIGURED)
         state = self._on_read()
         self._last_state = state
         return state
 
     def write(self, commands: JointCommands) -> JointCommands:
         """Filter and send commands (ACTIVE); returns what was sent."""
-        self._require("write()", LifecycleState.ACTIVE)
+        if self._lifecycle is not _ACTIVE:
+            self._require("write()", _ACTIVE)
         commands.check(self.spec)
         last = self._last_state
         assert last is not None  # activate() always reads
-        sent = filter_commands(
-            self.spec,
-            commands,
-            measured_position=last.joint_position,
-            robot_enabled=last.health != _FAULT_CODE,
+        # The filter tests each robot's health code itself (robots not FAULT are enabled),
+        # rather than this method building the (N,) mask every tick.
+        sent = filter_commands_by_health(
+            self.spec, commands, measured_position=last.joint_position, health=last.health
         )
         self._on_write(sent)
         return sent
 
     def advance(self, until_s: float) -> None:
         """Move plant time forward to ``until_s`` (INACTIVE or ACTIVE)."""
-        self._require("advance()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        if self._lifecycle not in _CONFIGURED:
+            self._require("advance()", *_CONFIGURED)
         # math.isfinite for the usual float (0.4 µs less a tick); np.isfinite for anything
         # else, so other argument types behave exactly as before.
         finite = math.isfinite(until_s) if type(until_s) is float else np.isfinite(until_s)

@@ -306,6 +306,27 @@ class PlantSpec:
         upper[:, CommandMode.EFFORT] = self.joint_effort_limit
         return _frozen(lower.ravel()), _frozen(upper.ravel())
 
+    @cached_property
+    def velocity_command_limit(self) -> FloatArray | None:
+        """(J,) each joint's VELOCITY bound ``L``, or ``None``.
+
+        The safety filter clamps a VELOCITY command to ``[−L, L]``: these are the upper
+        VELOCITY entries of :attr:`joint_command_bounds`, whose lower ones are their
+        negations to the bit, as one contiguous array for the filter's fast path (one
+        array read instead of two strided ones). ``None`` unless every joint accepts
+        VELOCITY and every lower bound is exactly ``−L``.
+        """
+        velocity = int(CommandMode.VELOCITY)
+        if not bool(self.joint_mode_allowed[:, velocity].all()):
+            return None
+        lower, upper = self.joint_command_bounds
+        n_modes = len(CommandMode)
+        limit = np.ascontiguousarray(upper[velocity::n_modes])
+        negated = np.ascontiguousarray(lower[velocity::n_modes])
+        if not np.array_equal(negated.view(np.uint64), (-limit).view(np.uint64)):
+            return None
+        return _frozen(limit)
+
     def joint_indices(self, joint_name: str) -> IntArray:
         """(N,) flat index of the joint called ``joint_name`` in each robot, ``-1`` if absent.
 
@@ -382,6 +403,48 @@ class PlantState:
     last_good_time_s: FloatArray
     contact_pairs: IntArray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))
 
+    @classmethod
+    def assemble(
+        cls,
+        *,
+        time_s: float,
+        position_world_m: FloatArray,
+        attitude_rpy_rad: FloatArray,
+        velocity_world_m_s: FloatArray,
+        angular_velocity_world_rad_s: FloatArray,
+        joint_position: FloatArray,
+        joint_velocity: FloatArray,
+        joint_effort: FloatArray,
+        health: Int8Array,
+        health_reason: tuple[str, ...],
+        last_good_time_s: FloatArray,
+        contact_pairs: IntArray,
+    ) -> PlantState:
+        """The state ``PlantState(...)`` builds from the same fields, built faster.
+
+        For a backend that makes a state every tick: a frozen dataclass's ``__init__``
+        sets each of the 12 fields through ``object.__setattr__`` (≈ 1.5 µs in all); this
+        fills the instance dictionary directly (≈ 0.4 µs). The result is the same object
+        (the same fields in the same order, nothing converted or checked, as ``__init__``
+        checks nothing); ``tests/hal/test_hal.py`` compares the two, so a field added to
+        the class without being added here fails there.
+        """
+        state = object.__new__(cls)
+        values = state.__dict__
+        values["time_s"] = time_s
+        values["position_world_m"] = position_world_m
+        values["attitude_rpy_rad"] = attitude_rpy_rad
+        values["velocity_world_m_s"] = velocity_world_m_s
+        values["angular_velocity_world_rad_s"] = angular_velocity_world_rad_s
+        values["joint_position"] = joint_position
+        values["joint_velocity"] = joint_velocity
+        values["joint_effort"] = joint_effort
+        values["health"] = health
+        values["health_reason"] = health_reason
+        values["last_good_time_s"] = last_good_time_s
+        values["contact_pairs"] = contact_pairs
+        return state
+
     @property
     def n_robots(self) -> int:
         """Number of robots N."""
@@ -455,10 +518,10 @@ class JointCommands:
     @classmethod
     def disabled(cls, spec: PlantSpec) -> JointCommands:
         """Commands that disable every joint."""
-        return cls(
-            np.full(spec.n_joints, CommandMode.DISABLED, dtype=np.int8),
-            np.zeros(spec.n_joints, dtype=np.float64),
-        )
+        n = spec.n_joints
+        # DISABLED is 0 (tests/hal/test_hal.py checks it): np.zeros is one calloc, where
+        # np.full of the enum member went through the enum machinery (≈ 1.5 µs more).
+        return cls(np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.float64))
 
     def copy(self) -> JointCommands:
         """A deep copy, so a caller may change the arrays."""

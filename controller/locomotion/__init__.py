@@ -22,6 +22,8 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numpy as np
+
 from controller.hal.errors import SpecError
 from controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
 from controller.locomotion.bicycle import BicycleLocomotion
@@ -81,6 +83,14 @@ class LocomotionController:
         if spec.robots_with_model(BICYCLE).size:
             parts.append(BicycleLocomotion(spec))
         self._parts = tuple(parts)
+        # Joints that some part writes on every call, whatever the inputs (the wheels of a
+        # differential drive). When they are all of the plant's joints, fresh commands
+        # need no zeroing first: every element is overwritten before they are returned.
+        written = np.zeros(spec.n_joints, dtype=np.bool_)
+        for part in self._parts:
+            if isinstance(part, DiffDriveLocomotion):
+                written[part.commanded_joint_indices] = True
+        self._every_joint_written = bool(written.all())
 
     @property
     def spec(self) -> PlantSpec:
@@ -112,7 +122,12 @@ class LocomotionController:
                 f"locomotion for {n} robots got a state of {state.n_robots} and desired "
                 f"velocities of {desired.n_robots}"
             )
-        commands = JointCommands.disabled(self._spec)
+        if self._every_joint_written:
+            # np.empty: the J zeros would all be overwritten (≈ 3 µs at 20,000 joints).
+            n_joints = self._spec.n_joints
+            commands = JointCommands(np.empty(n_joints, dtype=np.int8), np.empty(n_joints))
+        else:
+            commands = JointCommands.disabled(self._spec)
         for part in self._parts:
             part.write(state, desired, commands)
         return commands

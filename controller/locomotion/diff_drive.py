@@ -158,6 +158,8 @@ class DiffDriveLocomotion:
         for row, values in rows.items():
             self._parameters[row] = values
         self._first_pair_joint = _first_pair_joint(left, right)
+        self._commanded_joints = np.concatenate((left, right))
+        self._commanded_joints.setflags(write=False)
         # What write checks before the unchecked compiled pass (shapes of the whole group).
         self._attitude_shape = (spec.n_robots, 3)
         self._robot_shape = (spec.n_robots,)
@@ -172,6 +174,14 @@ class DiffDriveLocomotion:
     def robot_indices(self) -> IntArray:
         """Indices of the robots this controller drives."""
         return self._robots
+
+    @property
+    def commanded_joint_indices(self) -> IntArray:
+        """(2R,) flat indices of the wheel joints: :meth:`write` sets each one, every call.
+
+        Left wheels first, then right wheels, in robot order.
+        """
+        return self._commanded_joints
 
     def wheel_speeds(
         self, yaw_rad: FloatArray, heading_rad: FloatArray, speed_m_s: FloatArray

@@ -20,6 +20,7 @@ from controller.hal import (
     JointSpec,
     MobilityLimits,
     PlantSpec,
+    PlantState,
     SpecError,
     filter_commands,
     load_backend,
@@ -187,3 +188,41 @@ def test_backend_that_cannot_import_says_what_to_install(
 def test_the_sim_backend_loads_lazily() -> None:
     cls = load_backend("sim")
     assert cls.__name__ == "ReducedOrderPlant"
+
+
+def test_disabled_commands_are_int8_zeros_that_disable_every_joint() -> None:
+    spec = _spec()
+    commands = JointCommands.disabled(spec)
+    assert commands.mode.dtype == np.int8
+    assert commands.value.dtype == np.float64
+    np.testing.assert_array_equal(commands.mode, np.full(4, CommandMode.DISABLED))
+    assert commands.value.tobytes() == np.zeros(4).tobytes()  # +0.0, not -0.0
+    assert not np.shares_memory(commands.mode, JointCommands.disabled(spec).mode)  # fresh
+
+
+def test_an_assembled_state_is_the_state_the_constructor_builds() -> None:
+    rng = np.random.default_rng(0)
+    fields = {
+        "time_s": 1.25,
+        "position_world_m": rng.normal(size=(2, 3)),
+        "attitude_rpy_rad": rng.normal(size=(2, 3)),
+        "velocity_world_m_s": rng.normal(size=(2, 3)),
+        "angular_velocity_world_rad_s": rng.normal(size=(2, 3)),
+        "joint_position": rng.normal(size=4),
+        "joint_velocity": rng.normal(size=4),
+        "joint_effort": rng.normal(size=4),
+        "health": np.array([0, 2], dtype=np.int8),
+        "health_reason": ("", "stalled"),
+        "last_good_time_s": np.array([1.25, 0.5]),
+        "contact_pairs": np.array([[0, 1]], dtype=np.intp),
+    }
+    # Every field of the class, so one added later without assemble() fails here.
+    assert list(fields) == [item.name for item in dataclasses.fields(PlantState)]
+    built, assembled = PlantState(**fields), PlantState.assemble(**fields)
+    assert type(assembled) is PlantState
+    assert list(vars(assembled)) == list(vars(built))
+    for name, value in vars(built).items():
+        assert getattr(assembled, name) is value, name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        assembled.time_s = 0.0  # type: ignore[misc]
+    assembled.check(_spec())

@@ -8,7 +8,7 @@ import pytest
 
 from controller.hal.errors import SpecError
 from controller.hal.safety import filter_commands
-from controller.hal.types import CommandMode, JointKind, JointSpec, PlantSpec
+from controller.hal.types import CommandMode, JointCommands, JointKind, JointSpec, PlantSpec
 from controller.locomotion import LocomotionController
 from controller.navigation.desired import DesiredVelocity
 from controller.robot_models import DIFF_DRIVE, DRIVE_X, POINT_MASS, WHEEL_LEFT, WHEEL_RIGHT
@@ -36,7 +36,8 @@ def test_commands_for_a_mixed_group() -> None:
     np.testing.assert_array_equal(sent.value, commands.value)
 
 
-def test_robots_of_unknown_models_stay_disabled() -> None:
+def _spec_with_a_tank() -> PlantSpec:
+    """A differential drive and a robot of a model no controller knows, with one joint."""
     tank = dataclasses.replace(point_mass_robot("tank-0"), model="tank")
     robots = [diff_drive_robot("dd-0"), tank]
     modes = frozenset({CommandMode.VELOCITY, CommandMode.EFFORT})
@@ -60,7 +61,11 @@ def test_robots_of_unknown_models_stay_disabled() -> None:
             effort_limit=100.0,
         )
     ]
-    spec = PlantSpec.build(robots, joints)
+    return PlantSpec.build(robots, joints)
+
+
+def test_robots_of_unknown_models_stay_disabled() -> None:
+    spec = _spec_with_a_tank()
     controller = LocomotionController(spec, heading_gain_per_s=2.0)
     state = state_for(spec, np.zeros((2, 2)))
     commands = controller.commands(state, DesiredVelocity(np.zeros(2), np.ones(2)))
@@ -96,3 +101,48 @@ def test_sizes_must_match_the_spec() -> None:
     state = state_for(spec, np.zeros((2, 2)))
     with pytest.raises(SpecError, match="desired velocities of 3"):
         controller.commands(state, DesiredVelocity(np.zeros(3), np.zeros(3)))
+
+
+class _JunkNumpy:
+    """numpy, but ``empty`` hands out arrays full of junk, as reused memory may be."""
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(np, name)
+
+    @staticmethod
+    def empty(shape: int, dtype: type = np.float64) -> np.ndarray:
+        junk = np.empty(shape, dtype=dtype)
+        junk[...] = 77 if np.dtype(dtype).kind == "i" else np.nan
+        return junk
+
+
+@pytest.mark.parametrize(
+    "models",
+    [
+        [DIFF_DRIVE] * 5,  # every joint a wheel: the commands start uninitialised
+        [DIFF_DRIVE, POINT_MASS, DIFF_DRIVE],  # others: they start DISABLED, zero
+        [POINT_MASS, POINT_MASS],
+        ["tank"],  # a joint no part writes
+    ],
+)
+def test_fresh_commands_are_those_of_every_part_writing_into_disabled_ones(
+    models: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import controller.locomotion as locomotion
+
+    monkeypatch.setattr(locomotion, "np", _JunkNumpy())
+    spec = _spec_with_a_tank() if models == ["tank"] else spec_of_models(models)
+    controller = LocomotionController(spec, heading_gain_per_s=2.0)
+    rng = np.random.default_rng(2)
+    n = spec.n_robots
+    for _ in range(5):
+        state = state_for(spec, rng.normal(size=(n, 2)), yaw_rad=rng.uniform(-4.0, 4.0, n))
+        desired = DesiredVelocity(rng.uniform(-4.0, 4.0, n), rng.uniform(-0.5, 3.0, n))
+        desired.speed_m_s[0] = np.nan  # a robot held still
+        got = controller.commands(state, desired)
+        want = JointCommands.disabled(spec)
+        for part in controller.parts:
+            part.write(state, desired, want)
+        np.testing.assert_array_equal(got.mode, want.mode)
+        assert got.value.tobytes() == want.value.tobytes()
+    assert controller._every_joint_written == (models == [DIFF_DRIVE] * 5)

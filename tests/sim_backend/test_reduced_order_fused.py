@@ -18,6 +18,7 @@ import dataclasses
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ import pytest
 from controller.hal import CommandMode, Health, JointCommands, MobilityLimits, PlantState
 from controller.hal.types import PlantSpec, RobotSpec
 from controller.robot_models import build_spec
+from sim_backend import reduced_order
 from sim_backend.contacts import ContactTracker
 from sim_backend.reduced_order import (
     ReducedOrderPlant,
@@ -357,6 +359,71 @@ def test_compiled_commands_equal_the_reference_ones(model: type[_ModelGroup]) ->
                 _assert_same_bits(getattr(compiled, field), getattr(reference, field), field)
 
 
+@pytest.mark.parametrize("model", [_DiffDriveGroup, _PointMassGroup])
+def test_the_one_pass_set_commands_equals_the_numpy_copies_it_fuses(
+    model: type[_ModelGroup], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The plant's write hands set_commands fresh contiguous int8 / float64 (J,) arrays, which
+    # take one compiled pass; anything else (here strided views, and wider dtypes) takes the
+    # numpy copies, mode counts and body-goal pass. Both must keep the same state.
+    rng = np.random.default_rng(12)
+    robots = _robots("diff_drive", 40, rng, varied=True)
+    if model is _PointMassGroup:
+        robots = [point_mass_robot(robot.name, limits=robot.limits) for robot in robots]
+    spec = build_spec(robots)
+    j = spec.n_joints
+    calls = {"one pass": 0, "numpy copies": 0}
+
+    def counted(name: str, function: Any) -> Any:
+        def call(*arguments: Any) -> Any:
+            calls[name] += 1
+            return function(*arguments)
+
+        return call
+
+    monkeypatch.setattr(
+        reduced_order,
+        "_take_commands_kernel",
+        counted("one pass", reduced_order._take_commands_kernel),
+    )
+    monkeypatch.setattr(
+        reduced_order, "_count_modes", counted("numpy copies", reduced_order._count_modes)
+    )
+    for rows in (
+        np.sort(rng.choice(40, 17, replace=False)),  # scattered: indices
+        np.arange(5, 33),  # consecutive
+        np.arange(0, 40, 4),  # evenly spaced
+        np.arange(40),  # the whole plant
+    ):
+        fused = model(spec, rows, 0.005)
+        numpy_copies = model(spec, rows, 0.005)
+        for case in range(8):
+            mode = rng.choice(np.array(list(CommandMode), dtype=np.int8), size=j)
+            if case % 3 == 0:
+                mode[...] = CommandMode.VELOCITY
+            value = rng.normal(0.0, 5.0, j)
+            value[rng.random(j) < 0.1] = -0.0
+            value[rng.random(j) < 0.05] = np.nan
+            fused.set_commands(mode, value)
+            assert calls == {"one pass": 1, "numpy copies": 0}
+            if case == 5:  # a wider integer type
+                numpy_copies.set_commands(mode.astype(np.int64), value)
+            elif case == 7:  # lists
+                numpy_copies.set_commands(mode.tolist(), value.tolist())  # type: ignore[arg-type]
+            else:  # the same values, strided
+                strided_mode, strided_value = np.repeat(mode, 2)[::2], np.repeat(value, 2)[::2]
+                assert not strided_mode.flags.c_contiguous
+                numpy_copies.set_commands(strided_mode, strided_value)
+            assert calls == {"one pass": 1, "numpy copies": 1}
+            calls.update({"one pass": 0, "numpy copies": 0})
+            names = _GROUP_FIELDS + (
+                _DIFF_DRIVE_FIELDS if model is _DiffDriveGroup else _POINT_MASS_FIELDS
+            )
+            for field in names:
+                _assert_same_bits(getattr(fused, field), getattr(numpy_copies, field), field)
+            assert fused.all_velocity == (case % 3 == 0)
+
+
 @pytest.mark.parametrize(
     "largest_half_rad",
     # either side of each series threshold, exactly on them, and beyond both
@@ -485,4 +552,9 @@ def test_the_compiled_contact_update_equals_the_reference(skin_m: float | None) 
         assert compiled.events == reference.events
         assert compiled.rebuilds == reference.rebuilds
         assert compiled._skin_m == reference._skin_m
+        _assert_same_bits(
+            compiled._candidate_reach_sq_m2,
+            reference._candidate_reach_sq_m2,
+            f"step {step} candidate reach",
+        )
     assert compiled.events > 50
