@@ -388,8 +388,10 @@ class NeighbourTracker:
     process busy): per call at 100 Hz, 1.6 ms against 9.0 ms for :func:`find_neighbours`
     at 10,000 robots and 13.8 ms against 42 ms at 100,000 (one build every ≈ 16–60
     calls); inside the benchmark's navigation tick (10,000 robots at 100 Hz) ≈ 0.6 ms per
-    call against ≈ 4 ms. At 10 Hz the lists would last only ≈ 5 calls there, so the
-    tracker falls back to fresh searches and costs what they cost (ratio 0.8–1.0).
+    call against ≈ 4 ms (builds on the caller's thread; with builds in the background,
+    below, the scan alone: ≈ 0.5 ms on one thread). At 10 Hz the lists would last only
+    ≈ 5 calls there, so the tracker falls back to fresh searches and costs what they cost
+    (ratio 0.8–1.0).
 
     Builds in the background: for a large group (``MIN_ROWS_TO_SPLIT`` robots or more) on
     a machine with a second core, once the bound has used half the skin, the next lists
@@ -397,9 +399,12 @@ class NeighbourTracker:
     of that call's positions, while the current lists go on answering; the next call
     after the build takes them, and a call whose lists ran out first waits for them. A
     rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's thread: a
-    100 Hz loop missed its period at every rebuild. Lists built from earlier positions
-    are still exact: each call bounds the motion since *their* build. Off with one thread
-    (:func:`~controller.navigation._split.set_threads` ``(1)``, ``HERDSMAN_THREADS=1``).
+    100 Hz loop missed its period at every rebuild (the benchmark's 95th percentile of a
+    tick went from ≈ 6.4 to ≈ 3.4 ms). Building from a snapshot half-way through a list's
+    life means about 1.5 times as many builds, all on the helper thread. Lists built from
+    earlier positions are still exact: each call bounds the motion since *their* build.
+    Off with one thread (:func:`~controller.navigation._split.set_threads` ``(1)``,
+    ``HERDSMAN_THREADS=1``).
 
     Args:
         k: Most neighbours per robot (≥ 1).
