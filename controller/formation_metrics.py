@@ -12,7 +12,11 @@ Sampled at navigation updates over the robots that are OK, as a loop observer:
   turning on a curved course does not produce.
 * ``settle_time_s`` — first time from which, to the end of the run, the group's spacing
   error stays within ``SETTLE_SPACING_FRACTION`` · D (when there is a D) and its mean speed
-  error within ``SETTLE_SPEED_FRACTION`` · nominal speed; ``None`` if it never settles.
+  error within ``SETTLE_SPEED_FRACTION`` · nominal speed, both as running means over the
+  last ``SETTLE_WINDOW_S``; ``None`` if it never settles. The running mean is what makes
+  it a settling time: a hopping or weaving group's speed error crosses the band for a
+  sample now and then, and the last such crossing (22.8 s or 43.2 s for the default team,
+  from differences in the last bits of the run) decided the unsmoothed figure.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from controller.runtime.loop import CycleRecord
 
 SETTLE_SPACING_FRACTION = 0.25
 SETTLE_SPEED_FRACTION = 0.10
+SETTLE_WINDOW_S = 1.0
 OSCILLATION_WINDOW_S = 1.0
 # Nearest neighbours farther than this many spacings apart are not "in formation".
 _NEIGHBOUR_SEARCH_SPACINGS = 4.0
@@ -78,6 +83,7 @@ class FormationMetrics:
         )
         window = max(2, round(OSCILLATION_WINDOW_S / navigation_period_s))
         self._yaw_rates: deque[FloatArray] = deque(maxlen=window)
+        self._settle_window = max(1, round(SETTLE_WINDOW_S / navigation_period_s))
         self._oscillation_square_sum = 0.0
         self._oscillation_samples = 0
         self.series = FormationSeries()
@@ -134,12 +140,12 @@ class FormationMetrics:
         series = self.series
         if not series.time_s:
             return None
-        within = np.asarray(series.speed_error_mean_m_s) <= (
-            SETTLE_SPEED_FRACTION * self._nominal_speed_m_s
-        )
+        window = self._settle_window
+        speed = _trailing_mean(series.speed_error_mean_m_s, window)
+        within = ~(speed > SETTLE_SPEED_FRACTION * self._nominal_speed_m_s)  # NaN passes
         if self._spacing_m is not None:
-            spacing = np.asarray(series.spacing_error_mean_m)
-            within &= ~(spacing > SETTLE_SPACING_FRACTION * self._spacing_m)  # NaN passes
+            spacing = _trailing_mean(series.spacing_error_mean_m, window)
+            within &= ~(spacing > SETTLE_SPACING_FRACTION * self._spacing_m)
         if not within[-1]:
             return None
         outside = np.flatnonzero(~within)
@@ -178,3 +184,21 @@ def _nanmean(values: list[float]) -> float:
 def _rounded(value: float) -> float | None:
     """JSON has no NaN: a figure without samples is ``null``."""
     return None if not math.isfinite(value) else round(value, 5)
+
+
+def _trailing_mean(values: list[float], window: int) -> FloatArray:
+    """Mean of each sample and the ``window − 1`` before it, NaN samples left out.
+
+    NaN where the window holds no sample (the samples before the first have none).
+    """
+    array = np.asarray(values, dtype=np.float64)
+    finite = np.isfinite(array)
+    total = np.concatenate([[0.0], np.cumsum(np.where(finite, array, 0.0))])
+    count = np.concatenate([[0], np.cumsum(finite)])
+    end = np.arange(1, array.size + 1)
+    start = np.maximum(end - window, 0)
+    counted = count[end] - count[start]
+    mean: FloatArray = np.where(
+        counted > 0, (total[end] - total[start]) / np.maximum(counted, 1), np.nan
+    )
+    return mean

@@ -61,25 +61,30 @@ def test_faulted_robots_are_left_out_and_a_lone_robot_has_no_spacing() -> None:
     assert alone.summary()["spacing_error_mean_m"] is None  # JSON has no NaN
 
 
-def test_settle_time_is_when_the_group_enters_the_bands_for_good() -> None:
+def test_settle_time_is_when_the_running_means_enter_the_bands_for_good() -> None:
     spec = _spec(["a", "a"])
-    metrics = FormationMetrics(spec, spacing_m=2.0, nominal_speed_m_s=1.0, navigation_period_s=0.1)
-    # spacing 4 m (error 2 > 0.5) until t=0.2, then 2.2 m; speed error 0.5 until t=0.3.
-    for k, (gap, speed) in enumerate([(4, 0.5), (4, 0.5), (2.2, 0.5), (2.2, 1.0), (2.2, 1.0)]):
+    # Period 0.5 s: the running means are over the last 2 samples (SETTLE_WINDOW_S = 1 s).
+    metrics = FormationMetrics(spec, spacing_m=2.0, nominal_speed_m_s=1.0, navigation_period_s=0.5)
+
+    def sample(k: int, gap: float, speed: float) -> None:
         metrics.on_cycle(
             _record(
-                spec,
-                [[0, 0], [gap, 0]],
-                index=k,
-                time_s=0.1 * k,
-                speed=speed,
-                desired_speed=[1.0, 1.0],
+                spec, [[0, 0], [gap, 0]], index=k, time_s=0.5 * k, speed=speed, desired_speed=[1, 1]
             )
         )
-    assert metrics.settle_time_s() == pytest.approx(0.3)
-    metrics.on_cycle(
-        _record(spec, [[0, 0], [5, 0]], index=5, time_s=0.5, speed=1.0, desired_speed=[1, 1])
-    )
+
+    # Spacing errors 2, 2, 0.2, 0.2, 0.2 (band 0.5) → running means 2, 2, 1.1, 0.2, 0.2;
+    # speed errors 0.5, 0.5, 0.5, 0, 0 (band 0.1) → running means 0.5, 0.5, 0.5, 0.25, 0.
+    for k, (gap, speed) in enumerate([(4, 0.5), (4, 0.5), (2.2, 0.5), (2.2, 1.0), (2.2, 1.0)]):
+        sample(k, gap, speed)
+    assert metrics.settle_time_s() == pytest.approx(2.0)
+    # One sample with speed error 0.15: its running mean is 0.075, still inside the band.
+    sample(5, 2.2, 0.85)
+    sample(6, 2.2, 1.0)
+    assert metrics.settle_time_s() == pytest.approx(2.0)
+    # Speed error 0.3 for two samples: running means 0.15, 0.3, out of the band.
+    sample(7, 2.2, 0.7)
+    sample(8, 2.2, 0.7)
     assert metrics.settle_time_s() is None
 
 
