@@ -330,8 +330,11 @@ _SKIN_RANGE_FRACTION: Final = (0.05, 0.25)
 _INITIAL_SKIN_FRACTION: Final = 0.1
 # With builds in the background, the next lists are started once the relative-motion
 # bound has used this fraction of the current lists' skin: they are then ready (a build
-# takes a few calls' time) well before the current ones run out.
-_BACKGROUND_START_FRACTION: Final = 0.5
+# takes a few calls' time) before the current ones run out. Measured in the benchmark's
+# 10,000-robot tick, three scenes interleaved: 0.75 gave the lowest mean tick (3.29–3.38
+# ms, against 3.44–3.67 at 0.5 and 3.79 at 0.3: fewer builds competing for the cores);
+# at 0.9 the build often came late and the caller waited (95th percentile 11 ms).
+_BACKGROUND_START_FRACTION: Final = 0.75
 
 
 class _ListStorage:
@@ -394,17 +397,17 @@ class NeighbourTracker:
     (ratio 0.8–1.0).
 
     Builds in the background: for a large group (``MIN_ROWS_TO_SPLIT`` robots or more) on
-    a machine with a second core, once the bound has used half the skin, the next lists
-    are built on a helper thread (:mod:`controller.navigation._background`) from a copy
-    of that call's positions, while the current lists go on answering; the next call
-    after the build takes them, and a call whose lists ran out first waits for them. A
-    rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's thread: a
-    100 Hz loop missed its period at every rebuild (the benchmark's 95th percentile of a
-    tick went from ≈ 6.4 to ≈ 3.4 ms). Building from a snapshot half-way through a list's
-    life means about 1.5 times as many builds, all on the helper thread. Lists built from
-    earlier positions are still exact: each call bounds the motion since *their* build.
-    Off with one thread (:func:`~controller.navigation._split.set_threads` ``(1)``,
-    ``HERDSMAN_THREADS=1``).
+    a machine with a second core, once the bound has used three quarters of the skin,
+    the next lists are built on a helper thread (:mod:`controller.navigation._background`)
+    from a copy of that call's positions, while the current lists go on answering; the
+    next call after the build takes them, and a call whose lists ran out first waits for
+    them. A rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's
+    thread: a 100 Hz loop missed its period at every rebuild (the benchmark's 95th
+    percentile of a tick went from ≈ 6.4 to ≈ 3.4 ms). Building from a snapshot before a
+    list's end means about 1.3 times as many builds, all on the helper thread. Lists
+    built from earlier positions are still exact: each call bounds the motion since
+    *their* build. Off with one thread (:func:`~controller.navigation._split.set_threads`
+    ``(1)``, ``HERDSMAN_THREADS=1``).
 
     Args:
         k: Most neighbours per robot (≥ 1).
@@ -557,7 +560,7 @@ class NeighbourTracker:
         return n >= MIN_ROWS_TO_SPLIT and helper_threads_allowed()
 
     def _start_next_build(self, query: _Query, lists: _CandidateLists) -> None:
-        """Start building the next lists on the helper thread, once these are half used.
+        """Start building the next lists on the helper thread, once these are mostly used.
 
         Their positions are a snapshot of this call's; the current lists answer until the
         new ones are taken (the next call after they are done), or until they run out
