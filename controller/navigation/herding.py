@@ -517,6 +517,13 @@ def _contiguous_xy(values: npt.ArrayLike) -> FloatArray:
 
 def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
     """(n,) contiguous float64 values (a scalar is repeated), as the kernels take them."""
+    if (
+        isinstance(values, np.ndarray)
+        and values.dtype == np.float64
+        and values.shape == (n,)
+        and values.flags.c_contiguous
+    ):
+        return values  # every update's case: no broadcast, no copy
     array: FloatArray = np.ascontiguousarray(
         np.broadcast_to(np.asarray(values, dtype=np.float64), (n,))
     )
@@ -761,9 +768,9 @@ class HerdingTerm:
         velocity = _contiguous_xy(context.velocity_xy_m_s)
         self._velocity = velocity
         tangent = context.path_target.projection.tangent_xy
-        left_normal = np.column_stack([-tangent[:, 1], tangent[:, 0]]).astype(
-            np.float64, copy=False
-        )
+        left_normal = np.empty((tangent.shape[0], 2))  # (−t_y, t_x), column by column
+        np.negative(tangent[:, 1], out=left_normal[:, 0])
+        left_normal[:, 1] = tangent[:, 0]
         n, k = found.index.shape
         found = Neighbourhood(
             np.ascontiguousarray(found.index, dtype=np.intp),
