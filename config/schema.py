@@ -940,6 +940,14 @@ class AvoidanceConfig(_Model):
     avoid_other_groups: bool = Field(
         default=True, description="steer around robots of other groups as moving obstacles"
     )
+    mate_clearance_m: float = Field(
+        default=0.4,
+        ge=0,
+        description=(
+            "clearance in metres below which a robot also steers away from a herd mate "
+            "(0: never; herding keeps the spacing, this stops contact in a squeeze)"
+        ),
+    )
 
 
 class TeamConfig(_Model):

@@ -634,6 +634,24 @@ class HerdingTerm:
         """(N, 2) position errors e = h − x at the latest :meth:`compute`, in m, or None."""
         return self._error_xy_m
 
+    def found_neighbours(self, context: NavigationContext) -> Neighbourhood:
+        """Who the search found for every robot at this update, hidden ones included.
+
+        The k nearest herd mates within the view radius and field of view (global indices,
+        nearest first, ``-1`` padded), before the hidden-neighbour filter: what obstacle
+        avoidance keeps out of contact (a robot's nearest mate is never hidden).
+
+        Args:
+            context: The group's state at this update.
+
+        Returns:
+            The search's neighbourhood (shared: do not modify it).
+
+        Raises:
+            ValueError: ``group_index`` was given for another number of robots.
+        """
+        return self._state(context).found
+
     def neighbourhood(self, context: NavigationContext) -> Neighbourhood:
         """The herd mates of every robot at this update (searched once per context).
 

@@ -54,8 +54,10 @@ distance, facing the obstacle, has an outward component of ``2 · 8.1 · 0.9 / �
 against 1 for a path vote straight into the obstacle: the path target cannot drag a robot
 through an obstacle on the centre line.
 
-Moving obstacles are (a) the robots of *other groups* (a robot never avoids its own group
-mates here: keeping spacing within a group is herding's job) found with
+Moving obstacles are (a) the robots of *other groups* (keeping spacing within a group is
+herding's job; only a herd mate within ``mate_clearance_m`` of contact, or about to be, is
+avoided like them, from the herding term's neighbours: in a squeeze an obstacle's barrier
+overrules herding and pressed mates into contact) found with
 :func:`~controller.navigation.neighbours.find_neighbours` among the
 :data:`OTHER_ROBOTS_CONSIDERED` nearest robots within reach, and (b) scripted characters
 (:class:`MovingObstacle`), circles that drive along waypoints at a constant speed, their
@@ -100,6 +102,7 @@ import numpy.typing as npt
 
 from controller.hal.types import FloatArray, Health, IntArray
 from controller.navigation.desired import MIN_VECTOR_NORM
+from controller.navigation.herding import HerdingTerm
 from controller.navigation.neighbours import find_neighbours
 from controller.navigation.terms import NavigationContext, TermOutput
 
@@ -764,6 +767,10 @@ class AvoidanceParameters:
         weight: Weight of the vote at contact, relative to path following (≥ 0).
         lookahead_s: Horizon of the predicted position, in s (≥ 0).
         avoid_other_groups: Treat robots of other groups as moving obstacles.
+        mate_clearance_m: Clearance (beyond both footprints) below which a robot also
+            steers away from a herd mate (≥ 0; 0: never). Far below the herding spacing,
+            so it only acts where other votes press mates together (an obstacle's barrier
+            in a squeeze); needs the herding term's neighbours (``ObstacleTerm(herding=…)``).
 
     Raises:
         ValueError: a parameter outside its range or not finite.
@@ -773,11 +780,12 @@ class AvoidanceParameters:
     weight: float = 2.0
     lookahead_s: float = 1.0
     avoid_other_groups: bool = True
+    mate_clearance_m: float = 0.4
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.influence_m) and self.influence_m > 0.0):
             raise ValueError(f"influence_m must be positive and finite, got {self.influence_m}")
-        for name in ("weight", "lookahead_s"):
+        for name in ("weight", "lookahead_s", "mate_clearance_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value}")
@@ -840,6 +848,8 @@ class ObstacleTerm:
         parameters: Influence, weight, look-ahead, whether to avoid other groups.
         group: (N,) group name of each robot; needed to avoid other groups (None: every
             robot in one group, so no robot is avoided).
+        herding: The herding term whose neighbours are the herd mates to keep out of
+            contact (``mate_clearance_m``); None: mates are not avoided.
 
     Raises:
         ValueError: arrays of different lengths, or radii or speeds negative or not finite.
@@ -853,6 +863,7 @@ class ObstacleTerm:
         max_speed_m_s: npt.ArrayLike,
         parameters: AvoidanceParameters,
         group: Sequence[str] | None = None,
+        herding: HerdingTerm | None = None,
     ) -> None:
         radius = np.array(radius_m, dtype=np.float64)
         if radius.ndim != 1 or not (np.isfinite(radius).all() and (radius >= 0.0).all()):
@@ -872,6 +883,7 @@ class ObstacleTerm:
         self._radius = radius
         self._group_rank = np.asarray(rank, dtype=np.intp).reshape(n)
         self._avoid_robots = parameters.avoid_other_groups and len(set(names)) > 1
+        self._herding = herding if parameters.mate_clearance_m > 0.0 else None
         largest_radius = float(radius.max(initial=0.0))
         self._probe_limit_m = float(speed.max(initial=0.0)) * parameters.lookahead_s
         self._static_reach_m = parameters.influence_m + largest_radius + self._probe_limit_m
@@ -948,6 +960,8 @@ class ObstacleTerm:
 
         if self._avoid_robots:
             self._avoid_other_groups(context, votes)
+        if self._herding is not None:
+            self._avoid_mates(context, self._herding, votes)
         self._avoid_faulted_robots(context, votes)
 
         strength = np.hypot(votes.vector[:, 0], votes.vector[:, 1])
@@ -1034,15 +1048,66 @@ class ObstacleTerm:
         )
         votes.add(robot, *self._steer(context, robot, now, ahead))
 
+    def _avoid_mates(self, context: NavigationContext, herding: HerdingTerm, votes: _Votes) -> None:
+        """Herd mates closer than ``mate_clearance_m`` (or about to be) are obstacles too.
+
+        Herding keeps the spacing, but near an obstacle its barrier overrules herding (that
+        is what it is for), and in a squeeze between the obstacle and the group it pressed
+        mates into contact (the split-and-rejoin scene had 1–4 contacts a run). The same
+        barrier, with ``mate_clearance_m`` for its influence, holds mates apart there. The
+        pairs are the herding term's neighbours at this update (its search, no other): the
+        nearest mate of a robot is always among them.
+        """
+        found = herding.found_neighbours(context)
+        index, distance_m = found.index, found.distance_m
+        robot, column = np.nonzero(index >= 0)
+        if not robot.size:
+            return
+        them = index[robot, column]
+        position = context.position_xy_m
+        velocity = context.velocity_xy_m_s
+        clearance_m = self._parameters.mate_clearance_m
+        relative = _clip_length(
+            (velocity[robot] - velocity[them]) * self._parameters.lookahead_s,
+            2.0 * self._probe_limit_m,
+        )
+        gap = distance_m[robot, column] - self._radius[robot] - self._radius[them]
+        real = np.all(position == context.state.position_xy_m, axis=1)
+        mates = self._group_rank[them] == self._group_rank[robot]  # others: other groups'
+        near = gap - np.hypot(relative[:, 0], relative[:, 1]) < clearance_m
+        near &= real[them] & mates
+        robot, them, relative = robot[near], them[near], relative[near]
+        if not robot.size:
+            return
+        # Two coincident mates part: the lower index to the left.
+        part = np.where(robot < them, 1.0, -1.0)
+        fallback = _left_of(context.path_target.projection.tangent_xy[robot]) * part[:, None]
+        now = circle_surface(
+            position[robot], position[them], self._radius[them], fallback_normal_xy=fallback
+        )
+        ahead = circle_surface(
+            position[robot] + relative,
+            position[them],
+            self._radius[them],
+            fallback_normal_xy=fallback,
+        )
+        votes.add(robot, *self._steer(context, robot, now, ahead, influence_m=clearance_m))
+
     def _steer(
         self,
         context: NavigationContext,
         robot: IntArray,
         now: SurfacePoint,
         ahead: SurfacePoint,
+        *,
+        influence_m: float | None = None,
     ) -> tuple[FloatArray, FloatArray]:
-        """Vote vectors ``u·d`` (M, 2) and speed factors (M,) of M robot–obstacle pairs."""
-        influence = self._parameters.influence_m
+        """Vote vectors ``u·d`` (M, 2) and speed factors (M,) of M robot–obstacle pairs.
+
+        ``influence_m``: the clearance the closeness is measured against (default: the
+        parameters' ``influence_m``).
+        """
+        influence = self._parameters.influence_m if influence_m is None else influence_m
         radius = self._radius[robot]
         path_tangent = context.path_target.projection.tangent_xy[robot]
         heading_rad = context.heading_rad[robot]

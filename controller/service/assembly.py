@@ -21,7 +21,7 @@ from controller.hal.registry import create_plant
 from controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
 from controller.locomotion import LocomotionController
 from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.herding import HerdingParameters, herding_terms
+from controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
 from controller.navigation.obstacles import (
     AvoidanceParameters,
     Circle,
@@ -168,7 +168,8 @@ class Team:
                     group_index=group_index,
                 )
             )
-        terms.extend(self.obstacle_terms())
+        herding_term = terms[0] if terms and isinstance(terms[0], HerdingTerm) else None
+        terms.extend(self.obstacle_terms(herding_term))
         return NavigationController(
             self.path,
             max_speed_m_s=self.spec.max_speed_m_s,
@@ -183,8 +184,11 @@ class Team:
             terms=terms,
         )
 
-    def obstacle_terms(self) -> list[NavigationTerm]:
+    def obstacle_terms(self, herding: HerdingTerm | None = None) -> list[NavigationTerm]:
         """The obstacle-avoidance term, if there is anything to avoid (else an empty list).
+
+        ``herding``: the herding term, whose neighbours are the herd mates kept out of
+        contact (``avoidance.mate_clearance_m``).
 
         There always is something to avoid: ``[[obstacles]]``, robots of other groups (with
         ``avoidance.avoid_other_groups``), and robots that a fault isolated, which stay where
@@ -204,8 +208,10 @@ class Team:
                     weight=avoidance.weight,
                     lookahead_s=avoidance.lookahead_s,
                     avoid_other_groups=avoidance.avoid_other_groups,
+                    mate_clearance_m=avoidance.mate_clearance_m,
                 ),
                 group=groups,
+                herding=herding,
             )
         ]
 

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from controller.hal.types import FloatArray, IntArray
 from controller.navigation.controller import NavigationController, NavigationParameters
+from controller.navigation.herding import HerdingParameters, HerdingTerm
 from controller.navigation.obstacles import (
     AvoidanceParameters,
     Circle,
@@ -657,3 +658,54 @@ def test_the_controller_with_the_term_gives_finite_velocities_within_limits(
     assert np.isfinite(desired.speed_m_s).all()
     assert (desired.speed_m_s >= 0.0).all()
     assert (desired.speed_m_s <= 2.0).all()
+
+
+# --- herd mates kept out of contact ---------------------------------------------------------
+
+
+def _mates_term(n: int, clearance_m: float = 0.4) -> tuple[ObstacleTerm, HerdingTerm]:
+    herding = HerdingTerm(HerdingParameters(spacing_m=2.0, n_neighbours=4, view_radius_m=5.0))
+    term = ObstacleTerm(
+        Obstacles(),
+        radius_m=np.full(n, 0.3),
+        max_speed_m_s=2.0,
+        parameters=AvoidanceParameters(mate_clearance_m=clearance_m),
+        herding=herding,
+    )
+    return term, herding
+
+
+def test_mates_pressed_together_are_pushed_apart() -> None:
+    # Side by side, 0.7 m between centres: 0.1 m between the footprints (clearance 0.4).
+    context = _context([[0.0, -0.35], [0.0, 0.35], [10.0, 0.0]])
+    term, _ = _mates_term(3)
+    vote = term.compute(context)
+    direction = _unit(vote)
+    assert vote.weight[0] > 1.0
+    assert vote.weight[1] > 1.0
+    assert direction[0, 1] < -0.3  # the lower one away downwards
+    assert direction[1, 1] > 0.3  # the upper one upwards
+    assert vote.weight[2] == 0.0  # 10 m from both: nothing to avoid
+
+
+def test_mates_at_herding_distances_are_left_to_herding() -> None:
+    # 1.2 m between centres: 0.6 m between footprints, beyond the clearance; at rest.
+    context = _context([[0.0, -0.6], [0.0, 0.6]])
+    term, _ = _mates_term(2)
+    assert term.compute(context).weight.tolist() == [0.0, 0.0]
+    off, _ = _mates_term(2, clearance_m=0.0)
+    assert off.compute(_context([[0.0, -0.35], [0.0, 0.35]])).weight.tolist() == [0.0, 0.0]
+
+
+def test_mates_closing_fast_are_pushed_apart_before_they_are_close() -> None:
+    # 1.5 m apart (0.9 m between footprints) but closing at 1 m/s each: within the clearance
+    # at the one-second look-ahead.
+    velocity = [[0.0, 1.0], [0.0, -1.0]]
+    context = _context(
+        [[0.0, -0.75], [0.0, 0.75]], yaw=[math.pi / 2, -math.pi / 2], velocity=velocity
+    )
+    term, _ = _mates_term(2)
+    vote = term.compute(context)
+    assert (vote.weight > 0.0).all()
+    # Each goes round the other, forward along the path (as round a robot of another group).
+    assert (_unit(vote)[:, 0] > 0.5).all()

@@ -148,3 +148,17 @@ def test_the_term_is_always_built_unless_avoidance_is_off() -> None:
     assert not quiet.avoids_other_groups
     rock = [{"shape": "circle", "centre_m": [30, 0], "radius_m": 2}]
     assert _obstacle_terms(_team(obstacles=rock, avoidance={"weight": 0.0})) == []
+
+
+@pytest.mark.parametrize("seed", [5, 3])
+def test_the_shipped_split_and_rejoin_team_passes_its_pillar_without_contact(
+    tmp_path: Path, seed: int
+) -> None:
+    # Before herd mates were kept out of contact, the squeeze between the pillar and the
+    # group pressed mates together: 1 to 4 contacts a run (seed 3: 4).
+    team = load_team(Path(__file__).parents[2] / "config" / "teams" / "split_rejoin.toml")
+    outputs = run_team(team.model_copy(update={"seed": seed}), tmp_path / "run")
+    metrics = json.loads(outputs.metrics.read_text())
+    assert metrics["collisions"] == 0
+    assert metrics["obstacle_penetrations"] == 0
+    assert metrics["path_outside_fraction"] == 0.0
