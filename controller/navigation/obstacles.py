@@ -101,6 +101,7 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.hal.types import FloatArray, Health, IntArray
+from controller.navigation import _kernels
 from controller.navigation.desired import MIN_VECTOR_NORM
 from controller.navigation.herding import HerdingTerm
 from controller.navigation.neighbours import find_neighbours
@@ -112,6 +113,9 @@ fallen over)."""
 
 OTHER_ROBOTS_CONSIDERED: Final = 8
 """Nearest robots (of any group) each robot checks for robots of other groups to avoid."""
+
+# Herd-mate pairs near contact that one update has room for before it makes more.
+_MATE_PAIRS_ROOM: Final = 1024
 
 
 LARGEST_EXTENT_M: Final = 1e9
@@ -1059,26 +1063,34 @@ class ObstacleTerm:
         nearest mate of a robot is always among them.
         """
         found = herding.found_neighbours(context)
-        index, distance_m = found.index, found.distance_m
-        robot, column = np.nonzero(index >= 0)
-        if not robot.size:
-            return
-        them = index[robot, column]
         position = context.position_xy_m
-        velocity = context.velocity_xy_m_s
-        clearance_m = self._parameters.mate_clearance_m
-        relative = _clip_length(
-            (velocity[robot] - velocity[them]) * self._parameters.lookahead_s,
+        arguments = (
+            found.index,
+            found.distance_m,
+            np.ascontiguousarray(context.velocity_xy_m_s, dtype=np.float64),
+            self._radius,
+            self._group_rank,
+            position,
+            context.state.position_xy_m,
+            self._parameters.lookahead_s,
             2.0 * self._probe_limit_m,
+            self._parameters.mate_clearance_m,
         )
-        gap = distance_m[robot, column] - self._radius[robot] - self._radius[them]
-        real = np.all(position == context.state.position_xy_m, axis=1)
-        mates = self._group_rank[them] == self._group_rank[robot]  # others: other groups'
-        near = gap - np.hypot(relative[:, 0], relative[:, 1]) < clearance_m
-        near &= real[them] & mates
-        robot, them, relative = robot[near], them[near], relative[near]
-        if not robot.size:
+        # Room for a few pairs: mostly there are none (fresh (N·k) outputs every update
+        # cost more than the pass); a crowd runs the pass again with room for all.
+        room = _MATE_PAIRS_ROOM
+        while True:
+            robot = np.empty(room, dtype=np.intp)
+            them = np.empty(room, dtype=np.intp)
+            relative = np.empty((room, 2))
+            count = _kernels.close_mates(*arguments, robot, them, relative)
+            if count <= room:
+                break
+            room = count
+        if not count:
             return
+        robot, them, relative = robot[:count], them[:count], relative[:count]
+        clearance_m = self._parameters.mate_clearance_m
         # Two coincident mates part: the lower index to the left.
         part = np.where(robot < them, 1.0, -1.0)
         fallback = _left_of(context.path_target.projection.tangent_xy[robot]) * part[:, None]

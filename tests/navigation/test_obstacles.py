@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from random import Random
@@ -709,3 +710,26 @@ def test_mates_closing_fast_are_pushed_apart_before_they_are_close() -> None:
     assert (vote.weight > 0.0).all()
     # Each goes round the other, forward along the path (as round a robot of another group).
     assert (_unit(vote)[:, 0] > 0.5).all()
+
+
+def test_a_mate_without_a_usable_reading_is_not_avoided() -> None:
+    context = _context([[0.0, -0.35], [0.0, 0.35]])
+    term, _ = _mates_term(2)
+    # The controller stands a robot without a usable reading somewhere (here: its mate's
+    # neighbour at 0.7 m); that is not a body to avoid.
+    stand_in = dataclasses.replace(
+        context, position_xy_m=context.position_xy_m + np.array([[0.0, 0.0], [0.0, 1e-9]])
+    )
+    vote = term.compute(stand_in)
+    assert vote.weight[0] == 0.0
+    assert vote.weight[1] > 1.0  # robot 0's reading is real: robot 1 still avoids it
+
+
+def test_a_crowd_of_mates_has_room_for_every_pair() -> None:
+    # 40 × 40 robots 0.65 m apart: every robot has 4 mates 0.05 m from contact, more pairs
+    # than the first room holds.
+    grid = np.stack(np.meshgrid(np.arange(40.0), np.arange(40.0)), axis=-1).reshape(-1, 2)
+    context = _context(0.65 * grid - [10.0, 12.0])
+    term, _ = _mates_term(grid.shape[0])
+    vote = term.compute(context)
+    assert (vote.weight > 0.0).all()
