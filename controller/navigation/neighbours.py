@@ -519,17 +519,7 @@ class NeighbourTracker:
                 self._fresh_updates_left = _FRESH_UPDATES_WHEN_SHORT_LIVED
                 return self._fresh(query, result)
         self._builds += 1
-        lists = self._build(
-            query.x,
-            query.y,
-            query.k,
-            not query.limited_view,
-            query.k / query.view_fraction,
-            query.view_radius_m,
-            self._skin_m,
-            self._free_storage(),
-            True,
-        )
+        lists = self._build(*self._build_arguments(query, query.x, query.y), True)
         self._lists = lists
         if lists is None:
             self._fresh_updates_left = _FRESH_UPDATES_AFTER_OVERFLOW
@@ -579,17 +569,23 @@ class NeighbourTracker:
         if not self._skin_m > _MIN_LIFETIME_UPDATES * growth_m:
             return  # short-lived lists: the refused call decides (fresh searches)
         self._builds += 1
-        self._pending = _background.submit(
-            self._build,
-            query.x.copy(),  # may be a view of the caller's array, updated in place
-            query.y.copy(),
+        # The positions are copied: x may be a view of the caller's array, updated in place.
+        arguments = self._build_arguments(query, query.x.copy(), query.y.copy())
+        self._pending = _background.submit(self._build, *arguments, False)
+
+    def _build_arguments(
+        self, query: _Query, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, int, bool, float, float, float, _ListStorage]:
+        """:meth:`_build`'s arguments but ``split``: for ``query``, at positions ``x, y``."""
+        return (
+            x,
+            y,
             query.k,
             not query.limited_view,
             query.k / query.view_fraction,
             query.view_radius_m,
             self._skin_m,
             self._free_storage(),
-            False,
         )
 
     def _take_pending(self) -> None:

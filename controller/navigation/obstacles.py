@@ -1040,17 +1040,7 @@ class ObstacleTerm:
             return
         # Two coincident robots part: the one of the lower-ranked group to the left.
         part = np.where(rank[robot] < rank[them], 1.0, -1.0)
-        fallback = _left_of(context.path_target.projection.tangent_xy[robot]) * part[:, None]
-        now = circle_surface(
-            position[robot], position[them], self._radius[them], fallback_normal_xy=fallback
-        )
-        ahead = circle_surface(
-            position[robot] + relative,
-            position[them],
-            self._radius[them],
-            fallback_normal_xy=fallback,
-        )
-        votes.add(robot, *self._steer(context, robot, now, ahead))
+        self._avoid_pairs(context, votes, robot, them, relative, part)
 
     def _avoid_mates(self, context: NavigationContext, herding: HerdingTerm, votes: _Votes) -> None:
         """Herd mates closer than ``mate_clearance_m`` (or about to be) are obstacles too.
@@ -1090,9 +1080,35 @@ class ObstacleTerm:
         if not count:
             return
         robot, them, relative = robot[:count], them[:count], relative[:count]
-        clearance_m = self._parameters.mate_clearance_m
         # Two coincident mates part: the lower index to the left.
         part = np.where(robot < them, 1.0, -1.0)
+        self._avoid_pairs(
+            context,
+            votes,
+            robot,
+            them,
+            relative,
+            part,
+            influence_m=self._parameters.mate_clearance_m,
+        )
+
+    def _avoid_pairs(
+        self,
+        context: NavigationContext,
+        votes: _Votes,
+        robot: IntArray,
+        them: IntArray,
+        relative: FloatArray,
+        part: FloatArray,
+        *,
+        influence_m: float | None = None,
+    ) -> None:
+        """Votes of robots ``robot`` to avoid robots ``them`` (circles of their footprint).
+
+        ``relative``: each pair's probe (relative motion over the look-ahead); ``part``: ±1,
+        the side (left of the path, or right) a robot takes where the two coincide.
+        """
+        position = context.position_xy_m
         fallback = _left_of(context.path_target.projection.tangent_xy[robot]) * part[:, None]
         now = circle_surface(
             position[robot], position[them], self._radius[them], fallback_normal_xy=fallback
@@ -1103,7 +1119,7 @@ class ObstacleTerm:
             self._radius[them],
             fallback_normal_xy=fallback,
         )
-        votes.add(robot, *self._steer(context, robot, now, ahead, influence_m=clearance_m))
+        votes.add(robot, *self._steer(context, robot, now, ahead, influence_m=influence_m))
 
     def _steer(
         self,
