@@ -499,20 +499,15 @@ def herd_speed_m_s(
     return speed
 
 
-def _contiguous_xy(values: npt.ArrayLike) -> FloatArray:
-    """(N, 2) C-contiguous float64 ``values``, as the kernels take them (no copy if already).
+def _float_xy(values: npt.ArrayLike) -> FloatArray:
+    """(N, 2) float64 ``values`` as the kernels take them: any strides, no copy.
 
-    A plant's ``position_xy_m`` is a strided view of its (N, 3) array: copying it column
-    by column is about twice as fast as ``np.ascontiguousarray`` at 100,000 robots.
+    A plant's ``position_xy_m`` is a strided view of its (N, 3) array. The kernels index
+    it as it is (measured: the herding pass as fast on the view as on a copy), so the two
+    copies per update that made it contiguous are gone.
     """
-    array = np.asarray(values, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 2 or array.flags.c_contiguous:
-        contiguous: FloatArray = np.ascontiguousarray(array)
-        return contiguous
-    copy = np.empty(array.shape)
-    copy[:, 0] = array[:, 0]
-    copy[:, 1] = array[:, 1]
-    return copy
+    array: FloatArray = np.asarray(values, dtype=np.float64)
+    return array
 
 
 def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
@@ -538,7 +533,12 @@ def _heading_sin_cos(context: NavigationContext, n: int) -> tuple[FloatArray, Fl
     """
     sine = np.empty(n)
     cosine = np.empty(n)
-    _trig.sin_cos_into(_per_robot(context.heading_rad, n), sine, cosine)
+    heading = context.heading_rad  # often a strided view of the plant's attitudes
+    if not (
+        isinstance(heading, np.ndarray) and heading.dtype == np.float64 and heading.shape == (n,)
+    ):
+        heading = _per_robot(heading, n)
+    _trig.sin_cos_into(heading, sine, cosine)
     return sine, cosine
 
 
@@ -782,8 +782,8 @@ class HerdingTerm:
         if context is self._context and self._shared is not None:
             return self._shared
         found = self._search(context)
-        position = _contiguous_xy(context.position_xy_m)
-        velocity = _contiguous_xy(context.velocity_xy_m_s)
+        position = _float_xy(context.position_xy_m)
+        velocity = _float_xy(context.velocity_xy_m_s)
         self._velocity = velocity
         tangent = context.path_target.projection.tangent_xy
         left_normal = np.empty((tangent.shape[0], 2))  # (−t_y, t_x), column by column
