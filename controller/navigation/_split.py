@@ -188,8 +188,7 @@ def _usable_threads(requested: int | None) -> int:
     """
     if requested is None:
         requested = requested_threads()
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    wanted = (cores or 1) if requested is None else requested
+    wanted = _cores() if requested is None else requested
     if wanted <= 1:
         return 1
     numba = _numba()
@@ -198,6 +197,12 @@ def _usable_threads(requested: int | None) -> int:
         return 1
     numba.set_num_threads(wanted)
     return wanted
+
+
+def _cores() -> int:
+    """Cores this process may run on (at least 1)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return cores or 1
 
 
 def _numba() -> Any:
@@ -255,8 +260,7 @@ def helper_threads_allowed() -> bool:
     requested = _SPLITTER.requested
     if requested is None:
         requested = requested_threads()
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (cores or 1) >= 2 and requested != 1
+    return _cores() >= 2 and requested != 1
 
 
 def split_threads() -> int:

@@ -511,14 +511,9 @@ def _float_xy(values: npt.ArrayLike) -> FloatArray:
 
 
 def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
-    """(n,) contiguous float64 values (a scalar is repeated), as the kernels take them."""
-    if (
-        isinstance(values, np.ndarray)
-        and values.dtype == np.float64
-        and values.shape == (n,)
-        and values.flags.c_contiguous
-    ):
-        return values  # every update's case: no broadcast, no copy
+    """(n,) float64 values (a scalar is repeated), as the kernels take them (any strides)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64 and values.shape == (n,):
+        return values  # every update's case (maybe a strided view): no broadcast, no copy
     array: FloatArray = np.ascontiguousarray(
         np.broadcast_to(np.asarray(values, dtype=np.float64), (n,))
     )
@@ -533,12 +528,7 @@ def _heading_sin_cos(context: NavigationContext, n: int) -> tuple[FloatArray, Fl
     """
     sine = np.empty(n)
     cosine = np.empty(n)
-    heading = context.heading_rad  # often a strided view of the plant's attitudes
-    if not (
-        isinstance(heading, np.ndarray) and heading.dtype == np.float64 and heading.shape == (n,)
-    ):
-        heading = _per_robot(heading, n)
-    _trig.sin_cos_into(heading, sine, cosine)
+    _trig.sin_cos_into(_per_robot(context.heading_rad, n), sine, cosine)
     return sine, cosine
 
 

@@ -508,16 +508,17 @@ class NeighbourTracker:
                 return result
         lists = self._lists
         result = query.empty()
-        if lists is not None and lists.n_robots == n:
-            # How fast the bound grew over the list's life (the refused call included).
-            growth_m = float(self._moved[1]) / (lists.updates + 1)
-            self._adapt_skin(growth_m)
-            if not self._skin_m > _MIN_LIFETIME_UPDATES * growth_m:
-                # Lists would not last long enough to pay for their build (≈ 3 fresh
-                # searches): search afresh for a while, then measure again.
-                self._lists = None
-                self._fresh_updates_left = _FRESH_UPDATES_WHEN_SHORT_LIVED
-                return self._fresh(query, result)
+        # How fast the bound grew over the list's life (the refused call included).
+        if (
+            lists is not None
+            and lists.n_robots == n
+            and not self._adapt_skin(float(self._moved[1]) / (lists.updates + 1))
+        ):
+            # Lists would not last long enough to pay for their build (≈ 3 fresh
+            # searches): search afresh for a while, then measure again.
+            self._lists = None
+            self._fresh_updates_left = _FRESH_UPDATES_WHEN_SHORT_LIVED
+            return self._fresh(query, result)
         self._builds += 1
         lists = self._build(*self._build_arguments(query, query.x, query.y), True)
         self._lists = lists
@@ -564,9 +565,7 @@ class NeighbourTracker:
         ):
             return
         self._started_for = lists
-        growth_m = float(self._moved[1]) / lists.updates
-        self._adapt_skin(growth_m)
-        if not self._skin_m > _MIN_LIFETIME_UPDATES * growth_m:
+        if not self._adapt_skin(float(self._moved[1]) / lists.updates):
             return  # short-lived lists: the refused call decides (fresh searches)
         self._builds += 1
         # The positions are copied: x may be a view of the caller's array, updated in place.
@@ -611,11 +610,17 @@ class NeighbourTracker:
         lists = self._lists
         return second if lists is not None and lists.storage is first else first
 
-    def _adapt_skin(self, move_per_update_m: float) -> None:
+    def _adapt_skin(self, move_per_update_m: float) -> bool:
+        """Set the next skin from how fast the bound grew; whether lists would last.
+
+        False when even that skin gives lists shorter-lived than ``_MIN_LIFETIME_UPDATES``
+        updates, which do not pay for their build.
+        """
         low, high = _SKIN_RANGE_FRACTION
         # Shrinks at most by half per build: robots starting from rest move slowly at first.
         wanted = max(_TARGET_LIFETIME_UPDATES * move_per_update_m, 0.5 * self._skin_m)
         self._skin_m = min(max(wanted, low * self._view_radius_m), high * self._view_radius_m)
+        return self._skin_m > _MIN_LIFETIME_UPDATES * move_per_update_m
 
     def _build(
         self,
