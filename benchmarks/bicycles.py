@@ -2,7 +2,7 @@
 
 The shipped ``peloton`` team (3 human and 3 alien riders, 1 kHz physics, control at 100 Hz,
 herding navigation at 10 Hz) riding its course under
-:class:`controller.locomotion.bicycle.BicycleLocomotion`, free-running. Prints one JSON
+:class:`herdsman.controller.locomotion.bicycle.BicycleLocomotion`, free-running. Prints one JSON
 object per line per case, each with the machine:
 
 * ``bicycles_loop``: the team as shipped (the plant's own settings for a model with
@@ -46,10 +46,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mujoco
 from machine import describe_machine
 
-from config.loader import load_team
-from controller.hal.types import Health, JointCommands
-from controller.locomotion.bicycle import BicycleLocomotion
-from controller.service.assembly import Team, assemble
+from herdsman.config.loader import load_team
+from herdsman.controller.hal.types import Health, JointCommands
+from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.service.assembly import Team, assemble
 
 TEAM_FILE = Path(__file__).resolve().parent.parent / "config" / "teams" / "peloton.toml"
 TARGET_REAL_TIME_FACTOR = 20.0

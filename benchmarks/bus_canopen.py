@@ -10,7 +10,8 @@ Frame lengths (classic CAN, 11-bit identifier): ``47 + 8 n`` bits for ``n`` data
 including the 3-bit interframe space, and worst-case bit stuffing adds one bit per four of
 the ``34 + 8 n`` stuffed bits; an 8-byte frame is 111 bits nominal and 135 worst case, as
 ``../shared/buses.md`` gives. The driver's CPU per cycle is measured against the emulated
-drives in this process (:mod:`sim_backend.devices.canopen`, imported only here, so the driver
+drives in this process (:mod:`herdsman.sim_backend.devices.canopen`, imported only here, so the
+driver
 package itself never depends on the simulator): the process CPU of a whole cycle (write,
 emulated time step, read), so the driver's Notifier thread counts whenever it handles a
 frame, less the emulator's part: its time step (the control thread's CPU in ``advance``)
@@ -26,8 +27,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig
-from drivers.bus import GoalKind
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
+from herdsman.drivers.bus import GoalKind
 
 __all__ = ["FRAME_BITS_NOMINAL", "FRAME_BITS_WORST", "cycle_figures", "frame_bits"]
 
@@ -127,9 +128,9 @@ def cycle_figures(
 
 def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
     # Imported here only: the benchmark is the one place the driver meets its emulator.
-    from drivers.canopen.bus import CanOpenBus
-    from drivers.hardware_plant import SlotSpec
-    from sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
+    from herdsman.drivers.canopen.bus import CanOpenBus
+    from herdsman.drivers.hardware_plant import SlotSpec
+    from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
 
     robot = SimpleNamespace(motor_time_constant_s=0.05)
     bus = BusConfig(name="bench", protocol="canopen", port="bench", interface="virtual")

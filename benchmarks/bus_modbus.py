@@ -62,14 +62,14 @@ def cycle_figures(n_axes: int, *, cycles: int = 200) -> dict[str, Any]:
         ``driver_cpu_s_per_cycle``, ``cpu_fraction_of_wire`` and ``wall_s_per_cycle``
         (loopback TCP, including the emulator).
     """
-    from config.hardware import BusConfig, DeviceConfig, HardwareConfig
-    from controller.hal.types import MobilityLimits, RobotSpec
-    from controller.robot_models import DIFF_DRIVE
-    from drivers.bus import GoalKind
-    from drivers.hardware_plant import SlotSpec
-    from drivers.modbus.bus import ModbusBus
-    from sim_backend.devices.modbus.emulated import ModbusEmulatedBus
-    from sim_backend.emulated_hardware import EmulatedDevice
+    from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
+    from herdsman.controller.hal.types import MobilityLimits, RobotSpec
+    from herdsman.controller.robot_models import DIFF_DRIVE
+    from herdsman.drivers.bus import GoalKind
+    from herdsman.drivers.hardware_plant import SlotSpec
+    from herdsman.drivers.modbus.bus import ModbusBus
+    from herdsman.sim_backend.devices.modbus.emulated import ModbusEmulatedBus
+    from herdsman.sim_backend.emulated_hardware import EmulatedDevice
 
     units = math.ceil(n_axes / 2)
     robot = RobotSpec(

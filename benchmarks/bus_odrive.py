@@ -5,7 +5,7 @@ figures are arithmetic on the protocol: per cycle, one setpoint frame per axis (
 bytes) and one cyclic encoder estimate per axis (8 bytes), plus heartbeats at their rate.
 A classic CAN standard frame with 8 data bytes is 111 bits without stuffing and 135 bits
 with worst-case stuffing (``../shared/buses.md``). The driver's CPU per cycle is measured
-against the emulated axes in this process (:mod:`sim_backend.devices.odrive`, imported
+against the emulated axes in this process (:mod:`herdsman.sim_backend.devices.odrive`, imported
 only here, so the driver package itself never depends on the simulator): the process CPU
 of a whole cycle (write, emulated time step, read), so the driver's Notifier thread counts
 when it handles the axes' cyclic frames (during the time step), less the emulator's part:
@@ -22,8 +22,8 @@ from typing import Any, Final
 
 import numpy as np
 
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig
-from drivers.bus import GoalKind
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
+from herdsman.drivers.bus import GoalKind
 
 __all__ = ["FRAME_BITS_NOMINAL", "FRAME_BITS_WORST", "cycle_figures"]
 
@@ -92,9 +92,9 @@ def cycle_figures(
 
 def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
     # Imported here only: the benchmark is the one place the driver meets its emulator.
-    from drivers.hardware_plant import SlotSpec
-    from drivers.odrive.bus import ODriveCanBus
-    from sim_backend.devices.odrive.emulated import ODriveEmulatedBus
+    from herdsman.drivers.hardware_plant import SlotSpec
+    from herdsman.drivers.odrive.bus import ODriveCanBus
+    from herdsman.sim_backend.devices.odrive.emulated import ODriveEmulatedBus
 
     robot = SimpleNamespace(motor_time_constant_s=0.05)
     bus = BusConfig(name="bench", protocol="odrive_can", port="bench", interface="virtual")

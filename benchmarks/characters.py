@@ -3,7 +3,7 @@
 Prints one JSON object per line per measured case, with the machine:
 
 * ``hoppers_loop``: the shipped ``hopper_herd`` team (105 hoppers, 1 kHz physics, control
-  at 500 Hz, navigation at 10 Hz) through :class:`controller.runtime.loop.ControlLoop`
+  at 500 Hz, navigation at 10 Hz) through :class:`herdsman.controller.runtime.loop.ControlLoop`
   without telemetry or metrics: read, navigation, hopper locomotion with the joint PD,
   safety filter, write, two physics steps per tick. ``physics_wall_s`` is the part of the
   wall time spent inside MuJoCo's step (the plant's own count), ``other_wall_s`` the rest:
@@ -41,9 +41,9 @@ import mujoco
 import numpy as np
 from machine import describe_machine
 
-from config.loader import load_team
-from controller.runtime.loop import ControlLoop, CycleRecord
-from controller.service.assembly import Team, assemble
+from herdsman.config.loader import load_team
+from herdsman.controller.runtime.loop import ControlLoop, CycleRecord
+from herdsman.service.assembly import Team, assemble
 
 TEAMS = Path(__file__).resolve().parent.parent / "config" / "teams"
 

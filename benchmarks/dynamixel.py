@@ -4,7 +4,7 @@ One cycle is what the hardware plant does every control period: one SYNC_WRITE o
 Velocity (4 bytes per servo) and one read of Present Current, Velocity and Position
 (10 bytes per servo, addresses 126-135) with FAST_SYNC_READ (the servos' firmware has it)
 or, with ``--plain-sync-read``, SYNC_READ. The driver is the real one
-(:class:`drivers.dynamixel.bus.DynamixelBus` on dynamixel-sdk) talking to emulated
+(:class:`herdsman.drivers.dynamixel.bus.DynamixelBus` on dynamixel-sdk) talking to emulated
 XM430-W350 servos through an in-process serial port in *wire-time mode*: every reply is
 readable only after its bytes would have crossed the wire at the baud rate, after the
 servo's Return Delay Time.
@@ -44,14 +44,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import describe_machine
 
-from config.hardware import BusConfig, HardwareConfig
-from drivers.bus import GoalKind
-from drivers.dynamixel.bus import DynamixelBus
-from drivers.dynamixel.control_table import model_by_name
-from drivers.hardware_plant import SlotSpec
-from sim_backend.devices.dynamixel.chain import ServoChain
-from sim_backend.devices.dynamixel.servo import EmulatedServo
-from sim_backend.devices.dynamixel.transports import InProcessSerial
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.drivers.bus import GoalKind
+from herdsman.drivers.dynamixel.bus import DynamixelBus
+from herdsman.drivers.dynamixel.control_table import model_by_name
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
 READ_BYTES = 10  # Present Current 2 + Velocity 4 + Position 4
 WRITE_BYTES = 4  # Goal Velocity

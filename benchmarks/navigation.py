@@ -66,9 +66,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
 from reduced_order import _scene, build_scene
 
-from controller.navigation import _kernels
-from controller.navigation._split import set_threads, split_choices, split_threads
-from controller.navigation.neighbours import (
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation._split import set_threads, split_choices, split_threads
+from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
     find_neighbours,
@@ -91,8 +91,8 @@ _COMPILE_PROBE = """
 import json, time
 start = time.perf_counter()
 import numpy as np
-from controller.navigation.neighbours import NeighbourTracker, find_neighbours
-from controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.neighbours import NeighbourTracker, find_neighbours
+from herdsman.controller.navigation.path import CatmullRomPath
 imported = time.perf_counter()
 probe = np.random.default_rng(0).random((20, 2))
 find_neighbours(probe, k=3, view_radius_m=0.5)
@@ -119,9 +119,9 @@ def _load() -> float:
 def _herding_terms() -> tuple[Callable[[], Sequence[Any]] | None, dict[str, Any], str]:
     """A factory of the herding terms, their visibility parameters, and what was found."""
     try:
-        herding = importlib.import_module("controller.navigation.herding")
+        herding = importlib.import_module("herdsman.controller.navigation.herding")
     except ImportError as err:
-        return None, {}, f"controller.navigation.herding not importable: {err}"
+        return None, {}, f"herdsman.controller.navigation.herding not importable: {err}"
     parameters = herding.HerdingParameters()
     visibility = {
         "k": parameters.n_neighbours,

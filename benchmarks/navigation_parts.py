@@ -33,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
 from reduced_order import build_scene
 
-from controller.navigation import _kernels
-from controller.navigation._split import set_threads, split_threads
-from controller.navigation.herding import HerdingParameters, herding_terms
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation._split import set_threads, split_threads
+from herdsman.controller.navigation.herding import HerdingParameters, herding_terms
 
 PERIOD_S = 0.01
 WARM_UP_TICKS = 60

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import describe_machine
 
-from controller.hal import (
+from herdsman.controller.hal import (
     CommandMode,
     JointCommands,
     MobilityLimits,
@@ -39,15 +39,15 @@ from controller.hal import (
     RobotSpec,
     create_plant,
 )
-from controller.locomotion import LocomotionController
-from controller.navigation.controller import (
+from herdsman.controller.locomotion import LocomotionController
+from herdsman.controller.navigation.controller import (
     NavigationController,
     NavigationParameters,
 )
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.terms import NavigationTerm
-from controller.robot_models import build_spec
-from controller.runtime import ControlLoop, LoopRates
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.terms import NavigationTerm
+from herdsman.controller.robot_models import build_spec
+from herdsman.controller.runtime import ControlLoop, LoopRates
 
 CONTROL_HZ = 100.0
 NAVIGATION_HZ = 10.0

@@ -4,7 +4,7 @@ A team file is TOML. Load one with :func:`load_team`; every problem in it (a typ
 a wrong type, a rule broken across fields) is reported at once in one :class:`ConfigError`
 that names the file, the group or robot, and the key, and says what is allowed::
 
-    >>> from config import load_team, default_team_path
+    >>> from herdsman.config import load_team, default_team_path
     >>> team = load_team(default_team_path())
     >>> [robot.name for robot in team.resolved_robots()][:3]
     ['herd-00', 'herd-01', 'herd-02']
@@ -19,8 +19,13 @@ reverse.
 
 from __future__ import annotations
 
-from config.errors import ConfigError, Problem
-from config.loader import (
+if __name__ != "herdsman.config":
+    # The folder is installed as herdsman.config; imported under its folder name it would be a
+    # second copy with its own state, and a generic top-level name that shadows others.
+    raise ImportError(f"import herdsman.config, not {__name__} (pip install -e . first)")
+
+from herdsman.config.errors import ConfigError, Problem
+from herdsman.config.loader import (
     default_team_path,
     load_course,
     load_team,
@@ -29,7 +34,7 @@ from config.loader import (
     shipped_teams,
     team_from_dict,
 )
-from config.schema import (
+from herdsman.config.schema import (
     CourseConfig,
     FaultConfig,
     GroupConfig,

@@ -5,7 +5,7 @@ its own words. A user wrote a TOML file, so this module says instead *where* (th
 name, found in the data that was validated), *which key* (dotted, as written in TOML) and
 *what is allowed* versus *what was given*, in TOML's vocabulary (table, array, string).
 
-Validators in :mod:`config.schema` that check rules across fields raise :func:`rule_error`,
+Validators in :mod:`herdsman.config.schema` that check rules across fields raise :func:`rule_error`,
 which carries any number of located problems in one pydantic error; :func:`translate`
 unpacks them again.
 """
@@ -26,7 +26,7 @@ from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 from pydantic_core import ErrorDetails, PydanticCustomError
 
-from config.errors import Problem
+from herdsman.config.errors import Problem
 
 Loc = tuple[str | int, ...]
 """A location inside validated data, as pydantic writes it."""

@@ -7,7 +7,8 @@ shipped course (``file = "oval"`` → ``config/courses/oval.toml``). Robot types
 shipped table ``config/data/robot_types.toml`` plus the team's own ``[types.NAME]`` tables;
 a team type replaces a shipped type of the same name entirely.
 
-Every failure raises :class:`~config.errors.ConfigError`: a missing or unreadable file, text
+Every failure raises :class:`~herdsman.config.errors.ConfigError`: a missing or unreadable file,
+text
 that is not UTF-8 or not TOML, and every schema problem, each naming the file.
 """
 
@@ -17,14 +18,15 @@ import functools
 import re
 import tomllib
 from collections.abc import Mapping
+from importlib import resources
 from pathlib import Path
 from typing import Any, Final
 
 from pydantic import TypeAdapter, ValidationError
 
-from config._messages import Loc, describe, quote_name, suggestion, toml_key, translate
-from config.errors import ConfigError, Problem
-from config.schema import CourseConfig, Name, RobotTypeConfig, TeamConfig, validate_team
+from herdsman.config._messages import Loc, describe, quote_name, suggestion, toml_key, translate
+from herdsman.config.errors import ConfigError, Problem
+from herdsman.config.schema import CourseConfig, Name, RobotTypeConfig, TeamConfig, validate_team
 
 __all__ = [
     "COURSES_DIR",
@@ -40,7 +42,9 @@ __all__ = [
     "team_from_dict",
 ]
 
-_PACKAGE_DIR: Final = Path(__file__).resolve().parent
+# The package is installed as a folder (never zipped), so its resources are real paths:
+# the EDS reader and error messages need file names a user can open.
+_PACKAGE_DIR: Final = Path(str(resources.files("herdsman.config")))
 TEAMS_DIR: Final = _PACKAGE_DIR / "teams"
 """Folder of the shipped example teams."""
 COURSES_DIR: Final = _PACKAGE_DIR / "courses"
@@ -246,13 +250,13 @@ def load_team(path: str | Path) -> TeamConfig:
 
     Reads the TOML, resolves the course, merges the shipped robot types with the team's
     own, validates everything and checks the rules across fields (see
-    :class:`~config.schema.TeamConfig`).
+    :class:`~herdsman.config.schema.TeamConfig`).
 
     Args:
         path: The team file.
 
     Returns:
-        The team, with :attr:`~config.schema.TeamConfig.source_path` set to ``path``.
+        The team, with :attr:`~herdsman.config.schema.TeamConfig.source_path` set to ``path``.
 
     Raises:
         ConfigError: with every problem found, each naming the file, the place (group,

@@ -7,9 +7,9 @@ robots. Every model here is frozen and forbids unknown keys; every float must be
 Values are checked strictly: a string is never taken for a number (``count = "10"`` is an
 error, not 10).
 
-The loader (:mod:`config.loader`) reads the file, resolves ``course = { file = … }`` and
+The loader (:mod:`herdsman.config.loader`) reads the file, resolves ``course = { file = … }`` and
 merges the shipped robot types before these models see the data; :func:`validate_team` turns
-pydantic's errors into a :class:`~config.errors.ConfigError` that names the file, the group
+pydantic's errors into a :class:`~herdsman.config.errors.ConfigError` that names the file, the group
 or robot, and the key.
 """
 
@@ -35,7 +35,7 @@ from pydantic import (
 )
 from pydantic_core import ErrorDetails
 
-from config._messages import (
+from herdsman.config._messages import (
     Loc,
     custom_error,
     describe,
@@ -48,8 +48,8 @@ from config._messages import (
     translate,
     unknown_key_message,
 )
-from config.errors import ConfigError, Problem
-from config.hardware import (
+from herdsman.config.errors import ConfigError, Problem
+from herdsman.config.hardware import (
     CAN_PROTOCOLS,
     DEVICE_ID_RANGES,
     HARDWARE_BACKEND,
@@ -268,7 +268,7 @@ class HerdingConfig(_Model):
     the field of view, wants to stand ``spacing_m`` from each, and steers toward that
     herding position by the paper's PD law ``atan2(ẏ + kp·e_y + kd·ė_y, ẋ + kp·e_x +
     kd·ė_x)``; its speed is the nominal speed plus ``speed_gain_per_s`` times the error
-    along its heading. See :mod:`controller.navigation.herding`. ``spacing_m`` must be less
+    along its heading. See :mod:`herdsman.controller.navigation.herding`. ``spacing_m`` must be less
     than ``view_radius_m``.
     """
 
@@ -919,7 +919,7 @@ class AvoidanceConfig(_Model):
     A robot steers around an obstacle once its clearance (the distance from its footprint
     to the obstacle) is below ``influence_m``, or will be within ``lookahead_s`` at its
     current velocity; the vote has ``weight`` (relative to path following) at contact. See
-    :mod:`controller.navigation.obstacles`.
+    :mod:`herdsman.controller.navigation.obstacles`.
     """
 
     influence_m: float = Field(
@@ -953,7 +953,8 @@ class AvoidanceConfig(_Model):
 class TeamConfig(_Model):
     """A whole team: course, rates, navigation, spawn rows, robot types and robots.
 
-    Build one with :func:`config.load_team` (from a file) or :func:`config.team_from_dict`;
+    Build one with :func:`herdsman.config.load_team` (from a file) or
+    :func:`herdsman.config.team_from_dict`;
     both resolve the course and merge the shipped robot types into :attr:`types`.
     Validating a ``TeamConfig`` directly checks the same rules but merges nothing.
 

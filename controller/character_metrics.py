@@ -21,9 +21,9 @@ from typing import Any, Final
 
 import numpy as np
 
-from controller.hal.types import FloatArray, Health, PlantSpec
-from controller.robot_models import BICYCLE, HOPPER
-from controller.runtime.loop import CycleRecord
+from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
+from herdsman.controller.robot_models import BICYCLE, HOPPER
+from herdsman.controller.runtime.loop import CycleRecord
 
 __all__ = ["CharacterMetrics"]
 

@@ -28,10 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.hal.types import BoolArray, FloatArray, Health, IntArray, PlantSpec
-from controller.navigation.desired import wrap_angle
-from controller.navigation.neighbours import find_neighbours
-from controller.runtime.loop import CycleRecord
+from herdsman.controller.hal.types import BoolArray, FloatArray, Health, IntArray, PlantSpec
+from herdsman.controller.navigation.desired import wrap_angle
+from herdsman.controller.navigation.neighbours import find_neighbours
+from herdsman.controller.runtime.loop import CycleRecord
 
 SETTLE_SPACING_FRACTION = 0.25
 SETTLE_SPEED_FRACTION = 0.10

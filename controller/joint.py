@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import FloatArray
+from herdsman.controller.hal.types import FloatArray
 
 __all__ = ["JointGains", "pd_efforts"]
 

@@ -29,10 +29,10 @@ from typing import Any, Final, Protocol
 
 import numpy as np
 
-from controller.hal.types import FloatArray, Health, IntArray, PlantSpec
-from controller.navigation.obstacles import Obstacles
-from controller.navigation.path import PathProjection
-from controller.runtime.loop import CycleRecord
+from herdsman.controller.hal.types import FloatArray, Health, IntArray, PlantSpec
+from herdsman.controller.navigation.obstacles import Obstacles
+from herdsman.controller.navigation.path import PathProjection
+from herdsman.controller.runtime.loop import CycleRecord
 
 PENETRATION_CHECK_PERIOD_S: Final = 0.02
 """Plant time between two obstacle-penetration checks (50 Hz)."""

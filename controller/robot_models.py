@@ -20,8 +20,8 @@ bicycle        ``steer``                        revolute   effort (N·m)
 A point mass's two "joints" are the world-frame x and y components of its drive.
 
 The articulated models (``hopper``, ``bicycle``) are simulated on MuJoCo
-(:mod:`sim_backend.articulated`): their joints take efforts only, computed by the joint
-controller (:mod:`controller.joint`) from the locomotion's targets. Their limits:
+(:mod:`herdsman.sim_backend.articulated`): their joints take efforts only, computed by the joint
+controller (:mod:`herdsman.controller.joint`) from the locomotion's targets. Their limits:
 
 * effort: ``RobotSpec.joint_effort_limits[name]`` if given, else ``drive_effort_limit``;
 * velocity: 0, because none of them accepts a velocity goal;
@@ -44,8 +44,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Final
 
-from controller.hal.errors import SpecError
-from controller.hal.types import CommandMode, JointKind, JointSpec, PlantSpec, RobotSpec
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import CommandMode, JointKind, JointSpec, PlantSpec, RobotSpec
 
 DIFF_DRIVE: Final = "diff_drive"
 POINT_MASS: Final = "point_mass"

@@ -1,6 +1,7 @@
 """What the hardware plant needs from one bus of devices, whatever the protocol.
 
-A bus driver (:class:`drivers.dynamixel.bus.DynamixelBus`, later CANopen and Modbus) owns one
+A bus driver (:class:`herdsman.drivers.dynamixel.bus.DynamixelBus`, later CANopen and Modbus) owns
+one
 port or channel and the devices on it, listed once in a fixed order (*slots*). Every
 control cycle the plant calls :meth:`DeviceBus.write` once and :meth:`DeviceBus.read` once
 with arrays over the slots, so a bus turns a cycle into as few transactions as its protocol
@@ -22,7 +23,7 @@ from typing import Final, Protocol
 
 import numpy as np
 
-from controller.hal.types import BoolArray, FloatArray, Int8Array
+from herdsman.controller.hal.types import BoolArray, FloatArray, Int8Array
 
 __all__ = [
     "MODE_GOAL_KIND",

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
-from drivers.errors import BusOpenError
+from herdsman.drivers.errors import BusOpenError
 
 __all__ = ["FoundNode", "format_nodes", "scan_can"]
 
@@ -143,7 +143,13 @@ def _describe(node: Any) -> str:
 
 
 def _listen_odrive(bus: Any, listen_s: float) -> list[FoundNode]:
-    from drivers.odrive.protocol import AxisState, Command, decode, describe_errors, split_id
+    from herdsman.drivers.odrive.protocol import (
+        AxisState,
+        Command,
+        decode,
+        describe_errors,
+        split_id,
+    )
 
     seen: dict[int, str] = {}
     deadline = time.monotonic() + listen_s

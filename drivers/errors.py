@@ -14,12 +14,12 @@
 Vendor errors (dynamixel-sdk result codes, python-can and pymodbus exceptions) are
 translated into these at the driver boundary with ``raise … from err``. Inside the control
 loop nothing here is raised through the loop: a failure becomes the robot's health and
-reason (see :mod:`drivers.hardware_plant`).
+reason (see :mod:`herdsman.drivers.hardware_plant`).
 """
 
 from __future__ import annotations
 
-from controller.hal.errors import HalError
+from herdsman.controller.hal.errors import HalError
 
 __all__ = [
     "BusOpenError",

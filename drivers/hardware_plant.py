@@ -1,11 +1,11 @@
 """The hardware plant: robots' joints mapped onto devices on buses, behind the Plant seam.
 
 Every robot of the spec is driven by real (or emulated) devices named in the team file
-(:class:`config.hardware.HardwareLayout`): one device per joint, on a bus, with the joint's
+(:class:`herdsman.config.hardware.HardwareLayout`): one device per joint, on a bus, with the joint's
 direction, zero offset and gear ratio. Buses are opened by protocol (``"dynamixel"``, …)
 from :data:`BUS_PROTOCOLS`, imported lazily like the plant backends.
 
-Lifecycle (enforced by :class:`~controller.hal.plant.LifecyclePlant`):
+Lifecycle (enforced by :class:`~herdsman.controller.hal.plant.LifecyclePlant`):
 
 * ``configure`` opens every bus and checks every device (model, firmware): all problems are
   reported at once, and nothing stays open if one bus fails;
@@ -21,11 +21,11 @@ the id, its devices are stopped, and the rest of the group goes on. :meth:`clear
 re-arms it (reboots faulted devices) and restarts it from its measured state.
 
 Poses: a differential-drive robot's pose comes from wheel odometry
-(:class:`~drivers.odometry.DiffDriveOdometry`), or, with ``pose_source = "external"``,
+(:class:`~herdsman.drivers.odometry.DiffDriveOdometry`), or, with ``pose_source = "external"``,
 from :meth:`HardwarePlant.feed_pose` (motion capture or a localiser). A point-mass robot's
 two linear axes are its world x and y.
 
-Time: ``advance(until_s)`` waits for wall time (:class:`~drivers.bus.WallTimeSource`);
+Time: ``advance(until_s)`` waits for wall time (:class:`~herdsman.drivers.bus.WallTimeSource`);
 under emulation the emulator passes its own time source in ``setup.options["time_source"]``
 so the real driver stack can run faster than real time.
 """
@@ -39,10 +39,10 @@ from typing import Any, Final
 
 import numpy as np
 
-from config.hardware import HardwareLayout
-from controller.hal.errors import SpecError
-from controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
-from controller.hal.types import (
+from herdsman.config.hardware import HardwareLayout
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
+from herdsman.controller.hal.types import (
     CommandMode,
     Health,
     IntArray,
@@ -50,7 +50,7 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.robot_models import (
+from herdsman.controller.robot_models import (
     DIFF_DRIVE,
     DRIVE_X,
     DRIVE_Y,
@@ -58,20 +58,20 @@ from controller.robot_models import (
     WHEEL_LEFT,
     WHEEL_RIGHT,
 )
-from drivers.bus import MODE_GOAL_KIND, DeviceBus, GoalKind, TimeSource, WallTimeSource
-from drivers.errors import DriverError
-from drivers.odometry import DiffDriveOdometry
+from herdsman.drivers.bus import MODE_GOAL_KIND, DeviceBus, GoalKind, TimeSource, WallTimeSource
+from herdsman.drivers.errors import DriverError
+from herdsman.drivers.odometry import DiffDriveOdometry
 
 __all__ = ["BUS_PROTOCOLS", "HardwarePlant", "SlotSpec"]
 
 BUS_PROTOCOLS: Final[Mapping[str, str]] = {
-    "dynamixel": "drivers.dynamixel.bus:DynamixelBus",
-    "canopen": "drivers.canopen.bus:CanOpenBus",
-    "odrive_can": "drivers.odrive.bus:ODriveCanBus",
-    "modbus_rtu": "drivers.modbus.bus:ModbusBus",
-    "modbus_tcp": "drivers.modbus.bus:ModbusBus",
+    "dynamixel": "herdsman.drivers.dynamixel.bus:DynamixelBus",
+    "canopen": "herdsman.drivers.canopen.bus:CanOpenBus",
+    "odrive_can": "herdsman.drivers.odrive.bus:ODriveCanBus",
+    "modbus_rtu": "herdsman.drivers.modbus.bus:ModbusBus",
+    "modbus_tcp": "herdsman.drivers.modbus.bus:ModbusBus",
 }
-"""Bus protocol name → ``module:Class`` of its :class:`~drivers.bus.DeviceBus`."""
+"""Bus protocol name → ``module:Class`` of its :class:`~herdsman.drivers.bus.DeviceBus`."""
 
 _COMMAND_GOAL: Final = np.array(
     [GoalKind.STOP, GoalKind.POSITION, GoalKind.VELOCITY, GoalKind.EFFORT], dtype=np.int8
@@ -118,10 +118,10 @@ class HardwarePlant(LifecyclePlant):
     Args:
         spec: The robots (every one must be described in the layout).
         setup: Start poses (the odometry's initial poses) and options:
-            ``"hardware"`` (required): the :class:`~config.hardware.HardwareLayout`;
+            ``"hardware"`` (required): the :class:`~herdsman.config.hardware.HardwareLayout`;
             ``"ports"``: optional mapping bus name → an open serial-like object to use
             instead of opening the bus's port (emulated transports);
-            ``"time_source"``: optional :class:`~drivers.bus.TimeSource`.
+            ``"time_source"``: optional :class:`~herdsman.drivers.bus.TimeSource`.
 
     Raises:
         SpecError: no layout, a robot or joint without a device, an unknown bus protocol,

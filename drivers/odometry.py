@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.types import BoolArray, FloatArray
+from herdsman.controller.hal.types import BoolArray, FloatArray
 
 __all__ = ["DiffDriveOdometry"]
 

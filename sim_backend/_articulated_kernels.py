@@ -1,4 +1,6 @@
-"""Compiled per-tick passes of the articulated plant (numba), for :mod:`sim_backend.articulated`.
+"""Compiled per-tick passes of the articulated plant (numba).
+
+Used by :mod:`herdsman.sim_backend.articulated`.
 
 Nothing here is public. Each control tick the plant reads every robot's state out of
 MuJoCo's arrays, checks the physics stayed finite, looks for falls and for contacts between
@@ -8,8 +10,8 @@ time; as one loop each they cost a few µs. Around every ``mj_step`` call the gu
 two fused passes (:func:`snapshot_if_sound` before, :func:`sound_and_falls` after), since
 each compiled call costs about 0.1 µs per argument to dispatch and, right after a physics
 step, several µs more for cold caches. The arithmetic is that of the numpy formulation
-(:func:`sim_backend.articulated.rpy_from_quaternion`,
-:func:`~sim_backend.articulated.rotate_to_world`) in the same order; ``atan2`` and ``asin``
+(:func:`herdsman.sim_backend.articulated.rpy_from_quaternion`,
+:func:`~herdsman.sim_backend.articulated.rotate_to_world`) in the same order; ``atan2`` and ``asin``
 come from the C library here and from numpy's own vectorised routines there, which may
 differ in the last bit.
 
@@ -27,7 +29,7 @@ from typing import Any, Final, TypeVar, cast
 import numpy as np
 from numba import njit
 
-from controller.hal.types import BoolArray, FloatArray, Health, Int8Array, IntArray
+from herdsman.controller.hal.types import BoolArray, FloatArray, Health, Int8Array, IntArray
 
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 

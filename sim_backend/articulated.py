@@ -1,9 +1,9 @@
 r"""Articulated rigid-body plant on MuJoCo: hoppers, bicyclists and wheeled robots in one model.
 
-Backend ``"mujoco"`` of :func:`controller.hal.create_plant`. The whole group is ONE MuJoCo
+Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`. The whole group is ONE MuJoCo
 model, generated at ``configure`` from the spec: every robot's character
-(:mod:`sim_backend.characters`, chosen by ``robot.model``) writes an MJCF fragment, and
-:func:`sim_backend.articulated_mjcf.group_mjcf` splices them with a ground plane into one
+(:mod:`herdsman.sim_backend.characters`, chosen by ``robot.model``) writes an MJCF fragment, and
+:func:`herdsman.sim_backend.articulated_mjcf.group_mjcf` splices them with a ground plane into one
 document. No model is written by hand for any group size.
 
 Physics
@@ -77,7 +77,7 @@ Cost per tick
 -------------
 
 Reading the state, applying efforts, the stability and fall checks and the contact scan
-are compiled passes over MuJoCo's arrays (:mod:`sim_backend._articulated_kernels`, numba):
+are compiled passes over MuJoCo's arrays (:mod:`herdsman.sim_backend._articulated_kernels`, numba):
 about 20 µs per control tick together for 105 hoppers on the 2-core development machine,
 against about 500 µs for the two physics steps. ``physics_wall_s`` counts the time spent
 inside MuJoCo's step.
@@ -108,7 +108,7 @@ Options (``PlantSetup.options``)
   call: gusts and ground unevenness, for robustness runs.
 * ``solver_iterations`` (default 20): most constraint-solver iterations per step.
 
-Unknown keys raise :class:`~controller.hal.SpecError`.
+Unknown keys raise :class:`~herdsman.controller.hal.SpecError`.
 """
 
 from __future__ import annotations
@@ -123,9 +123,9 @@ from typing import Any, Final
 import mujoco
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -137,10 +137,10 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from sim_backend import _articulated_kernels as kernels
-from sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
-from sim_backend.characters.base import VELOCITY_ACTUATOR_SUFFIX, Character, load_character
-from sim_backend.reduced_order import ScheduledFault, parse_scheduled_faults
+from herdsman.sim_backend import _articulated_kernels as kernels
+from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
+from herdsman.sim_backend.characters.base import VELOCITY_ACTUATOR_SUFFIX, Character, load_character
+from herdsman.sim_backend.reduced_order import ScheduledFault, parse_scheduled_faults
 
 __all__ = [
     "DEFAULT_PHYSICS_STEP_S",
@@ -438,14 +438,14 @@ class _Layout:
 class ArticulatedPlant(LifecyclePlant):
     """A group of articulated characters simulated in one MuJoCo model.
 
-    Backend ``"mujoco"`` of :func:`controller.hal.create_plant`; the module docstring gives
+    Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`; the module docstring gives
     the physics, the meaning of commands and state, the stability guard and the options.
     ``configure`` builds the model (so it may take a moment for a large group) and puts
     every robot at its start pose at time 0.
 
     Args:
         spec: Robots and joints; every robot's model needs a character in
-            :data:`sim_backend.characters.base.CHARACTERS` whose joints are the robot's
+            :data:`herdsman.sim_backend.characters.base.CHARACTERS` whose joints are the robot's
             spec joints, in order.
         setup: Start poses (ground points), seed, physics step and options.
 
@@ -460,7 +460,7 @@ class ArticulatedPlant(LifecyclePlant):
             physics' share of a run from the controllers'.
 
     Example:
-        >>> from controller.hal import create_plant
+        >>> from herdsman.controller.hal import create_plant
         >>> with create_plant("mujoco", spec, setup) as plant:  # doctest: +SKIP
         ...     plant.configure(); plant.activate()
         ...     plant.write(commands); plant.advance(0.002); state = plant.read()
@@ -621,7 +621,7 @@ class ArticulatedPlant(LifecyclePlant):
         """Load every compiled pass now, so that the first ticks of a run do not pay for it.
 
         Called with the argument types of the control ticks; compiles only the first time
-        after an edit of :mod:`sim_backend._articulated_kernels`.
+        after an edit of :mod:`herdsman.sim_backend._articulated_kernels`.
         """
         _, data, layout = self._parts()
         n = self.spec.n_robots

@@ -14,8 +14,12 @@ from dataclasses import dataclass
 from typing import Final
 from xml.sax.saxutils import quoteattr
 
-from controller.hal.errors import SpecError
-from sim_backend.characters.base import COLLISION_GROUND, COLLISION_ROBOT, CharacterFragment
+from herdsman.controller.hal.errors import SpecError
+from herdsman.sim_backend.characters.base import (
+    COLLISION_GROUND,
+    COLLISION_ROBOT,
+    CharacterFragment,
+)
 
 GROUND_FRICTION: Final = (1.0, 0.005, 0.0001)
 """Sliding, torsional and rolling friction of the ground (MuJoCo's defaults, as for dry
@@ -33,7 +37,7 @@ class PhysicsOptions:
         explicit_damping: Integrate with semi-implicit ``Euler``, joint damping explicit
             (``eulerdamp`` off), instead of ``implicitfast``. Only for models without
             velocity-dependent actuator forces and with light joint damping (the plant
-            decides, see :mod:`sim_backend.articulated`): for those both integrators
+            decides, see :mod:`herdsman.sim_backend.articulated`): for those both integrators
             compute the same update except that the damping force uses the velocity at
             the start of the step, and the step skips a factorisation of M + h·D (about
             35 µs of 290 µs per step for 105 hoppers, measured).

@@ -52,7 +52,7 @@ import numpy.typing as npt
 from numba import njit
 from scipy.spatial import cKDTree
 
-from controller.hal.types import FloatArray, IntArray
+from herdsman.controller.hal.types import FloatArray, IntArray
 
 _EMPTY_PAIRS_SHAPE = (0, 2)
 _DENSE_TABLE_CELLS_PER_ROBOT = 16
@@ -163,7 +163,7 @@ def _grid_candidates(
     new_cell[0] = True
     np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=new_cell[1:])
     cell_start = np.flatnonzero(new_cell)
-    cell_count = np.diff(np.append(cell_start, n))
+    cell_count: IntArray = np.diff(np.append(cell_start, n)).astype(np.intp, copy=False)
     cell_key = sorted_keys[cell_start]
 
     offsets = (1, row_width - 1, row_width, row_width + 1)

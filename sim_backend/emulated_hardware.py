@@ -2,7 +2,8 @@
 
 :class:`EmulatedHardwarePlant` (backend ``"emulated"``, what ``herdsman run --emulate``
 uses) puts emulated devices behind every bus of the team file — devices that speak the
-real wire protocol — and connects the unchanged :class:`~drivers.hardware_plant.HardwarePlant`
+real wire protocol — and connects the unchanged
+:class:`~herdsman.drivers.hardware_plant.HardwarePlant`
 and its bus drivers to them. The emulated motors' physics keeps the time, so a HIL run
 through the real driver stack can go faster than real time, and the devices' watchdogs
 count that time.
@@ -10,7 +11,7 @@ count that time.
 Each bus protocol has an emulated bus (:class:`EmulatedBus`), found by name in
 :data:`EMULATED_BUSES` and imported lazily:
 
-* ``dynamixel``: a chain of emulated servos (:mod:`sim_backend.devices.dynamixel`) behind
+* ``dynamixel``: a chain of emulated servos (:mod:`herdsman.sim_backend.devices.dynamixel`) behind
   an in-process serial object (:class:`DynamixelEmulatedBus`);
 * ``canopen``, ``odrive_can``: nodes on python-can's in-process virtual bus;
 * ``modbus_rtu``, ``modbus_tcp``: a Modbus drive server on a pseudo-terminal or loopback TCP.
@@ -45,17 +46,17 @@ from typing import Any, Final, Protocol
 
 import numpy as np
 
-from config.hardware import HARDWARE_BACKEND, BusConfig, DeviceConfig, HardwareLayout
-from controller.hal.composite import split_spec
-from controller.hal.errors import SpecError
-from controller.hal.plant import PlantSetup
-from controller.hal.types import PlantSpec, RobotSpec
-from drivers.dynamixel.control_table import model_by_name
-from drivers.hardware_plant import HardwarePlant
-from sim_backend.devices.dynamixel.chain import ServoChain
-from sim_backend.devices.dynamixel.servers import PtyServer, TcpServer
-from sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
-from sim_backend.devices.dynamixel.transports import InProcessSerial
+from herdsman.config.hardware import HARDWARE_BACKEND, BusConfig, DeviceConfig, HardwareLayout
+from herdsman.controller.hal.composite import split_spec
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.plant import PlantSetup
+from herdsman.controller.hal.types import PlantSpec, RobotSpec
+from herdsman.drivers.dynamixel.control_table import model_by_name
+from herdsman.drivers.hardware_plant import HardwarePlant
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.servers import PtyServer, TcpServer
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
+from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
 __all__ = [
     "DEFAULT_EMULATED_MODEL",
@@ -120,11 +121,11 @@ class EmulatedBus(Protocol):
 
 
 EMULATED_BUSES: Final[Mapping[str, str]] = {
-    "dynamixel": "sim_backend.emulated_hardware:DynamixelEmulatedBus",
-    "canopen": "sim_backend.devices.canopen.emulated:CanOpenEmulatedBus",
-    "odrive_can": "sim_backend.devices.odrive.emulated:ODriveEmulatedBus",
-    "modbus_rtu": "sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
-    "modbus_tcp": "sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
+    "dynamixel": "herdsman.sim_backend.emulated_hardware:DynamixelEmulatedBus",
+    "canopen": "herdsman.sim_backend.devices.canopen.emulated:CanOpenEmulatedBus",
+    "odrive_can": "herdsman.sim_backend.devices.odrive.emulated:ODriveEmulatedBus",
+    "modbus_rtu": "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
+    "modbus_tcp": "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
 }
 """Bus protocol → ``module:Class`` of its :class:`EmulatedBus`."""
 
@@ -273,7 +274,7 @@ class EmulatedHardwarePlant(HardwarePlant):
         time: The emulated clock.
 
     Raises:
-        SpecError: see :class:`~drivers.hardware_plant.HardwarePlant`; a fault naming an
+        SpecError: see :class:`~herdsman.drivers.hardware_plant.HardwarePlant`; a fault naming an
             unknown robot; unknown options; a protocol that cannot be emulated.
     """
 
@@ -385,7 +386,7 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
     the team with ``--emulate`` instead).
 
     Args:
-        team: An assembled :class:`controller.service.assembly.Team`.
+        team: An assembled :class:`herdsman.service.assembly.Team`.
         transport: ``"tcp"`` or ``"pty"``, for the Dynamixel chains.
 
     Yields:

@@ -13,7 +13,7 @@ every layout of the model groups. The yaw stays numpy's ``arctan2`` (its SIMD lo
 from libm's ``atan2`` by an ulp on about 1 % of the angles, and is faster). A physics step
 of the diff drives without effort commands is a few loops the compiler vectorises; with
 effort commands, and for the point masses, a step stays numpy passes. The contact check
-is compiled too (:mod:`sim_backend.contacts`).
+is compiled too (:mod:`herdsman.sim_backend.contacts`).
 
 Measured on the 2-core development machine, the plant alone (constant wheel goals), the
 compiled passes against the numpy code they replaced, in one process: ``read`` +
@@ -95,7 +95,7 @@ What the state reports
   physics step (``m (dv/dt + c v)``, split over the wheels with the yaw torque); 0 when
   DISABLED or faulted.
 * ``contact_pairs``: pairs whose footprints overlap after the last ``advance`` (see
-  :mod:`sim_backend.contacts`). This is a reduced-order plant: there is **no collision
+  :mod:`herdsman.sim_backend.contacts`). This is a reduced-order plant: there is **no collision
   response**, robots pass through each other; contacts are reported and counted only.
 
 Options (``PlantSetup.options``)
@@ -109,7 +109,7 @@ Options (``PlantSetup.options``)
   ``{"robot": name, "at_s": time, "reason": text}``; each fires at the first physics-step
   boundary at or after ``at_s`` (so dry runs can demonstrate fault isolation).
 
-Unknown option keys raise :class:`~controller.hal.SpecError`, so a typo in a team file is
+Unknown option keys raise :class:`~herdsman.controller.hal.SpecError`, so a typo in a team file is
 reported instead of ignored.
 """
 
@@ -125,9 +125,9 @@ from typing import Any, Final, NamedTuple
 import numpy as np
 from numba import njit
 
-from controller.hal.errors import SpecError
-from controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -138,7 +138,7 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.robot_models import (
+from herdsman.controller.robot_models import (
     DIFF_DRIVE,
     DRIVE_X,
     DRIVE_Y,
@@ -146,7 +146,7 @@ from controller.robot_models import (
     WHEEL_LEFT,
     WHEEL_RIGHT,
 )
-from sim_backend.contacts import ContactTracker
+from herdsman.sim_backend.contacts import ContactTracker
 
 ROLLING_DAMPING_1_S: Final = 0.5
 """Linear rolling damping ``c`` (1/s) in EFFORT mode: free rolling speed decays as e^(−c t)."""
@@ -2045,7 +2045,7 @@ def _check_spec(spec: PlantSpec) -> None:
 class ReducedOrderPlant(LifecyclePlant):
     """A group of differential-drive robots and point masses, integrated as arrays.
 
-    Backend ``"sim"`` of :func:`controller.hal.create_plant`. The module docstring lists
+    Backend ``"sim"`` of :func:`herdsman.controller.hal.create_plant`. The module docstring lists
     the equations, the order of the mobility limits and what each state field means.
     Time starts at 0 on ``configure``; ``advance`` integrates with fixed steps of
     ``setup.physics_step_s`` (the last one shorter when ``until_s`` is not a whole number
@@ -2053,7 +2053,7 @@ class ReducedOrderPlant(LifecyclePlant):
 
     Args:
         spec: Robots and joints; every robot's model must be ``diff_drive`` or
-            ``point_mass`` with the joints :func:`controller.robot_models.build_spec` lays
+            ``point_mass`` with the joints :func:`herdsman.controller.robot_models.build_spec` lays
             out.
         setup: Initial poses, seed, physics step and options (see the module docstring).
         compiled: Run ``read``, ``write`` and ``advance`` as the compiled passes (the
@@ -2067,11 +2067,11 @@ class ReducedOrderPlant(LifecyclePlant):
 
     Attributes:
         contact_events: Number of times a pair of robots came into contact (see
-            :class:`sim_backend.contacts.ContactTracker`); overlaps present at
+            :class:`herdsman.sim_backend.contacts.ContactTracker`); overlaps present at
             ``configure`` count once.
 
     Example:
-        >>> from controller.hal import create_plant
+        >>> from herdsman.controller.hal import create_plant
         >>> plant = create_plant("sim", spec, setup)  # doctest: +SKIP
         >>> with plant:  # doctest: +SKIP
         ...     plant.configure(); plant.activate()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from config import load_team
-from controller.service.cli import EXIT_OK, main
+from herdsman.config import load_team
+from herdsman.service.cli import EXIT_OK, main
 
 README = Path(__file__).resolve().parent.parent / "README.md"
 

@@ -5,17 +5,22 @@ its :class:`PlantSpec`, the batched :class:`PlantState` and :class:`JointCommand
 Backends are created by name through :func:`create_plant`.
 """
 
-from controller.hal.errors import (
+from herdsman.controller.hal.errors import (
     BackendNotFoundError,
     BackendUnavailableError,
     HalError,
     LifecycleError,
     SpecError,
 )
-from controller.hal.plant import LifecyclePlant, LifecycleState, Plant, PlantSetup
-from controller.hal.registry import BACKENDS, available_backends, create_plant, load_backend
-from controller.hal.safety import filter_commands
-from controller.hal.types import (
+from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, Plant, PlantSetup
+from herdsman.controller.hal.registry import (
+    BACKENDS,
+    available_backends,
+    create_plant,
+    load_backend,
+)
+from herdsman.controller.hal.safety import filter_commands
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,

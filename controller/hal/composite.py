@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.plant import LifecyclePlant, Plant, PlantSetup
-from controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.plant import LifecyclePlant, Plant, PlantSetup
+from herdsman.controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
 
 __all__ = ["CompositePart", "CompositePlant", "split_spec"]
 

@@ -9,7 +9,7 @@ Exception tree::
     └── BackendUnavailableError (ImportError) the backend is registered but cannot be imported
 
 Inside the control loop a robot's failure is not raised: it is recorded in that robot's
-health (see :class:`controller.hal.types.Health`) and in the cycle's status.
+health (see :class:`herdsman.controller.hal.types.Health`) and in the cycle's status.
 """
 
 from __future__ import annotations

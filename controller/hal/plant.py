@@ -25,9 +25,9 @@ from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
 
-from controller.hal.errors import LifecycleError, SpecError
-from controller.hal.safety import filter_commands_by_health, warm_kernels
-from controller.hal.types import FloatArray, JointCommands, PlantSpec, PlantState
+from herdsman.controller.hal.errors import LifecycleError, SpecError
+from herdsman.controller.hal.safety import filter_commands_by_health, warm_kernels
+from herdsman.controller.hal.types import FloatArray, JointCommands, PlantSpec, PlantState
 
 
 class LifecycleState(enum.Enum):

@@ -2,7 +2,7 @@
 
 ``controller`` never imports ``sim_backend`` or ``drivers``: a team file names a backend
 (``backend = "sim"``) and :func:`create_plant` imports it only when asked. A backend class
-is called as ``Backend(spec, setup)`` and must satisfy :class:`controller.hal.plant.Plant`.
+is called as ``Backend(spec, setup)`` and must satisfy :class:`herdsman.controller.hal.plant.Plant`.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 
-from controller.hal.errors import BackendNotFoundError, BackendUnavailableError
-from controller.hal.plant import Plant, PlantSetup
-from controller.hal.types import PlantSpec
+from herdsman.controller.hal.errors import BackendNotFoundError, BackendUnavailableError
+from herdsman.controller.hal.plant import Plant, PlantSetup
+from herdsman.controller.hal.types import PlantSpec
 
 
 @dataclass(frozen=True)
@@ -34,25 +34,25 @@ class BackendEntry:
 
 BACKENDS: dict[str, BackendEntry] = {
     "sim": BackendEntry(
-        module="sim_backend.reduced_order",
+        module="herdsman.sim_backend.reduced_order",
         attribute="ReducedOrderPlant",
         install_hint="pip install herdsman (it needs numpy and scipy)",
         description="vectorised reduced-order plant: differential drive and point masses",
     ),
     "mujoco": BackendEntry(
-        module="sim_backend.articulated",
+        module="herdsman.sim_backend.articulated",
         attribute="ArticulatedPlant",
         install_hint="pip install mujoco",
         description="articulated rigid-body plant on MuJoCo: bicyclists, hoppers, wheeled robots",
     ),
     "hardware": BackendEntry(
-        module="drivers.hardware_plant",
+        module="herdsman.drivers.hardware_plant",
         attribute="HardwarePlant",
         install_hint="pip install dynamixel-sdk pyserial python-can canopen pymodbus",
         description="real devices (Dynamixel, CANopen, Modbus) through the drivers",
     ),
     "emulated": BackendEntry(
-        module="sim_backend.emulated_hardware",
+        module="herdsman.sim_backend.emulated_hardware",
         attribute="EmulatedHardwarePlant",
         install_hint="pip install dynamixel-sdk pyserial",
         description="the hardware plant and real drivers against emulated devices (--emulate)",

@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from controller.hal.types import (
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -180,7 +180,7 @@ def filter_commands_by_health(
 ) -> JointCommands:
     """:func:`filter_commands` with ``robot_enabled = health != Health.FAULT``.
 
-    What :class:`~controller.hal.plant.LifecyclePlant` sends: the compiled passes test
+    What :class:`~herdsman.controller.hal.plant.LifecyclePlant` sends: the compiled passes test
     each robot's health code themselves, so no (N,) mask is built every tick. The same
     commands as :func:`filter_commands` given that mask.
 
@@ -188,7 +188,7 @@ def filter_commands_by_health(
         spec: The plant's spec (limits and accepted modes).
         commands: Requested commands, shape (J,).
         measured_position: (J,) last measured joint positions, used to hold a joint.
-        health: (N,) :class:`~controller.hal.types.Health` codes of the last reading.
+        health: (N,) :class:`~herdsman.controller.hal.types.Health` codes of the last reading.
 
     Returns:
         New commands; the inputs are not modified.
@@ -265,7 +265,7 @@ def _filter(
 def warm_kernels() -> None:
     """Load (or compile) both compiled passes for the argument types of a control tick.
 
-    Once per process (cached). :class:`~controller.hal.plant.LifecyclePlant` calls it on
+    Once per process (cached). :class:`~herdsman.controller.hal.plant.LifecyclePlant` calls it on
     ``activate``: otherwise the general pass would be loaded from ``__pycache__`` (or
     compiled) in the first tick that leaves the fast path, such as the tick after a fault.
     """

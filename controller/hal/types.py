@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.errors import SpecError
+from herdsman.controller.hal.errors import SpecError
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -123,7 +123,7 @@ class RobotSpec:
         name: Unique robot name, e.g. ``"scouts-03"``.
         robot_type: Name of the robot type in the team file, e.g. ``"diff_drive"``.
         model: Kinematic model the type uses (``"diff_drive"``, ``"point_mass"``,
-            ``"hopper"`` or ``"bicycle"``; see :mod:`controller.robot_models`).
+            ``"hopper"`` or ``"bicycle"``; see :mod:`herdsman.controller.robot_models`).
         group: Name of the group the robot came from in the team file.
         backend: Name of the backend that drives it (``"sim"``, ``"hardware"``, …).
         radius_m: Radius of the robot's footprint, for contact detection.

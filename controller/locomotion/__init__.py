@@ -1,13 +1,13 @@
 """Locomotion: desired velocities → joint commands, per kinematic model, for the whole group.
 
 :class:`LocomotionController` owns one controller per model present in the spec
-(:class:`~controller.locomotion.diff_drive.DiffDriveLocomotion`,
-:class:`~controller.locomotion.point_mass.PointMassLocomotion`,
-:class:`~controller.locomotion.hopper.HopperLocomotion`,
-:class:`~controller.locomotion.bicycle.BicycleLocomotion`); each writes the joints of its
-own robots into one :class:`~controller.hal.types.JointCommands` for the whole plant. The
+(:class:`~herdsman.controller.locomotion.diff_drive.DiffDriveLocomotion`,
+:class:`~herdsman.controller.locomotion.point_mass.PointMassLocomotion`,
+:class:`~herdsman.controller.locomotion.hopper.HopperLocomotion`,
+:class:`~herdsman.controller.locomotion.bicycle.BicycleLocomotion`); each writes the joints of its
+own robots into one :class:`~herdsman.controller.hal.types.JointCommands` for the whole plant. The
 articulated characters (hopper, bicycle) send EFFORT commands through the joint controller
-(:mod:`controller.joint`) and keep per-robot memory (gait phase, crank angle), so the loop
+(:mod:`herdsman.controller.joint`) and keep per-robot memory (gait phase, crank angle), so the loop
 must call them every control tick, at the rate their physics needs (500 Hz–1 kHz).
 
 * Joints of robots whose model no controller knows stay ``DISABLED``.
@@ -24,14 +24,14 @@ from typing import Protocol
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
-from controller.locomotion.bicycle import BicycleLocomotion
-from controller.locomotion.diff_drive import DiffDriveLocomotion
-from controller.locomotion.hopper import HopperGains, HopperLocomotion
-from controller.locomotion.point_mass import PointMassLocomotion
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import BICYCLE, DIFF_DRIVE, HOPPER, POINT_MASS
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
+from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
+from herdsman.controller.locomotion.hopper import HopperGains, HopperLocomotion
+from herdsman.controller.locomotion.point_mass import PointMassLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import BICYCLE, DIFF_DRIVE, HOPPER, POINT_MASS
 
 __all__ = [
     "BicycleLocomotion",

@@ -1,6 +1,6 @@
 """Compiled differential-drive wheel speeds (numba), behind :mod:`.diff_drive`'s methods.
 
-Nothing here is public. :class:`~controller.locomotion.diff_drive.DiffDriveLocomotion`
+Nothing here is public. :class:`~herdsman.controller.locomotion.diff_drive.DiffDriveLocomotion`
 validates shapes, builds the tables and calls :func:`write_velocity_kernel` and
 :func:`wheel_speeds_kernel`; its ``wheel_speeds_reference`` keeps the whole-array numpy
 formulation these are tested against (``tests/locomotion/test_diff_drive_kernel.py``).
@@ -16,7 +16,7 @@ code's for that robot alone, to the last bit. What may differ:
 
 * on a group: ``wrap_angle`` picks its formula from the largest angle of the whole array,
   so in numpy one robot's large angle can change the last bits of other robots' heading
-  errors; here (:func:`~controller.locomotion._scalar.wrap`) each robot's own angle picks
+  errors; here (:func:`~herdsman.controller.locomotion._scalar.wrap`) each robot's own angle picks
   it, and a robot's commands depend on its own inputs only.
 * ``math.cos`` is libm's cosine; ``np.cos`` may use a vectorised one that differs from it
   by an ulp on some CPUs (on the development machine they agree on every input tried).
@@ -51,8 +51,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from controller.hal.types import CommandMode, FloatArray, Int8Array
-from controller.locomotion._scalar import compiled, wrap
+from herdsman.controller.hal.types import CommandMode, FloatArray, Int8Array
+from herdsman.controller.locomotion._scalar import compiled, wrap
 
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
@@ -83,7 +83,7 @@ _S_ERROR, _S_SPEED, _S_ALONG = range(3)
 
 
 def _inlined(function: _Function) -> _Function:
-    """:func:`~controller.locomotion._scalar.compiled`, inlined into its callers."""
+    """:func:`~herdsman.controller.locomotion._scalar.compiled`, inlined into its callers."""
     options: dict[str, Any] = {
         "cache": True,
         "nogil": True,
@@ -97,7 +97,7 @@ def _inlined(function: _Function) -> _Function:
 def _clip(value: float, low: float, high: float) -> float:
     """``np.clip`` of one finite value: a bound on a tie, as numpy (so ``-0.0`` → ``0.0``).
 
-    :func:`controller.locomotion._scalar.clip` returns ``value`` on a tie, which differs
+    :func:`herdsman.controller.locomotion._scalar.clip` returns ``value`` on a tie, which differs
     in the sign of a zero speed; the callers here pass finite values only.
     """
     bounded = value if value > low else low

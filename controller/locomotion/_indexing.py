@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.types import IntArray
+from herdsman.controller.hal.types import IntArray
 
 
 def compact_index(indices: IntArray) -> slice | IntArray:

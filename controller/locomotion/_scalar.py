@@ -7,8 +7,8 @@
   ``fastmath``: numba then neither reassociates nor contracts multiply-adds, so a kernel
   does the operations of its numpy formulation in the same order.
 * :func:`clip`, :func:`wrap` — scalar ``np.clip`` and
-  :func:`~controller.navigation.desired.wrap_angle`, with the same results (NaN included).
-* :func:`pd_effort` — the joint controller of :mod:`controller.joint` for one joint.
+  :func:`~herdsman.controller.navigation.desired.wrap_angle`, with the same results (NaN included).
+* :func:`pd_effort` — the joint controller of :mod:`herdsman.controller.joint` for one joint.
 * :func:`model_joints` — the flat joint index of one joint of every robot of a model.
 """
 
@@ -21,8 +21,8 @@ from typing import Any, Final, TypeVar, cast
 import numpy as np
 from numba import njit
 
-from controller.hal.errors import SpecError
-from controller.hal.types import IntArray, PlantSpec
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import IntArray, PlantSpec
 
 __all__ = ["clip", "compiled", "model_joints", "pd_effort", "wrap"]
 
@@ -74,7 +74,7 @@ def pd_effort(
     velocity: float,
     target_velocity: float,
 ) -> float:
-    """``pd_efforts`` (:mod:`controller.joint`) for one joint: 0 on any non-finite input."""
+    """``pd_efforts`` (:mod:`herdsman.controller.joint`) for one joint; 0 if not finite."""
     ok = (
         math.isfinite(target)
         and math.isfinite(position)

@@ -5,7 +5,7 @@ For every bicycle robot at once (EFFORT mode on ``steer``, ``leg_left``, ``leg_r
 heading ψ of the rear frame (``attitude_rpy_rad``), its forward speed
 v = v_world · (cos ψ, sin ψ, 0) (``velocity_world_m_s``), its roll rate φ̇ = ω_world ·
 (cos ψ, sin ψ, 0), and the positions and velocities of the ``steer``, ``crank`` and ``lean``
-joints. Angles follow :mod:`sim_backend.characters.bicycle`: a positive roll leans right, a
+joints. Angles follow :mod:`herdsman.sim_backend.characters.bicycle`: a positive roll leans right, a
 positive steer angle turns left, the crank angle θ_c is 0 with the left pedal at top dead
 centre and grows pedalling forward.
 
@@ -45,7 +45,7 @@ A bicycle turns by leaning, and leans by steering (it steers "into the fall"):
    ``k_φ̇ = c_φ̇ w_b / v²`` (w_b the wheelbase, λ the steer-axis tilt; c_φ > 1 is how many
    times stronger than the bare capsize-balancing gain the roll loop is). Falling right
    (φ > φ_d) steers right, which brings the wheels back under the rider;
-4. steer torque from the joint PD (:func:`controller.joint.pd_efforts`):
+4. steer torque from the joint PD (:func:`herdsman.controller.joint.pd_efforts`):
    ``τ_s = K_s (δ_d − δ) − B_s δ̇``, clipped to the steer's effort limit.
 
 Speeds below ``min_control_speed_m_s`` are taken as that speed in these formulas (the
@@ -69,7 +69,7 @@ Cost
 ----
 
 The laws run as one compiled pass over the bicycles per tick (numba, the PD law of
-:func:`controller.joint.pd_efforts` inlined): a few µs per tick for the peloton's 6
+:func:`herdsman.controller.joint.pd_efforts` inlined): a few µs per tick for the peloton's 6
 riders, where the same laws as whole-array numpy operations took about 120 µs, a sixth of
 the whole loop at 1 kHz physics (``benchmarks/bicycles.py``).
 ``tests/locomotion/test_bicycle_kernel.py`` keeps that numpy formulation and checks that
@@ -85,8 +85,8 @@ from typing import Final
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     CommandMode,
     FloatArray,
     Int8Array,
@@ -95,9 +95,9 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
+from herdsman.controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
 
 __all__ = ["BicycleGains", "BicycleLocomotion", "pedal_forces"]
 

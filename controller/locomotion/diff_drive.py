@@ -18,7 +18,7 @@ Cost
 ----
 
 :meth:`DiffDriveLocomotion.write` and :meth:`DiffDriveLocomotion.wheel_speeds` run the law
-in one compiled call (numba, :mod:`controller.locomotion._diff_drive_kernel`, which says
+in one compiled call (numba, :mod:`herdsman.controller.locomotion._diff_drive_kernel`, which says
 how it is split into loops and why): ``write`` reads each robot's yaw, desired heading and
 speed straight from the group's arrays and stores its two VELOCITY commands in place, with
 no numpy gathers, scatters or temporaries. At 10,000 robots that is about a quarter of
@@ -40,8 +40,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     CommandMode,
     FloatArray,
     IntArray,
@@ -49,10 +49,10 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.locomotion import _diff_drive_kernel as kernel
-from controller.locomotion._indexing import compact_index
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT
+from herdsman.controller.locomotion import _diff_drive_kernel as kernel
+from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT
 
 
 def _joint_indices(spec: PlantSpec, robots: IntArray, joint_name: str) -> IntArray:

@@ -20,7 +20,7 @@ Raibert's three-part controller (M. H. Raibert, *Legged Robots That Balance*, MI
    neutral point differs a little from ``v T_s / 2`` (the leg's mass, the thrust), which
    would leave a steady speed error, so a slow integral ``k_i ∫(v − v*) dt`` (its size
    bounded) is added to ``x_f``. The hip
-   angles that point the leg there are held by the joint PD (:mod:`controller.joint`).
+   angles that point the leg there are held by the joint PD (:mod:`herdsman.controller.joint`).
 3. **Body attitude — hip torque in stance.** With the foot on the ground the hip torques
    turn the body: the hip targets are the angles at which the body would be level with
    the leg where it is, and the targets' velocity is the leg's, so the PD acts as
@@ -39,10 +39,10 @@ be called every control tick (500 Hz–1 kHz).
 
 A hopper whose desired heading or speed is not finite is asked to hop in place facing its
 current yaw; a hip joint whose state is not finite gets zero effort, as from
-:func:`controller.joint.pd_efforts`.
+:func:`herdsman.controller.joint.pd_efforts`.
 
 The four parts run as one compiled pass over the hoppers (numba), the law of
-:func:`controller.joint.pd_efforts` inlined for the hips: about 15 µs per tick for 105
+:func:`herdsman.controller.joint.pd_efforts` inlined for the hips: about 15 µs per tick for 105
 hoppers on the 2-core development machine, where the same laws as whole-array numpy
 operations took about 200 µs (``tests/locomotion/hopper_reference.py`` keeps that
 formulation; ``tests/locomotion/test_hopper_kernel.py`` checks both agree along hopping
@@ -58,8 +58,8 @@ from typing import Final
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -69,9 +69,9 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
+from herdsman.controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
 
 __all__ = ["HopperGains", "HopperLocomotion"]
 

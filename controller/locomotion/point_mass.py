@@ -1,7 +1,7 @@
 """Point mass: desired velocity → world-frame drive velocity commands.
 
 A point mass's two joints ``drive_x`` and ``drive_y`` are the world-frame components of its
-drive (see :mod:`controller.robot_models`), so the desired velocity vector is the command,
+drive (see :mod:`herdsman.controller.robot_models`), so the desired velocity vector is the command,
 with its magnitude clipped to the robot's speed limit (its direction kept). A robot whose
 desired heading or speed is not finite gets zero drive velocities.
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     CommandMode,
     FloatArray,
     IntArray,
@@ -19,9 +19,9 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.locomotion._indexing import compact_index
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
+from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
 
 
 class PointMassLocomotion:

@@ -1,15 +1,15 @@
 """Navigation: from the group's state and the course to one desired velocity per robot.
 
-* :mod:`~controller.navigation.path` — the course's centre line (centripetal Catmull-Rom,
+* :mod:`~herdsman.controller.navigation.path` — the course's centre line (centripetal Catmull-Rom,
   arc-length parametrised) and batched projection of robots onto it.
-* :mod:`~controller.navigation.path_following` — the path-following term (look-ahead
+* :mod:`~herdsman.controller.navigation.path_following` — the path-following term (look-ahead
   target, edges, braking at the end of an open path).
-* :mod:`~controller.navigation.terms` — the interface further terms (herding, obstacles,
+* :mod:`~herdsman.controller.navigation.terms` — the interface further terms (herding, obstacles,
   neighbour-velocity matching) implement.
-* :mod:`~controller.navigation.herding` — herding with the visible neighbours (the paper's
+* :mod:`~herdsman.controller.navigation.herding` — herding with the visible neighbours (the paper's
   eq. 3–5) and velocity matching, as terms.
-* :mod:`~controller.navigation.limits` — per-robot mobility clamps.
-* :mod:`~controller.navigation.controller` — the controller that combines the terms.
+* :mod:`~herdsman.controller.navigation.limits` — per-robot mobility clamps.
+* :mod:`~herdsman.controller.navigation.controller` — the controller that combines the terms.
 
 Everything is vectorised over the group: arrays of shape (N, …). For large groups the
 heaviest passes over robots are split over the machine's cores where that measures faster
@@ -17,26 +17,26 @@ heaviest passes over robots are split over the machine's cores where that measur
 the same either way.
 """
 
-from controller.navigation._split import (
+from herdsman.controller.navigation._split import (
     THREADS_ENVIRONMENT_VARIABLE,
     requested_threads,
     set_threads,
     split_threads,
 )
-from controller.navigation.controller import (
+from herdsman.controller.navigation.controller import (
     BRAKING_ACCEL_FRACTION,
     NavigationController,
     NavigationParameters,
 )
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.navigation.herding import (
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.herding import (
     HerdingParameters,
     HerdingTerm,
     VelocityMatchingTerm,
     herding_terms,
 )
-from controller.navigation.limits import clamp_to_mobility
-from controller.navigation.obstacles import (
+from herdsman.controller.navigation.limits import clamp_to_mobility
+from herdsman.controller.navigation.obstacles import (
     AvoidanceParameters,
     Circle,
     MovingObstacle,
@@ -44,9 +44,9 @@ from controller.navigation.obstacles import (
     ObstacleTerm,
     Polygon,
 )
-from controller.navigation.path import CatmullRomPath, PathProjection
-from controller.navigation.path_following import PathFollowing, PathTarget
-from controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
+from herdsman.controller.navigation.path import CatmullRomPath, PathProjection
+from herdsman.controller.navigation.path_following import PathFollowing, PathTarget
+from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
 
 __all__ = [
     "BRAKING_ACCEL_FRACTION",

@@ -1,7 +1,7 @@
 """One helper thread for work that can run beside the navigation update.
 
 The neighbour tracker builds its next candidate lists here while the update goes on with
-the current ones (:class:`controller.navigation.neighbours.NeighbourTracker`). The work
+the current ones (:class:`herdsman.controller.navigation.neighbours.NeighbourTracker`). The work
 submitted must not share mutable state with the caller while it runs; its result (or its
 exception) is taken by the caller with :meth:`Pending.result`.
 
@@ -84,7 +84,7 @@ def submit(function: Callable[..., _Result], *args: object) -> Pending[_Result]:
 def busy() -> bool:
     """Whether the helper thread has work (it then holds a core).
 
-    The row kernels stay serial meanwhile (:func:`controller.navigation._split.run_rows`):
+    The row kernels stay serial meanwhile (:func:`herdsman.controller.navigation._split.run_rows`):
     a split pass would wait for a thread sharing the other core with the helper.
     """
     return _running > 0

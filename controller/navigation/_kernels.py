@@ -1,7 +1,7 @@
 """Compiled inner loops of navigation (numba), behind typed wrappers in their modules.
 
-Nothing here is public: :mod:`controller.navigation.neighbours` and
-:mod:`controller.navigation.path` validate inputs, allocate outputs and call these kernels.
+Nothing here is public: :mod:`herdsman.controller.navigation.neighbours` and
+:mod:`herdsman.controller.navigation.path` validate inputs, allocate outputs and call these kernels.
 Each kernel is a plain loop over robots doing the floating-point operations of the numpy
 code it replaces (or of the O(N²) reference it must agree with) in the same order, so the
 results are the same to the last bit: numba neither reassociates nor contracts
@@ -18,7 +18,7 @@ in about 0.2 s.
 The kernels are serial loops. Those a navigation update spends most of its time in take a
 row range ``(lo, hi)`` first and have a ``*_split(chunks, n, *args)`` companion that runs
 the range in chunks over threads (numba ``parallel=True`` and ``prange``);
-:mod:`controller.navigation._split` decides per call whether splitting pays and guards
+:mod:`herdsman.controller.navigation._split` decides per call whether splitting pays and guards
 against numba's thread-pool hazards (a thread-unsafe layer, ``fork``, a busy core).
 Because a robot's row depends only on the inputs, both give the same bits.
 """
@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit, prange
 
-from controller.hal.types import BoolArray, FloatArray, IntArray
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
 
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 Int32Array = npt.NDArray[np.int32]
@@ -59,7 +59,7 @@ def _compiled(*, inline: bool = False) -> Callable[[_Function], _Function]:
 def _split_compiled() -> Callable[[_Function], _Function]:
     """``numba.njit`` for a ``*_split`` driver: this module's options and ``parallel=True``.
 
-    Compiled at its first call, which :mod:`controller.navigation._split` makes only once a
+    Compiled at its first call, which :mod:`herdsman.controller.navigation._split` makes only once a
     thread-safe threading layer has loaded.
     """
     options: dict[str, Any] = {
@@ -692,7 +692,7 @@ def collect_candidates_range(lo: int, hi: int, *args: Any) -> int:
     """:func:`collect_candidates` of positions ``[lo, hi)`` into the whole outputs.
 
     ``args`` are those of the serial form after ``limit`` (the form
-    :func:`~controller.navigation._split.run_rows` calls; it always passes ``lo = 0``).
+    :func:`~herdsman.controller.navigation._split.run_rows` calls; it always passes ``lo = 0``).
     """
     out_start = args[-3]
     end = collect_candidates(lo, hi, 0, args[-2].size, *args)

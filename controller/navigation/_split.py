@@ -1,6 +1,6 @@
 """Row kernels over both cores: when to split a pass over robots, and by how much.
 
-The navigation kernels (:mod:`controller.navigation._kernels`) are loops over robots in
+The navigation kernels (:mod:`herdsman.controller.navigation._kernels`) are loops over robots in
 which a robot's results depend only on the inputs, never on another robot's results. A
 kernel ``K(lo, hi, *args)`` that computes rows ``[lo, hi)`` can therefore run in chunks on
 several threads and give the same outputs, to the last bit, as one pass over all rows.
@@ -26,7 +26,7 @@ When a call is split
   now and then tries the other once to follow a change of load (every
   :data:`PROBE_EVERY` calls after a switch, up to :data:`MAX_PROBE_EVERY` while the
   tries lose).
-* Not while the helper thread builds (:mod:`controller.navigation._background`): the
+* Not while the helper thread builds (:mod:`herdsman.controller.navigation._background`): the
   other core is then the helper's, and a split pass would wait for its second thread.
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
   :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
@@ -45,7 +45,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
 
-from controller.navigation import _background
+from herdsman.controller.navigation import _background
 
 THREADS_ENVIRONMENT_VARIABLE: Final = "HERDSMAN_THREADS"
 """``auto`` (the default: split where it pays, on every core this process may use) or a
@@ -213,7 +213,7 @@ def _numba() -> Any:
 def _safe_layer_loads() -> bool:
     """Start numba's thread pool on a thread-safe layer, if one is installed."""
     numba = _numba()
-    from controller.navigation import _kernels
+    from herdsman.controller.navigation import _kernels
 
     configured = numba.config.THREADING_LAYER
     if configured == "default" and "NUMBA_THREADING_LAYER" not in os.environ:

@@ -30,7 +30,7 @@ from typing import Final
 import numpy as np
 from numba import njit
 
-from controller.hal.types import FloatArray
+from herdsman.controller.hal.types import FloatArray
 
 # π to 60 decimal places (far beyond the 3 × 53 bits of the split).
 _PI_DIGITS: Final = "3.141592653589793238462643383279502884197169399375105820974944"

@@ -6,9 +6,11 @@ One update, all robots, no Python loop over robots:
    the previous update advanced by its along-track speed times the period (what it should
    be now). That keeps each robot on its own branch where the course passes close to
    itself, and makes the projection's local search start where the robot really is.
-2. **Terms vote.** Path following (:class:`~controller.navigation.path_following.PathFollowing`)
+2. **Terms vote.** Path following
+   (:class:`~herdsman.controller.navigation.path_following.PathFollowing`)
    gives a unit direction to its target with weight 1. Further terms (herding, obstacle
-   avoidance, neighbour-velocity matching: :class:`~controller.navigation.terms.NavigationTerm`)
+   avoidance, neighbour-velocity matching:
+   :class:`~herdsman.controller.navigation.terms.NavigationTerm`)
    give a direction and a weight each. They are combined as
 
    ``d = u_path + Σ_k (1 − edge_urgency) · w_k · u_k``
@@ -21,19 +23,19 @@ One update, all robots, no Python loop over robots:
    the direction of ``d``; where ``d`` vanishes (votes cancelling) it is the path term's.
    When the terms start with a herding term (and its velocity-matching term), their votes
    and the path term's are summed in one compiled pass
-   (:meth:`~controller.navigation.herding.HerdingTerm.vote_sums`), the same sums to the
+   (:meth:`~herdsman.controller.navigation.herding.HerdingTerm.vote_sums`), the same sums to the
    bit; the other terms are added one by one after them.
 3. **Speed.** The requested speed is the nominal speed, or a weighted average of it
    (weight 1) with the speeds of the terms that ask for one (weights
    ``(1 − edge_urgency) · w_k``), capped by the path term's end-of-path braking profile
-   (:attr:`~controller.navigation.path_following.PathTarget.speed_limit_m_s`). It is
+   (:attr:`~herdsman.controller.navigation.path_following.PathTarget.speed_limit_m_s`). It is
    then multiplied by ``max(cos e, 0)``, with ``e`` the angle between the desired heading
    and the robot's current heading: the part of the requested velocity along where the
    robot is pointing. A robot that must turn more than 90° is asked to stop and turn
    first instead of driving away from where it should go; a small heading error costs
    almost nothing (cos 20° ≈ 0.94).
 4. **Clamp** to each robot's mobility limits over one period
-   (:func:`~controller.navigation.limits.clamp_to_mobility`).
+   (:func:`~herdsman.controller.navigation.limits.clamp_to_mobility`).
 
 Robots that are not active (faulted), or whose reading is not finite (or absurd: more
 than 10⁹ m from the origin, faster than 10⁶ m/s), get speed 0 and keep their current
@@ -50,15 +52,19 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.errors import SpecError
-from controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
-from controller.navigation import _kernels, _trig
-from controller.navigation._split import run_rows
-from controller.navigation.desired import DesiredVelocity
-from controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
-from controller.navigation.path import DEFAULT_HINT_WINDOW_M, CatmullRomPath, PathProjection
-from controller.navigation.path_following import PathFollowing, PathTarget
-from controller.navigation.terms import NavigationContext, NavigationTerm
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
+from herdsman.controller.navigation import _kernels, _trig
+from herdsman.controller.navigation._split import run_rows
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
+from herdsman.controller.navigation.path import (
+    DEFAULT_HINT_WINDOW_M,
+    CatmullRomPath,
+    PathProjection,
+)
+from herdsman.controller.navigation.path_following import PathFollowing, PathTarget
+from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm
 
 BRAKING_ACCEL_FRACTION: Final = 0.5
 """Robots brake for the end of an open path at this fraction of their acceleration limit,
@@ -124,7 +130,8 @@ def wanted_heading(
 
     For ``_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
     ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a compiled
-    pass calls, and within an ulp of it) and :func:`~controller.navigation._trig.sin_cos_into`
+    pass calls, and within an ulp of it) and
+    :func:`~herdsman.controller.navigation._trig.sin_cos_into`
     (SIMD, within two ulps of libm's cosine). Where ``d`` is not finite the angle is NaN,
     and the pass does not read it.
 

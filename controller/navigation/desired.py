@@ -8,7 +8,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import FloatArray
+from herdsman.controller.hal.types import FloatArray
 
 MIN_VECTOR_NORM: Final = 1e-9
 """Vectors shorter than this (in their unit) have no direction: they keep a fallback heading."""

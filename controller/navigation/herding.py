@@ -1,6 +1,6 @@
 r"""Herding: keep a spacing D from the visible neighbours (the paper's eq. 3–5), as terms.
 
-Two navigation terms (:class:`~controller.navigation.terms.NavigationTerm`) share one
+Two navigation terms (:class:`~herdsman.controller.navigation.terms.NavigationTerm`) share one
 neighbour search per update:
 
 * :class:`HerdingTerm` — the paper's herding: a *herding position* from the visible
@@ -10,13 +10,13 @@ neighbour search per update:
 
 Everything is computed for the whole group at once over the ``k = n_neighbours`` nearest
 visible neighbours of each robot, by compiled loops over robots
-(:mod:`controller.navigation._kernels`); no Python loop over robots.
+(:mod:`herdsman.controller.navigation._kernels`); no Python loop over robots.
 
 Visibility
 ----------
 Each robot sees up to ``n_neighbours`` others within ``view_radius_m`` and within a forward
 field of view of ``fov_deg`` centred on its heading
-(:func:`~controller.navigation.neighbours.find_neighbours`). With ``same_group_only`` (the
+(:func:`~herdsman.controller.navigation.neighbours.find_neighbours`). With ``same_group_only`` (the
 default) it herds only with robots of its own group: one neighbour search per group with
 at least two active robots (a loop over groups, not robots); robots of other groups are
 bodies in the way, for the obstacle term. Robots that are not active (faulted) are no herd
@@ -57,7 +57,7 @@ One neighbour gives ``h = p_1``. ``ε`` only keeps a coincident neighbour's weig
 
 Coincident robots
 -----------------
-Where ``d_i`` is below :data:`~controller.navigation.desired.MIN_VECTOR_NORM` the line
+Where ``d_i`` is below :data:`~herdsman.controller.navigation.desired.MIN_VECTOR_NORM` the line
 through i and A is undefined. A rule that is deterministic and permutation-equivariant
 cannot separate an exactly coincident pair: swapping the two leaves the state unchanged,
 so such a rule gives both the same desired position. The tie is broken by index: ``u_i`` is
@@ -115,7 +115,7 @@ navigation controller passes (positions within 10⁹ m, speeds within 10⁶ m/s)
 Cost
 ----
 Per update: one neighbour search per group (a
-:class:`~controller.navigation.neighbours.NeighbourTracker` per group, which reuses
+:class:`~herdsman.controller.navigation.neighbours.NeighbourTracker` per group, which reuses
 candidate lists between updates and gives exactly the fresh search's answer), then one
 compiled pass over each robot's row of
 k neighbours that does all the per-(robot, neighbour) work of both terms — the hidden test
@@ -132,7 +132,7 @@ That pass now runs on blocks of 64 robots, slot by slot, so that its square root
 divisions and hidden tests become SIMD loops without branches (the per-robot form,
 kept as ``_kernels.herd_neighbourhood_rows``, spent its time on mispredicted branches in
 front of dependent divisions): 1.4 → 0.6 ms at 10,000 robots, with the same results to the
-bit. Inside a :class:`~controller.navigation.controller.NavigationController` whose
+bit. Inside a :class:`~herdsman.controller.navigation.controller.NavigationController` whose
 terms start with the herding term (and its velocity-matching term), the votes of both and
 the path term's are summed in one more pass (:meth:`HerdingTerm.vote_sums`) instead of
 building each vote and adding it; ``tests/navigation/test_fused_navigation.py`` checks
@@ -149,11 +149,11 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import BoolArray, FloatArray, IntArray
-from controller.navigation import _kernels, _trig
-from controller.navigation._split import run_rows
-from controller.navigation.neighbours import Neighbourhood, NeighbourTracker
-from controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
+from herdsman.controller.navigation import _kernels, _trig
+from herdsman.controller.navigation._split import run_rows
+from herdsman.controller.navigation.neighbours import Neighbourhood, NeighbourTracker
+from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
 
 __all__ = [
     "WEIGHT_DISTANCE_FLOOR_FRACTION",
@@ -523,7 +523,7 @@ def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
 def _heading_sin_cos(context: NavigationContext, n: int) -> tuple[FloatArray, FloatArray]:
     """(N,) sines and cosines of the headings, for the herding speed's ``e · f``.
 
-    In one SIMD pass (:func:`controller.navigation._trig.sin_cos_into`, within two ulps of
+    In one SIMD pass (:func:`herdsman.controller.navigation._trig.sin_cos_into`, within two ulps of
     libm): libm's pair was three quarters of the vote pass.
     """
     sine = np.empty(n)
@@ -706,9 +706,9 @@ class HerdingTerm:
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Path following's vote plus this term's (and ``matching``'s), summed in one pass.
 
-        What :class:`~controller.navigation.controller.NavigationController` would sum from
+        What :class:`~herdsman.controller.navigation.controller.NavigationController` would sum from
         path following, :meth:`compute` and ``matching.compute`` (in that order), without
-        the intermediate votes (:func:`controller.navigation._kernels.herding_vote_sums`):
+        the intermediate votes (:func:`herdsman.controller.navigation._kernels.herding_vote_sums`):
         the same operations, so the same sums to the bit. The controller uses it when its
         terms start with this term (and its velocity-matching term).
 
@@ -767,7 +767,7 @@ class HerdingTerm:
         """Search, hidden-neighbour filter, eq. 3 and neighbour velocities, once per context.
 
         Everything after the search is one compiled pass over each robot's neighbour row
-        (:func:`controller.navigation._kernels.herd_neighbourhood`); both terms read it.
+        (:func:`herdsman.controller.navigation._kernels.herd_neighbourhood`); both terms read it.
         """
         if context is self._context and self._shared is not None:
             return self._shared
@@ -842,7 +842,7 @@ class HerdingTerm:
         """The neighbour tracker of herd number ``herd``, fresh if its members changed.
 
         The tracker's answers do not depend on its history (see
-        :class:`~controller.navigation.neighbours.NeighbourTracker`): a new one only
+        :class:`~herdsman.controller.navigation.neighbours.NeighbourTracker`): a new one only
         spares it rebuilding lists for robots that are no longer the same.
         """
         kept = self._trackers.get(herd)

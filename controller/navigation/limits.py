@@ -3,7 +3,7 @@
 The paper tuned its herding gains automatically, then added "manual adjustments" so the
 navigation controller never asks the locomotion controller for unreasonable velocities.
 :func:`clamp_to_mobility` is the systematic version: every robot's desired velocity is
-limited, per robot, by the :class:`~controller.hal.types.MobilityLimits` of its type (the
+limited, per robot, by the :class:`~herdsman.controller.hal.types.MobilityLimits` of its type (the
 per-robot arrays :attr:`PlantSpec.max_speed_m_s <controller.hal.types.PlantSpec.max_speed_m_s>`
 and friends), over one navigation period.
 """
@@ -15,8 +15,8 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import FloatArray
-from controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.hal.types import FloatArray
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
 
 
 def _per_robot(values: npt.ArrayLike, n: int, name: str) -> FloatArray:

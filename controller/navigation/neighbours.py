@@ -7,7 +7,7 @@ by distance, ties by index, so the result is deterministic.
 
 Method
 ------
-:func:`find_neighbours` runs a compiled cell list (:mod:`controller.navigation._kernels`,
+:func:`find_neighbours` runs a compiled cell list (:mod:`herdsman.controller.navigation._kernels`,
 numba): robots are counting-sorted into square cells, O(N), and each robot searches rings
 of cells around its own, nearest first, until no unsearched cell can hold a closer visible
 robot than the k it has. Cells are sized from the density the robots see, about the
@@ -26,7 +26,7 @@ robots (the O(N²) reference: 0.8–1.0 s, ~200× slower) and 38 ms for 100,000,
 growing as N^1.0; about as fast as the k-d tree search it replaces (scipy's cKDTree,
 compiled C++) on such scenes, and unlike it exact with a limited field of view (the tree
 was asked for 3(k + 1) candidates and the cone applied after) and deterministic on ties.
-The search stays on one thread: see :mod:`controller.navigation._kernels`.
+The search stays on one thread: see :mod:`herdsman.controller.navigation._kernels`.
 
 :class:`NeighbourTracker` gives the same answers for a group that moves a little between
 calls, from candidate lists (a Verlet list) kept between calls and rebuilt only when the
@@ -45,9 +45,13 @@ from typing import Final
 
 import numpy as np
 
-from controller.hal.types import BoolArray, FloatArray, IntArray
-from controller.navigation import _background, _kernels
-from controller.navigation._split import MIN_ROWS_TO_SPLIT, helper_threads_allowed, run_rows
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
+from herdsman.controller.navigation import _background, _kernels
+from herdsman.controller.navigation._split import (
+    MIN_ROWS_TO_SPLIT,
+    helper_threads_allowed,
+    run_rows,
+)
 
 _FULL_VIEW_RAD: Final = 2.0 * math.pi
 # A field of view this close to 2π is the full circle (no cone test).
@@ -216,7 +220,7 @@ def find_neighbours(
 def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
     """:func:`find_neighbours` into prefilled ``result``: a cell list, then its ring search.
 
-    The search (:func:`~controller.navigation._kernels.search_cells`) may be split over
+    The search (:func:`~herdsman.controller.navigation._kernels.search_cells`) may be split over
     threads.
     """
     n = query.n_robots
@@ -360,13 +364,13 @@ class NeighbourTracker:
 
     At a build, every robot gets the list of robots that could become one of its k nearest
     visible neighbours before the robots have moved a *skin* ``s`` relative to each other
-    (:func:`controller.navigation._kernels.collect_candidates`): with a full field of view
+    (:func:`herdsman.controller.navigation._kernels.collect_candidates`): with a full field of view
     those within ``min(R, d_k + s) + s`` (``R`` the view radius, ``d_k`` the robot's k-th
     nearest distance within R), else within ``R + s``, sorted by distance. Each later call
     bounds how far any two robots that matter may have moved relative to each other: the
     smaller of twice the largest displacement, and a bound from a tiling of the plane
     (each tile's robots compared with one of them, tiles with their neighbours:
-    :func:`~controller.navigation._kernels.query_candidates`), which stays small where
+    :func:`~herdsman.controller.navigation._kernels.query_candidates`), which stays small where
     robots move together. While that bound is at most ``s``, each robot scans only its
     list, nearest first, and stops at the first candidate that, however the two moved, is
     now farther than its k-th best. The tests on every candidate are those of the full
@@ -398,7 +402,7 @@ class NeighbourTracker:
 
     Builds in the background: for a large group (``MIN_ROWS_TO_SPLIT`` robots or more) on
     a machine with a second core, once the bound has used three quarters of the skin,
-    the next lists are built on a helper thread (:mod:`controller.navigation._background`)
+    the next lists are built on a helper thread (:mod:`herdsman.controller.navigation._background`)
     from a copy of that call's positions, while the current lists go on answering; the
     next call after the build takes them, and a call whose lists ran out first waits for
     them. A rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's
@@ -406,7 +410,7 @@ class NeighbourTracker:
     percentile of a tick went from ≈ 6.4 to ≈ 3.4 ms). Building from a snapshot before a
     list's end means about 1.3 times as many builds, all on the helper thread. Lists
     built from earlier positions are still exact: each call bounds the motion since
-    *their* build. Off with one thread (:func:`~controller.navigation._split.set_threads`
+    *their* build. Off with one thread (:func:`~herdsman.controller.navigation._split.set_threads`
     ``(1)``, ``HERDSMAN_THREADS=1``).
 
     Args:

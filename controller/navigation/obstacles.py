@@ -17,7 +17,8 @@ Method
 The avoidance term is a steering behaviour in the sense of Reynolds ("Steering behaviors for
 autonomous characters", Game Developers Conference 1999: *obstacle avoidance* with a probe
 ahead of the character, *containment* near surfaces), the lineage of the paper's group
-navigation. It votes, like every term (:mod:`controller.navigation.terms`), with a direction
+navigation. It votes, like every term (:mod:`herdsman.controller.navigation.terms`), with a
+direction
 and a weight per robot. For robot i and every obstacle within reach:
 
 1. **Two samples of the clearance.** ``c₀`` now, and ``c₁`` at the predicted position
@@ -58,7 +59,7 @@ Moving obstacles are (a) the robots of *other groups* (keeping spacing within a 
 herding's job; only a herd mate within ``mate_clearance_m`` of contact, or about to be, is
 avoided like them, from the herding term's neighbours: in a squeeze an obstacle's barrier
 overrules herding and pressed mates into contact) found with
-:func:`~controller.navigation.neighbours.find_neighbours` among the
+:func:`~herdsman.controller.navigation.neighbours.find_neighbours` among the
 :data:`OTHER_ROBOTS_CONSIDERED` nearest robots within reach, and (b) scripted characters
 (:class:`MovingObstacle`), circles that drive along waypoints at a constant speed, their
 position a pure function of plant time so that runs stay deterministic. They stand in for
@@ -100,12 +101,12 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import FloatArray, Health, IntArray
-from controller.navigation import _kernels
-from controller.navigation.desired import MIN_VECTOR_NORM
-from controller.navigation.herding import HerdingTerm
-from controller.navigation.neighbours import find_neighbours
-from controller.navigation.terms import NavigationContext, TermOutput
+from herdsman.controller.hal.types import FloatArray, Health, IntArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
+from herdsman.controller.navigation.herding import HerdingTerm
+from herdsman.controller.navigation.neighbours import find_neighbours
+from herdsman.controller.navigation.terms import NavigationContext, TermOutput
 
 FAULTED_RADIUS_FACTOR: Final = 2.0
 """A faulted robot is avoided as a circle this many times its footprint radius (it may have
@@ -219,7 +220,7 @@ class Polygon:
 
     Args:
         vertices_xy_m: (V, 2) vertices, V ≥ 3, finite, consecutive vertices (and the last
-            and the first) at least :data:`~controller.navigation.desired.MIN_VECTOR_NORM`
+            and the first) at least :data:`~herdsman.controller.navigation.desired.MIN_VECTOR_NORM`
             apart.
         name: Label for logs and plots.
 

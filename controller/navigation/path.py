@@ -49,7 +49,7 @@ Speed
 The queries navigation makes every tick (:meth:`~CatmullRomPath.project` with hints,
 :meth:`~CatmullRomPath.point_at`, :meth:`~CatmullRomPath.tangent_at`,
 :meth:`~CatmullRomPath.wrap_s`) run as compiled per-robot loops
-(:mod:`controller.navigation._kernels`) over a table holding each segment's quantities in
+(:mod:`herdsman.controller.navigation._kernels`) over a table holding each segment's quantities in
 one row, with the same arithmetic as the vectorised numpy formulation they replace (its
 results are reproduced to the bit; ``tests/navigation/test_path_kernels.py`` keeps that
 formulation as the reference). Measured on the development machine (2 cores) for 100,000
@@ -73,9 +73,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from controller.hal.types import FloatArray, IntArray
-from controller.navigation import _kernels
-from controller.navigation._split import run_rows
+from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation._split import run_rows
 
 KNOT_ALPHA: Final = 0.5
 """Catmull-Rom knot exponent: 0.5 is the centripetal parametrisation."""
@@ -453,7 +453,7 @@ class CatmullRomPath:
         """What the compiled arc-length queries read about this path.
 
         ``(table, bucket_per_m, bucket_segment, buckets_exact)``, as
-        :mod:`controller.navigation._kernels` takes them.
+        :mod:`herdsman.controller.navigation._kernels` takes them.
         """
         return self._table, self._bucket_per_m, self._bucket_segment_i64, self._buckets_exact
 
@@ -496,7 +496,7 @@ class CatmullRomPath:
         """Run a compiled arc-length query, wrapping exactly where the fast wrap cannot.
 
         With ``split``, ``kernel`` takes a row range first and ``split`` is its split form
-        (:func:`~controller.navigation._split.run_rows`).
+        (:func:`~herdsman.controller.navigation._split.run_rows`).
 
         The kernel brings each arc length onto the path itself (see :meth:`wrap_s`); if
         one is huge or not finite it gives up, and the exact :meth:`wrap_s` is applied to
@@ -768,7 +768,7 @@ class CatmullRomPath:
         """The hinted search of :meth:`project`, and the largest distance it left.
 
         Two compiled passes: the segment of every hint
-        (:func:`controller.navigation._kernels.hint_segments`; none where a hint is not
+        (:func:`herdsman.controller.navigation._kernels.hint_segments`; none where a hint is not
         finite), then the walks from them (:meth:`_feet`), which check the points. A point
         without a hint gets an infinite distance, so the global search replaces it.
 
@@ -828,7 +828,7 @@ class CatmullRomPath:
         The lateral offset is the signed length of the perpendicular offset; beyond an open
         path's end, only the part across the path.
 
-        Compiled (:func:`controller.navigation._kernels.project`): one pass per point.
+        Compiled (:func:`herdsman.controller.navigation._kernels.project`): one pass per point.
 
         Args:
             points: (n, 2) points, in metres (any strides: the kernel reads them in place).

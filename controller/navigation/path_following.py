@@ -15,7 +15,8 @@ to 1 at the edge and beyond. The target slides with it, from the look-ahead poin
 at the return point only, so it comes back toward the centre at least
 ``atan(2) ≈ 63°`` steeply from its own side, still moving forward along the course, and the
 controller gives this term precedence over every other one there (see
-:mod:`controller.navigation.controller`). The slide is continuous, so the target never jumps
+:mod:`herdsman.controller.navigation.controller`). The slide is continuous, so the target never
+jumps
 as a robot crosses the margin or the edge.
 
 End of an open path
@@ -36,10 +37,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import BoolArray, FloatArray
-from controller.navigation import _kernels
-from controller.navigation._split import run_rows
-from controller.navigation.path import CatmullRomPath, PathProjection
+from herdsman.controller.hal.types import BoolArray, FloatArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation._split import run_rows
+from herdsman.controller.navigation.path import CatmullRomPath, PathProjection
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The interface of a navigation *term*: one behaviour's vote for every robot's direction.
 
-The navigation controller combines terms (see :mod:`controller.navigation.controller`):
+The navigation controller combines terms (see :mod:`herdsman.controller.navigation.controller`):
 path following is built in; herding, obstacle avoidance and neighbour-velocity matching
 plug in as further terms. A term sees the group's state through a
 :class:`NavigationContext` and returns a :class:`TermOutput`: a direction vector and a
@@ -12,9 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from controller.hal.types import BoolArray, FloatArray, PlantState
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.path_following import PathTarget
+from herdsman.controller.hal.types import BoolArray, FloatArray, PlantState
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.path_following import PathTarget
 
 
 @dataclass(frozen=True)

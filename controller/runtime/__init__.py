@@ -1,7 +1,7 @@
 """The runtime: clocks, the multi-rate phase-locked control loop, per-cycle status."""
 
-from controller.runtime.clock import Clock, SimulatedClock, WallClock
-from controller.runtime.loop import (
+from herdsman.controller.runtime.clock import Clock, SimulatedClock, WallClock
+from herdsman.controller.runtime.loop import (
     ControlLoop,
     CycleObserver,
     CycleRecord,
@@ -10,7 +10,7 @@ from controller.runtime.loop import (
     LoopResult,
     Navigator,
 )
-from controller.runtime.status import CycleStatusLog
+from herdsman.controller.runtime.status import CycleStatusLog
 
 __all__ = [
     "Clock",

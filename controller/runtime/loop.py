@@ -29,10 +29,10 @@ from typing import Protocol
 
 import numpy as np
 
-from controller.hal.types import BoolArray, Health, JointCommands, PlantState
-from controller.navigation.desired import DesiredVelocity
-from controller.runtime.clock import Clock, WallClock
-from controller.runtime.status import CycleStatusLog
+from herdsman.controller.hal.types import BoolArray, Health, JointCommands, PlantState
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.runtime.clock import Clock, WallClock
+from herdsman.controller.runtime.status import CycleStatusLog
 
 
 class Navigator(Protocol):
@@ -54,7 +54,7 @@ class Locomotor(Protocol):
 
 
 class LoopPlant(Protocol):
-    """The part of :class:`controller.hal.Plant` the loop uses."""
+    """The part of :class:`herdsman.controller.hal.Plant` the loop uses."""
 
     def read(self) -> PlantState:
         """Every robot's state."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.types import FloatArray, Health, Int8Array
+from herdsman.controller.hal.types import FloatArray, Health, Int8Array
 
 
 class CycleStatusLog:

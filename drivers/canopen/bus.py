@@ -1,7 +1,9 @@
-"""CiA 402 drives on one CAN bus as a :class:`~drivers.bus.DeviceBus` (python-can + canopen).
+"""CiA 402 drives on one CAN bus as a :class:`~herdsman.drivers.bus.DeviceBus` (canopen).
+
+The drives speak python-can frames through the canopen package.
 
 One slot is one drive is one axis; its node id is the device id and its ``model`` names
-its EDS (:mod:`drivers.canopen.eds`). The python-can bus is opened with the team file's
+its EDS (:mod:`herdsman.drivers.canopen.eds`). The python-can bus is opened with the team file's
 ``interface``, channel (``port``) and bit rate, always explicitly (``can.Bus()`` with no
 arguments would read ``~/can.conf`` and the environment), or taken from the ``port`` the
 emulator hands over. One canopen ``Network`` and one Notifier per bus; per drive a
@@ -66,7 +68,7 @@ Enable operation (bounded in time) with targets from the measured state.
 
 Units: position units and velocity units (position units per second) per the feed
 constant 0x6092 (position units per output-shaft turn); torque in per-mille of the rated
-torque 0x6076. SI only at the :class:`~drivers.bus.DeviceBus` interface.
+torque 0x6076. SI only at the :class:`~herdsman.drivers.bus.DeviceBus` interface.
 """
 
 from __future__ import annotations
@@ -87,12 +89,24 @@ from canopen.profiles.p402 import BaseNode402
 from canopen.sdo.base import SdoVariable
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from config.hardware import BusConfig, HardwareConfig
-from controller.hal.types import FloatArray, Int8Array
-from drivers.bus import BusSample, GoalKind
-from drivers.canopen.codec import FrameError, PdoEntry, PdoLayout, decode_emcy, decode_heartbeat
-from drivers.canopen.eds import EdsInfo, eds_info, object_dictionary, pdo_entry, resolve_eds
-from drivers.canopen.objects import (
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.controller.hal.types import FloatArray, Int8Array
+from herdsman.drivers.bus import BusSample, GoalKind
+from herdsman.drivers.canopen.codec import (
+    FrameError,
+    PdoEntry,
+    PdoLayout,
+    decode_emcy,
+    decode_heartbeat,
+)
+from herdsman.drivers.canopen.eds import (
+    EdsInfo,
+    eds_info,
+    object_dictionary,
+    pdo_entry,
+    resolve_eds,
+)
+from herdsman.drivers.canopen.objects import (
     CIA402_PROFILE,
     COB,
     CONTROL_CHANGE_SET_IMMEDIATELY,
@@ -109,7 +123,7 @@ from drivers.canopen.objects import (
     describe_sdo_abort,
     drive_state,
 )
-from drivers.errors import (
+from herdsman.drivers.errors import (
     BusOpenError,
     BusTimeoutError,
     DeviceFaultError,
@@ -197,7 +211,7 @@ class CanOpenBus:
     Args:
         config: The bus table (interface, channel, bit rate, SDO timeout, heartbeat timeout,
             retries).
-        slots: The drives, in slot order (:class:`drivers.hardware_plant.SlotSpec`).
+        slots: The drives, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
         settings: The ``[hardware]`` table (watchdog, stop, missed reads).
         port: An open ``can.BusABC`` to use instead of opening one, or ``None``.
 

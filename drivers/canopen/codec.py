@@ -3,7 +3,7 @@
 No I/O here: every function turns values into the data bytes of one classic CAN frame
 (at most 8 bytes) or back. Decoders check lengths and fields and raise
 :class:`FrameError` on anything a conforming device would not send, so a garbage frame can
-never become a value. The emulator in :mod:`sim_backend.devices.canopen` builds its TPDOs
+never become a value. The emulator in :mod:`herdsman.sim_backend.devices.canopen` builds its TPDOs
 and EMCYs with the same layouts.
 
 ::
@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
-from drivers.errors import DriverError
+from herdsman.drivers.errors import DriverError
 
 __all__ = [
     "EmcyMessage",

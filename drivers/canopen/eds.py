@@ -17,10 +17,10 @@ from typing import Final
 import canopen
 from canopen.objectdictionary import ObjectDictionary, ODRecord, ODVariable
 
-from config.loader import DATA_DIR
-from drivers.canopen.codec import PdoEntry
-from drivers.canopen.objects import Obj
-from drivers.errors import UnknownModelError
+from herdsman.config.loader import DATA_DIR
+from herdsman.drivers.canopen.codec import PdoEntry
+from herdsman.drivers.canopen.objects import Obj
+from herdsman.drivers.errors import UnknownModelError
 
 __all__ = [
     "DEFAULT_EDS",

@@ -6,16 +6,16 @@ Modules:
         modes, the hardware-error bits and their description, model lookup.
     protocol: the Protocol 2.0 codec (CRC-16, byte stuffing, instruction and status
         packets, the incremental :class:`PacketParser`, fast-read combined status). No I/O;
-        the emulator in :mod:`sim_backend.devices.dynamixel` speaks through it too.
+        the emulator in :mod:`herdsman.sim_backend.devices.dynamixel` speaks through it too.
     port: :class:`SerialPortHandler`, a ``dynamixel_sdk.PortHandler`` that opens pyserial
         URLs (``socket://`` with TCP_NODELAY) or a given serial-like object, with a
         per-handler latency allowance.
 
-Errors raised here come from :mod:`drivers.errors` (``UnknownModelError`` for a model with
+Errors raised here come from :mod:`herdsman.drivers.errors` (``UnknownModelError`` for a model with
 no table, ``BusOpenError`` for a port that cannot be opened).
 """
 
-from drivers.dynamixel.control_table import (
+from herdsman.drivers.dynamixel.control_table import (
     BAUD_RATES,
     MODELS,
     Field,
@@ -28,8 +28,8 @@ from drivers.dynamixel.control_table import (
     model_by_name,
     model_by_number,
 )
-from drivers.dynamixel.port import SerialLike, SerialPortHandler
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.port import SerialLike, SerialPortHandler
+from herdsman.drivers.dynamixel.protocol import (
     ALERT_BIT,
     BROADCAST_ID,
     ErrorCode,

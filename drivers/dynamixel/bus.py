@@ -1,4 +1,4 @@
-"""A Dynamixel Protocol 2.0 servo chain as a :class:`~drivers.bus.DeviceBus`.
+"""A Dynamixel Protocol 2.0 servo chain as a :class:`~herdsman.drivers.bus.DeviceBus`.
 
 Built on dynamixel-sdk's low-level API (``PortHandler``, ``PacketHandler``): per control
 cycle one SYNC_WRITE per goal register in use and one SYNC_READ (FAST_SYNC_READ when every
@@ -40,10 +40,10 @@ from typing import Any, Final
 import numpy as np
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
-from config.hardware import BusConfig, HardwareConfig
-from controller.hal.types import FloatArray, Int8Array
-from drivers.bus import MODE_GOAL_KIND, BusSample, GoalKind, port_lock
-from drivers.dynamixel.control_table import (
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.controller.hal.types import FloatArray, Int8Array
+from herdsman.drivers.bus import MODE_GOAL_KIND, BusSample, GoalKind, port_lock
+from herdsman.drivers.dynamixel.control_table import (
     Item,
     ModelInfo,
     OperatingMode,
@@ -51,8 +51,8 @@ from drivers.dynamixel.control_table import (
     model_by_name,
     model_by_number,
 )
-from drivers.dynamixel.port import SerialPortHandler
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.port import SerialPortHandler
+from herdsman.drivers.dynamixel.protocol import (
     BROADCAST_ID,
     Instruction,
     Packet,
@@ -61,7 +61,7 @@ from drivers.dynamixel.protocol import (
     parse_fast_read_status,
     sync_read_parameters,
 )
-from drivers.errors import (
+from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
     DeviceMismatchError,
@@ -165,8 +165,8 @@ def _result_text(handler: Any, result: int, error: int = 0) -> str:
     if result != COMM_SUCCESS:
         text: str = handler.getTxRxResult(result)
         return text.removeprefix("[TxRxResult] ")
-    text = handler.getRxPacketError(error)
-    return text.removeprefix("[RxPacketError] ")
+    packet_text: str = handler.getRxPacketError(error)
+    return packet_text.removeprefix("[RxPacketError] ")
 
 
 class DynamixelBus:
@@ -174,7 +174,7 @@ class DynamixelBus:
 
     Args:
         config: The bus from the team file (port, baud rate, latency timer, retries).
-        slots: The servos on it, in slot order (:class:`drivers.hardware_plant.SlotSpec`).
+        slots: The servos on it, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
         settings: The team's ``[hardware]`` table (watchdog, stop behaviour).
         port: An already-open serial-like object to use instead of opening ``config.port``
             (an emulated transport), or ``None``.
@@ -585,7 +585,7 @@ class DynamixelBus:
     def _receive(self, wanted: int, budget_ms: float) -> list[Packet]:
         """Status packets that arrive within ``budget_ms``, until ``wanted`` have come.
 
-        Bytes go through :class:`~drivers.dynamixel.protocol.PacketParser`: a corrupted
+        Bytes go through :class:`~herdsman.drivers.dynamixel.protocol.PacketParser`: a corrupted
         packet is dropped whole (CRC), never half-decoded.
         """
         port = self._port

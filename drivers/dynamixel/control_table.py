@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Final, Literal
 
-from drivers.errors import UnknownModelError
+from herdsman.drivers.errors import UnknownModelError
 
 __all__ = [
     "BAUD_RATES",

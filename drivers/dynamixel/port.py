@@ -13,7 +13,7 @@ otherwise behaves like the SDK's class, so ``PacketHandler``, ``GroupSyncRead`` 
   latency timer; an emulated or loopback port needs far less, so a missing servo costs
   ~4 ms instead of ~34 ms).
 - Time is measured with ``time.perf_counter`` (monotonic) instead of ``time.time``.
-- A port that cannot be opened raises :class:`~drivers.errors.BusOpenError` (an
+- A port that cannot be opened raises :class:`~herdsman.drivers.errors.BusOpenError` (an
   ``OSError``) naming it, instead of pyserial's exception.
 
 Like the SDK's, the handler is not thread-safe: use one lock per port.
@@ -38,7 +38,7 @@ from typing import Any, Protocol
 import dynamixel_sdk
 import serial
 
-from drivers.errors import BusOpenError
+from herdsman.drivers.errors import BusOpenError
 
 __all__ = ["SDK_LATENCY_TIMER_MS", "SerialLike", "SerialPortHandler"]
 

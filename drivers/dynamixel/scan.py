@@ -14,9 +14,9 @@ from typing import Any, Final
 
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
-from drivers.bus import port_lock
-from drivers.dynamixel.bus import open_port_handler
-from drivers.dynamixel.control_table import (
+from herdsman.drivers.bus import port_lock
+from herdsman.drivers.dynamixel.bus import open_port_handler
+from herdsman.drivers.dynamixel.control_table import (
     BAUD_RATES,
     MODELS,
     Item,

@@ -1,8 +1,10 @@
-"""Modbus motor drives (RTU over a serial line, or TCP) as a :class:`~drivers.bus.DeviceBus`.
+"""Modbus motor drives (RTU over a serial line, or TCP) as a device bus.
+
+The bus is a :class:`~herdsman.drivers.bus.DeviceBus`.
 
 One slot is one axis: the unit id is ``DeviceConfig.id``, the axis ``DeviceConfig.channel``
 and the register map ``DeviceConfig.model`` (a shipped map name or a path, see
-:mod:`drivers.modbus.register_map`). The clients are pymodbus's synchronous ones
+:mod:`herdsman.drivers.modbus.register_map`). The clients are pymodbus's synchronous ones
 (``ModbusSerialClient`` for ``modbus_rtu``, ``ModbusTcpClient`` for ``modbus_tcp``) with the
 bus's ``timeout_s`` and ``retries``.
 
@@ -51,10 +53,10 @@ from typing import Any, Final
 
 import numpy as np
 
-from config.hardware import BusConfig, HardwareConfig
-from controller.hal.types import Int8Array
-from drivers.bus import MODE_GOAL_KIND, BusSample, port_lock
-from drivers.errors import (
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.controller.hal.types import Int8Array
+from herdsman.drivers.bus import MODE_GOAL_KIND, BusSample, port_lock
+from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
     DeviceMismatchError,
@@ -63,7 +65,7 @@ from drivers.errors import (
     DriverError,
     UnknownModelError,
 )
-from drivers.modbus.register_map import (
+from herdsman.drivers.modbus.register_map import (
     DriveMap,
     Register,
     SequenceStep,
@@ -244,7 +246,7 @@ class ModbusBus:
     Args:
         config: The bus (protocol ``modbus_rtu`` or ``modbus_tcp``, port, baud rate,
             timeout, retries).
-        slots: The axes on it, in slot order (:class:`drivers.hardware_plant.SlotSpec`).
+        slots: The axes on it, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
         settings: The team's ``[hardware]`` table (watchdog, stop behaviour).
         port: A pymodbus synchronous client to use instead of building one from
             ``config``, a callable that returns one (an emulator's factory: called at

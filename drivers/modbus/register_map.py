@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from drivers.errors import UnknownModelError
+from herdsman.config.loader import DATA_DIR
+from herdsman.drivers.errors import UnknownModelError
 
 __all__ = [
     "MAP_DIR",
@@ -34,7 +35,7 @@ __all__ = [
     "shipped_maps",
 ]
 
-MAP_DIR: Final = Path(__file__).resolve().parents[2] / "config" / "data" / "modbus"
+MAP_DIR: Final = DATA_DIR / "modbus"
 """Where shipped maps live (``<name>.toml``, looked up case-insensitively)."""
 
 _TYPES: Final = {"u16": (1, False), "i16": (1, True), "u32": (2, False), "i32": (2, True)}

@@ -14,11 +14,11 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from config.hardware import BusConfig
-from drivers.bus import port_lock
-from drivers.errors import BusOpenError
-from drivers.modbus.bus import ModbusTransactionError, check_read_response, make_client
-from drivers.modbus.register_map import load_map
+from herdsman.config.hardware import BusConfig
+from herdsman.drivers.bus import port_lock
+from herdsman.drivers.errors import BusOpenError
+from herdsman.drivers.modbus.bus import ModbusTransactionError, check_read_response, make_client
+from herdsman.drivers.modbus.register_map import load_map
 
 __all__ = ["FoundUnit", "format_units", "scan_modbus"]
 

@@ -1,4 +1,6 @@
-"""ODrive axes on one CAN bus (CAN Simple, python-can) as a :class:`~drivers.bus.DeviceBus`.
+"""ODrive axes on one CAN bus (CAN Simple, python-can) as a device bus.
+
+The bus is a :class:`~herdsman.drivers.bus.DeviceBus`.
 
 One slot is one ODrive axis, addressed by its node id (the team file's ``id``, 0–62). The
 bus is opened with the team file's python-can ``interface``, channel (``port``) and bit rate,
@@ -26,7 +28,7 @@ Health:
 * Heartbeat consumer (CAN Simple has no such timeout of its own): an axis whose heartbeat
   is older than ``heartbeat_timeout_s`` is latched ``"no heartbeat from node 3 for 0.12 s"``.
   Configure ``<axis>.config.can.heartbeat_msg_rate_ms`` at most a third of that timeout.
-* Axis error bits in the heartbeat (:data:`~drivers.odrive.protocol.AXIS_ERRORS`, as data)
+* Axis error bits in the heartbeat (:data:`~herdsman.drivers.odrive.protocol.AXIS_ERRORS`, as data)
   latch a fault (``"motor over-temperature"``) until :meth:`ODriveCanBus.rearm`; so does an
   armed axis that leaves CLOSED_LOOP_CONTROL without an error (it rebooted, or another
   master disarmed it) — its estimates are then not trusted until re-arm, because a
@@ -37,9 +39,9 @@ Health:
   cannot be requested), so the state is confirmed by the next heartbeats: an axis not in
   closed loop within ``max(0.25, 3 × heartbeat_timeout_s)`` of plant time is latched
   faulted with the state and errors it reports.
-* Re-arm: the heartbeat must be fresh (else :class:`~drivers.errors.DeviceMissingError`),
+* Re-arm: the heartbeat must be fresh (else :class:`~herdsman.drivers.errors.DeviceMissingError`),
   Clear_Errors, then Get_Error by RTR: errors still active raise
-  :class:`~drivers.errors.DeviceFaultError`; then activation as above, from the measured
+  :class:`~herdsman.drivers.errors.DeviceFaultError`; then activation as above, from the measured
   state.
 * Stop: ``[hardware] stop = "torque_off"`` → Set_Axis_State IDLE; ``"zero_goal"`` → input
   velocity / torque 0, or hold the measured position. Sent twice: a frame dropped by a full
@@ -55,7 +57,7 @@ web GUI) and save the configuration. The driver feeds it every cycle (one setpoi
 axis); after a stall longer than the watchdog the axis disarms and reports it in its
 heartbeat, which latches "watchdog timer expired" until re-arm.
 
-Units: turns and turns/s on the wire, rad and rad/s at the :class:`~drivers.bus.DeviceBus`
+Units: turns and turns/s on the wire, rad and rad/s at the :class:`~herdsman.drivers.bus.DeviceBus`
 interface; torques are N·m on both sides (the ODrive applies its torque constant).
 """
 
@@ -71,16 +73,16 @@ from typing import Any, Final
 import can
 import numpy as np
 
-from config.hardware import BusConfig, HardwareConfig
-from controller.hal.types import FloatArray, Int8Array
-from drivers.bus import BusSample, GoalKind
-from drivers.errors import (
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.controller.hal.types import FloatArray, Int8Array
+from herdsman.drivers.bus import BusSample, GoalKind
+from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
     DeviceMismatchError,
     DeviceMissingError,
 )
-from drivers.odrive.protocol import (
+from herdsman.drivers.odrive.protocol import (
     MAX_NODE_ID,
     MESSAGES,
     AxisState,
@@ -158,7 +160,7 @@ class ODriveCanBus:
     Args:
         config: The bus from the team file (interface, channel in ``port``, bit rate,
             ``timeout_s`` = largest age of a valid estimate, ``heartbeat_timeout_s``).
-        slots: One :class:`drivers.hardware_plant.SlotSpec` per axis, in slot order.
+        slots: One :class:`herdsman.drivers.hardware_plant.SlotSpec` per axis, in slot order.
         settings: The team's ``[hardware]`` table (stop behaviour; see the module
             docstring for the watchdog).
         port: An open :class:`can.BusABC` to use instead of opening one (an emulator's
@@ -435,7 +437,7 @@ class ODriveCanBus:
     def _send_setpoint(self, slot: int, *values: float) -> bool:
         """Rewrite and send the slot's prebuilt setpoint frame (lock held), as :meth:`_send`.
 
-        The same payload :func:`~drivers.odrive.protocol.encode` gives: float fields packed
+        The same payload :func:`~herdsman.drivers.odrive.protocol.encode` gives: float fields packed
         from floats, the rest of the 8 bytes left zero. Interfaces copy or serialise a
         frame inside ``send``, so reusing the message is safe.
         """

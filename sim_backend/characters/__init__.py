@@ -1,15 +1,15 @@
 """Characters of the articulated plant: MJCF fragments per kinematic model.
 
-:mod:`sim_backend.characters.base` defines the interface (:class:`CharacterFragment`,
+:mod:`herdsman.sim_backend.characters.base` defines the interface (:class:`CharacterFragment`,
 :class:`Character`, the registry :data:`CHARACTERS`); each other module is one character:
 
-* :mod:`~sim_backend.characters.diff_drive` — a wheeled base (two driven hinge wheels and a
+* :mod:`~herdsman.sim_backend.characters.diff_drive` — a wheeled base (two driven hinge wheels and a
   frictionless caster), so the Plant contract suite runs on MuJoCo;
-* :mod:`~sim_backend.characters.hopper` — Raibert's 3D one-legged hopper;
-* :mod:`~sim_backend.characters.bicycle` — a bicycle with its rider.
+* :mod:`~herdsman.sim_backend.characters.hopper` — Raibert's 3D one-legged hopper;
+* :mod:`~herdsman.sim_backend.characters.bicycle` — a bicycle with its rider.
 """
 
-from sim_backend.characters.base import (
+from herdsman.sim_backend.characters.base import (
     CHARACTERS,
     COLLISION_GROUND,
     COLLISION_ROBOT,

@@ -1,6 +1,6 @@
 """The interface between the articulated plant and the characters it simulates.
 
-The articulated plant (:mod:`sim_backend.articulated`) builds ONE MuJoCo model for the
+The articulated plant (:mod:`herdsman.sim_backend.articulated`) builds ONE MuJoCo model for the
 whole group. Each robot contributes a :class:`CharacterFragment`: MJCF snippets that the
 plant splices into the sections of one ``<mujoco>`` document. A *character* is the class
 that writes fragments for the robots of one kinematic model (``robot.model``); the plant
@@ -24,7 +24,7 @@ Conventions every character follows
   with gear 1, or a ``<general>`` with a first-order lag). A spec joint that also accepts
   VELOCITY (the wheels of a differential drive) has a second actuator
   ``f"{prefix}{name}{VELOCITY_ACTUATOR_SUFFIX}"``: a velocity servo whose ``ctrl`` is the
-  goal velocity (see :mod:`sim_backend.characters.diff_drive`).
+  goal velocity (see :mod:`herdsman.sim_backend.characters.diff_drive`).
 * **Where it stands.** ``position_world_m`` is the ground point the robot starts on (x, y
   and the ground height z; the plant's ground is the plane z = 0). The character places its
   root body so that the robot stands (or, for a hopper, is about to land) on that point,
@@ -48,8 +48,8 @@ from typing import Final, Protocol
 
 import numpy as np
 
-from controller.hal.errors import SpecError
-from controller.hal.types import FloatArray, RobotSpec
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import FloatArray, RobotSpec
 
 __all__ = [
     "CHARACTERS",
@@ -138,9 +138,9 @@ class Character(Protocol):
 
 
 CHARACTERS: dict[str, str] = {
-    "hopper": "sim_backend.characters.hopper:Hopper",
-    "bicycle": "sim_backend.characters.bicycle:Bicycle",
-    "diff_drive": "sim_backend.characters.diff_drive:DiffDrive",
+    "hopper": "herdsman.sim_backend.characters.hopper:Hopper",
+    "bicycle": "herdsman.sim_backend.characters.bicycle:Bicycle",
+    "diff_drive": "herdsman.sim_backend.characters.diff_drive:DiffDrive",
 }
 """Kinematic model → ``"module:Class"`` of its character, imported when first needed."""
 

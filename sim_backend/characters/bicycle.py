@@ -89,9 +89,9 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.errors import SpecError
-from controller.hal.types import FloatArray, RobotSpec
-from controller.robot_models import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import FloatArray, RobotSpec
+from herdsman.controller.robot_models import (
     BICYCLE,
     CRANK,
     JOINT_TRAVEL,
@@ -100,9 +100,13 @@ from controller.robot_models import (
     LEG_RIGHT,
     STEER,
 )
-from sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
-from sim_backend.characters.base import COLLISION_GROUND, COLLISION_ROBOT, CharacterFragment
-from sim_backend.characters.bicycle_parameters import (
+from herdsman.sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
+from herdsman.sim_backend.characters.base import (
+    COLLISION_GROUND,
+    COLLISION_ROBOT,
+    CharacterFragment,
+)
+from herdsman.sim_backend.characters.bicycle_parameters import (
     BicycleParameters,
     ParameterError,
     RiderMount,
@@ -862,7 +866,7 @@ class Bicycle:
     explicit_damping: bool = True
     """No actuator force depends on velocity (plain motors) and the only damping is the
     wheels' light rolling resistance (h·b/m ≈ 1e-3 at 1 ms), so the plant may integrate a
-    group of bicycles with explicit damping (:mod:`sim_backend.articulated`): it skips a
+    group of bicycles with explicit damping (:mod:`herdsman.sim_backend.articulated`): it skips a
     factorisation per step (about 5 % of the peloton's physics, measured). The Whipple
     benchmark bicycle has no damping at all, for which both integrators compute the same
     step."""

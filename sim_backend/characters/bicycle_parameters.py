@@ -1,12 +1,13 @@
 """Bicycle and rider parameter tables: ``config/data/bicycles.toml`` and ``riders.toml``.
 
-The tables are package data of :mod:`config` (read with :mod:`importlib.resources`, so an
+The tables are package data of :mod:`herdsman.config` (read with :mod:`importlib.resources`, so an
 installed wheel finds them too). :func:`load_bicycle` and :func:`load_rider` return frozen
 dataclasses in the units and frames the files document; errors name the file, the table
 and the key.
 
 Frames: bicycle values stay in the benchmark frame of Meijaard et al. (2007) — origin at the
-rear contact point, x forward, z down — exactly as printed; :mod:`sim_backend.characters.bicycle`
+rear contact point, x forward, z down — exactly as printed;
+:mod:`herdsman.sim_backend.characters.bicycle`
 converts them to MuJoCo's z-up frame. Rider links are in their own principal frames (x
 forward, y left, z along the segment).
 """
@@ -180,7 +181,8 @@ class RiderParameters:
 
 
 def _read_table(file_name: str) -> dict[str, Any]:
-    text = resources.files("config").joinpath("data", file_name).read_text(encoding="utf-8")
+    data = resources.files("herdsman.config").joinpath("data", file_name)
+    text = data.read_text(encoding="utf-8")
     return tomllib.loads(text)
 
 

@@ -20,7 +20,7 @@ Geometry comes from the robot's spec: wheel radius ``r``, track ``b``, footprint
   ``+0.7 R`` held :data:`SKID_CLEARANCE_FRACTION` ``r`` above it, which touches only when
   hard braking pitches the base forward. Neither can steer the base.
 
-Actuators per wheel (see :mod:`sim_backend.characters.base`):
+Actuators per wheel (see :mod:`herdsman.sim_backend.characters.base`):
 
 * ``{prefix}wheel_*`` — a motor: ``ctrl`` is the wheel torque (N·m), within the spec's
   effort limit (EFFORT mode);
@@ -40,10 +40,15 @@ from typing import Final
 
 import numpy as np
 
-from controller.hal.types import FloatArray, RobotSpec
-from controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT, wheel_speed_limit_rad_s
-from sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
-from sim_backend.characters.base import (
+from herdsman.controller.hal.types import FloatArray, RobotSpec
+from herdsman.controller.robot_models import (
+    DIFF_DRIVE,
+    WHEEL_LEFT,
+    WHEEL_RIGHT,
+    wheel_speed_limit_rad_s,
+)
+from herdsman.sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
+from herdsman.sim_backend.characters.base import (
     COLLISION_GROUND,
     COLLISION_ROBOT,
     VELOCITY_ACTUATOR_SUFFIX,

@@ -59,10 +59,14 @@ from typing import Final
 
 import numpy as np
 
-from controller.hal.types import FloatArray, RobotSpec
-from controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
-from sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
-from sim_backend.characters.base import COLLISION_GROUND, COLLISION_ROBOT, CharacterFragment
+from herdsman.controller.hal.types import FloatArray, RobotSpec
+from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
+from herdsman.sim_backend.articulated_mjcf import attr_vector, quaternion_from_yaw
+from herdsman.sim_backend.characters.base import (
+    COLLISION_GROUND,
+    COLLISION_ROBOT,
+    CharacterFragment,
+)
 
 LEG_MAX_LENGTH_M: Final = 0.55
 """Hip to foot centre at full extension (the leg's outer stop)."""
@@ -165,7 +169,7 @@ class Hopper:
     explicit_damping: bool = True
     """No actuator force depends on velocity and the leg's damper is light (h·b/m ≈ 0.02 at
     1 ms), so the plant may integrate a group of hoppers with explicit damping
-    (:mod:`sim_backend.articulated`)."""
+    (:mod:`herdsman.sim_backend.articulated`)."""
 
     def fragment(
         self,

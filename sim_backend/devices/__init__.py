@@ -3,9 +3,9 @@
 Subpackages:
     dynamixel: a Dynamixel Protocol 2.0 servo chain (control tables, bus watchdog,
         hardware errors, fault injection) with in-process, pseudo-terminal and TCP
-        transports; see :mod:`sim_backend.devices.dynamixel`.
+        transports; see :mod:`herdsman.sim_backend.devices.dynamixel`.
 
-The emulators reuse the drivers' codecs (:mod:`drivers.dynamixel.protocol`) so that what
+The emulators reuse the drivers' codecs (:mod:`herdsman.drivers.dynamixel.protocol`) so that what
 they parse and build is byte for byte what the drivers send and expect; ``drivers`` never
 imports this package.
 """

@@ -24,11 +24,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.hal.types import FloatArray
-from sim_backend.articulated import explicit_damping_is_accurate
-from sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
-from sim_backend.characters.bicycle import Bicycle, bicycle_fragment
-from sim_backend.characters.bicycle_parameters import load_bicycle
+from herdsman.controller.hal.types import FloatArray
+from herdsman.sim_backend.articulated import explicit_damping_is_accurate
+from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
+from herdsman.sim_backend.characters.bicycle import Bicycle, bicycle_fragment
+from herdsman.sim_backend.characters.bicycle_parameters import load_bicycle
 
 GRAVITY = 9.81
 # Meijaard et al. (2007), section 4: the benchmark's coefficient matrices.

@@ -8,13 +8,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.hal.plant import PlantSetup
-from controller.hal.types import MobilityLimits, RobotSpec
-from controller.robot_models import build_spec
-from sim_backend.articulated import ArticulatedPlant
-from sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
-from sim_backend.characters.base import CharacterFragment
-from sim_backend.characters.bicycle import (
+from herdsman.controller.hal.plant import PlantSetup
+from herdsman.controller.hal.types import MobilityLimits, RobotSpec
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend.articulated import ArticulatedPlant
+from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
+from herdsman.sim_backend.characters.base import CharacterFragment
+from herdsman.sim_backend.characters.bicycle import (
     BICYCLE_JOINTS,
     Bicycle,
     _mass_part,
@@ -22,7 +22,7 @@ from sim_backend.characters.bicycle import (
     bicycle_geometry,
     rider_for,
 )
-from sim_backend.characters.bicycle_parameters import (
+from herdsman.sim_backend.characters.bicycle_parameters import (
     RIDER_LINKS,
     ParameterError,
     load_bicycle,

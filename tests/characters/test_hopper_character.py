@@ -8,13 +8,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from config.schema import ARTICULATED_EFFORT_JOINTS, ARTICULATED_SENSED_JOINTS
-from controller.hal import CommandMode, JointCommands, SpecError
-from controller.hal.safety import filter_commands
-from controller.robot_models import ARTICULATED_JOINTS, build_spec
-from sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
-from sim_backend.characters import CHARACTERS, CharacterFragment, load_character
-from sim_backend.characters.hopper import (
+from herdsman.config.schema import ARTICULATED_EFFORT_JOINTS, ARTICULATED_SENSED_JOINTS
+from herdsman.controller.hal import CommandMode, JointCommands, SpecError
+from herdsman.controller.hal.safety import filter_commands
+from herdsman.controller.robot_models import ARTICULATED_JOINTS, build_spec
+from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
+from herdsman.sim_backend.characters import CHARACTERS, CharacterFragment, load_character
+from herdsman.sim_backend.characters.hopper import (
     FOOT_MASS_KG,
     FOOT_RADIUS_M,
     LEG_MASS_KG,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from config import (
+from herdsman.config import (
     ConfigError,
     Problem,
     load_course,

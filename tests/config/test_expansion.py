@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from config import (
+from herdsman.config import (
     ConfigError,
     CourseConfig,
     GroupConfig,

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
-from config import (
+from herdsman.config import (
     ConfigError,
     CourseConfig,
     GroupConfig,

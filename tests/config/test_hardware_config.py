@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from config import ConfigError, load_team
-from config.hardware import HardwareLayout
-from controller.service.assembly import assemble
+from herdsman.config import ConfigError, load_team
+from herdsman.config.hardware import HardwareLayout
+from herdsman.service.assembly import assemble
 
 BASE = """name = "wheels"
 [course]

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from config import ConfigError, load_team, team_from_dict
-from config.schema import HerdingConfig
+from herdsman.config import ConfigError, load_team, team_from_dict
+from herdsman.config.schema import HerdingConfig
 
 TEAM = """name = "t"
 

@@ -9,15 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from config import ConfigError, TeamConfig, load_team, team_from_dict
-from config.schema import (
+from herdsman.config import ConfigError, TeamConfig, load_team, team_from_dict
+from herdsman.config.schema import (
     MAX_OBSTACLE_POINTS,
     AvoidanceConfig,
     CharacterConfig,
     CircleObstacleConfig,
     PolygonObstacleConfig,
 )
-from controller.service.assembly import AssemblyError, assemble
+from herdsman.service.assembly import AssemblyError, assemble
 
 TEAM = """name = "t"
 [course]

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-import config
-from config import (
+from herdsman import config
+from herdsman.config import (
     CourseConfig,
     TeamConfig,
     default_team_path,

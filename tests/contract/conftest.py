@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig, HardwareLayout
-from controller.hal import Plant, PlantSetup, PlantSpec, create_plant
-from controller.robot_models import DIFF_DRIVE
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig, HardwareLayout
+from herdsman.controller.hal import Plant, PlantSetup, PlantSpec, create_plant
+from herdsman.controller.robot_models import DIFF_DRIVE
 from tests.contract.leaks import no_leaked_threads
 from tests.contract.specs import diff_drive_robot, grid_setup, mixed_spec, spec_of
 
@@ -50,7 +50,7 @@ class BackendCase:
 
     Attributes:
         name: Test id.
-        backend: Registry name passed to :func:`controller.hal.create_plant`.
+        backend: Registry name passed to :func:`herdsman.controller.hal.create_plant`.
         make_spec: Builds the group the suite drives (must contain diff-drive robots).
         make_setup: Builds the setup for a spec, a seed and backend options.
         break_robot: Makes one robot fail the way this backend's robots fail.

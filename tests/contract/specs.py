@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from controller.hal import MobilityLimits, PlantSetup, PlantSpec, RobotSpec
-from controller.robot_models import DIFF_DRIVE, POINT_MASS, build_spec
+from herdsman.controller.hal import MobilityLimits, PlantSetup, PlantSpec, RobotSpec
+from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS, build_spec
 
 DIFF_DRIVE_LIMITS = MobilityLimits(max_speed_m_s=2.0, max_accel_m_s2=1.5, max_turn_rate_rad_s=2.5)
 POINT_MASS_LIMITS = MobilityLimits(max_speed_m_s=2.0, max_accel_m_s2=2.0, max_turn_rate_rad_s=3.0)
@@ -73,7 +73,7 @@ def mixed_spec(n_diff_drive: int, n_point_mass: int) -> PlantSpec:
 
 
 def spec_of(robots: Sequence[RobotSpec]) -> PlantSpec:
-    """Shorthand for :func:`controller.robot_models.build_spec`."""
+    """Shorthand for :func:`herdsman.controller.robot_models.build_spec`."""
     return build_spec(list(robots))
 
 

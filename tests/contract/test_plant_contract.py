@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from controller.hal import (
+from herdsman.controller.hal import (
     CommandMode,
     Health,
     JointCommands,
@@ -23,7 +23,7 @@ from controller.hal import (
     PlantState,
     SpecError,
 )
-from controller.robot_models import DIFF_DRIVE, DRIVE_X, DRIVE_Y, POINT_MASS
+from herdsman.controller.robot_models import DIFF_DRIVE, DRIVE_X, DRIVE_Y, POINT_MASS
 from tests.contract.conftest import BackendCase
 
 MakePlant = Callable[..., Plant]

@@ -6,12 +6,12 @@ import threading
 
 import pytest
 
-from config.hardware import BusConfig, DeviceConfig
-from controller.service.cli import EXIT_BAD_INPUT, main
-from drivers.can_scan import scan_can
-from sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
-from sim_backend.devices.odrive.emulated import ODriveEmulatedBus
-from sim_backend.emulated_hardware import EmulatedDevice
+from herdsman.config.hardware import BusConfig, DeviceConfig
+from herdsman.drivers.can_scan import scan_can
+from herdsman.service.cli import EXIT_BAD_INPUT, main
+from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
+from herdsman.sim_backend.devices.odrive.emulated import ODriveEmulatedBus
+from herdsman.sim_backend.emulated_hardware import EmulatedDevice
 from tests.contract.specs import diff_drive_robot
 
 

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from config.hardware import BusConfig, HardwareConfig
-from drivers.bus import GoalKind
-from drivers.dynamixel.bus import DynamixelBus
-from drivers.dynamixel.control_table import Item, model_by_name
-from drivers.errors import DeviceMismatchError, DeviceMissingError
-from drivers.hardware_plant import SlotSpec
-from sim_backend.devices.dynamixel.chain import ServoChain
-from sim_backend.devices.dynamixel.servo import EmulatedServo
-from sim_backend.devices.dynamixel.transports import InProcessSerial
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.drivers.bus import GoalKind
+from herdsman.drivers.dynamixel.bus import DynamixelBus
+from herdsman.drivers.dynamixel.control_table import Item, model_by_name
+from herdsman.drivers.errors import DeviceMismatchError, DeviceMissingError
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
 
 class Rig:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.protocol import (
     FastReadEntry,
     PacketParser,
     encode_fast_read_status,

@@ -13,10 +13,10 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from controller.hal.errors import SpecError
-from controller.hal.types import CommandMode, Health, JointCommands
-from drivers.dynamixel.control_table import Item
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import CommandMode, Health, JointCommands
+from herdsman.drivers.dynamixel.control_table import Item
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.drivers.hil import drive, emulated_team, forward, run_loop, simulated_twin, team_data
 
 WHEEL_RAD_S = 3.0

@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from config import shipped_teams, team_from_dict
-from controller.hal.types import Health
-from controller.runtime.loop import ControlLoop
-from controller.service.assembly import Team, assemble
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.config import shipped_teams, team_from_dict
+from herdsman.controller.hal.types import Health
+from herdsman.controller.runtime.loop import ControlLoop
+from herdsman.service.assembly import Team, assemble
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 
 TEAM_FILE = shipped_teams()["mixed_buses"]
 ROBOTS = ("turtle", "cia402-cart", "odrive-cart", "agv")

@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.odometry import DiffDriveOdometry
+from herdsman.drivers.odometry import DiffDriveOdometry
 
 RADIUS_M = 0.05
 TRACK_M = 0.3

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.hal import SpecError, create_plant
-from controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
-from controller.hal.types import CommandMode, Health, JointCommands
+from herdsman.controller.hal import SpecError, create_plant
+from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
+from herdsman.controller.hal.types import CommandMode, Health, JointCommands
 from tests.contract.specs import grid_setup, mixed_spec
 
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal import (
+from herdsman.controller.hal import (
     BACKENDS,
     BackendNotFoundError,
     BackendUnavailableError,
@@ -25,8 +25,8 @@ from controller.hal import (
     filter_commands,
     load_backend,
 )
-from controller.hal.registry import BackendEntry
-from controller.robot_models import build_spec
+from herdsman.controller.hal.registry import BackendEntry
+from herdsman.controller.robot_models import build_spec
 from tests.contract.specs import diff_drive_robot, point_mass_robot
 
 

@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal import safety
-from controller.hal.safety import (
+from herdsman.controller.hal import safety
+from herdsman.controller.hal.safety import (
     filter_commands,
     filter_commands_by_health,
     filter_commands_reference,
 )
-from controller.hal.types import (
+from herdsman.controller.hal.types import (
     CommandMode,
     Health,
     JointCommands,
@@ -27,7 +27,7 @@ from controller.hal.types import (
     PlantSpec,
     RobotSpec,
 )
-from controller.robot_models import build_spec
+from herdsman.controller.robot_models import build_spec
 
 
 def _spec(n: int):  # type: ignore[no-untyped-def]
@@ -331,9 +331,9 @@ def _same_bits(a: JointCommands, b: JointCommands) -> None:
 
 _WARM_UP_CHECK = """
 import numpy as np
-from controller.hal import safety
-from controller.hal.safety import filter_commands, filter_commands_by_health
-from controller.hal.types import CommandMode, Health, JointCommands
+from herdsman.controller.hal import safety
+from herdsman.controller.hal.safety import filter_commands, filter_commands_by_health
+from herdsman.controller.hal.types import CommandMode, Health, JointCommands
 from tests.hal.test_safety import _spec
 
 safety.warm_kernels()

@@ -1,6 +1,6 @@
 """The hopper controller as whole-array numpy passes: the reference the compiled one must match.
 
-This is :class:`controller.locomotion.hopper.HopperLocomotion` as it was written before its
+This is :class:`herdsman.controller.locomotion.hopper.HopperLocomotion` as it was written before its
 per-hopper work moved into one compiled pass (numba): the same laws, as masks and
 ``np.where`` over the group. ``tests/locomotion/test_hopper_kernel.py`` runs both side by
 side along hopping runs and checks they agree.
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from controller.hal.types import (
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -21,16 +21,16 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.joint import JointGains, pd_efforts
-from controller.locomotion._indexing import compact_index
-from controller.locomotion._scalar import model_joints
-from controller.locomotion.hopper import (
+from herdsman.controller.joint import JointGains, pd_efforts
+from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.locomotion._scalar import model_joints
+from herdsman.controller.locomotion.hopper import (
     HopperGains,
     hip_angles_for,
     rotation_from_rpy,
 )
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
 
 
 class HopperLocomotionReference:

@@ -8,11 +8,17 @@ from typing import Any
 
 import numpy as np
 
-from controller.hal import JointCommands, MobilityLimits, PlantSetup, RobotSpec, create_plant
-from controller.locomotion.hopper import HopperLocomotion
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from sim_backend.articulated import ArticulatedPlant
+from herdsman.controller.hal import (
+    JointCommands,
+    MobilityLimits,
+    PlantSetup,
+    RobotSpec,
+    create_plant,
+)
+from herdsman.controller.locomotion.hopper import HopperLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend.articulated import ArticulatedPlant
 
 CONTROL_PERIOD_S = 0.002
 HOPPER_LIMITS = MobilityLimits(max_speed_m_s=1.5, max_accel_m_s2=1.0, max_turn_rate_rad_s=1.0)

@@ -1,6 +1,6 @@
 """The compiled bicycle controller against its whole-array numpy formulation.
 
-:class:`controller.locomotion.bicycle.BicycleLocomotion` runs its laws as one numba pass
+:class:`herdsman.controller.locomotion.bicycle.BicycleLocomotion` runs its laws as one numba pass
 over the bicycles. :class:`NumpyBicycle` below is the same laws written as whole-array
 numpy operations (the controller's first implementation, kept as the reference): along
 random and adversarial states, over many ticks (the speed integral is memory), both must
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.hal.types import (
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -23,15 +23,15 @@ from controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from controller.joint import JointGains, pd_efforts
-from controller.locomotion.bicycle import (
+from herdsman.controller.joint import JointGains, pd_efforts
+from herdsman.controller.locomotion.bicycle import (
     GRAVITY_M_S2,
     BicycleGains,
     BicycleLocomotion,
     pedal_forces,
 )
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
 from tests.locomotion.test_bicycle_locomotion import spec_of
 
 # The laws' results agree to rounding: numpy's vectorised sin/atan and libm's may differ

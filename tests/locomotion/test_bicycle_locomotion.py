@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     CommandMode,
     Health,
     JointCommands,
@@ -21,10 +21,10 @@ from controller.hal.types import (
     PlantState,
     RobotSpec,
 )
-from controller.locomotion.bicycle import BicycleGains, BicycleLocomotion, pedal_forces
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from sim_backend.characters.bicycle_parameters import load_bicycle
+from herdsman.controller.locomotion.bicycle import BicycleGains, BicycleLocomotion, pedal_forces
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend.characters.bicycle_parameters import load_bicycle
 
 LIMITS = {"steer": 40.0, "leg_left": 1000.0, "leg_right": 800.0, "lean": 300.0}
 

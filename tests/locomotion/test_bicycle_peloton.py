@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from config import load_team
-from config.loader import shipped_teams
-from controller.hal.types import Health, JointCommands
-from controller.locomotion.bicycle import BicycleLocomotion
-from controller.service.assembly import assemble
+from herdsman.config import load_team
+from herdsman.config.loader import shipped_teams
+from herdsman.controller.hal.types import Health, JointCommands
+from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.service.assembly import assemble
 
 DISTANCE_M = 1000.0
 TIME_LIMIT_S = 240.0

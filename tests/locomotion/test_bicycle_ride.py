@@ -13,12 +13,18 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from controller.hal.plant import PlantSetup
-from controller.hal.types import FloatArray, Health, JointCommands, MobilityLimits, RobotSpec
-from controller.locomotion.bicycle import BicycleLocomotion
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.robot_models import build_spec
-from sim_backend.articulated import ArticulatedPlant
+from herdsman.controller.hal.plant import PlantSetup
+from herdsman.controller.hal.types import (
+    FloatArray,
+    Health,
+    JointCommands,
+    MobilityLimits,
+    RobotSpec,
+)
+from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend.articulated import ArticulatedPlant
 
 CONTROL_HZ = 100
 NOMINAL_SPEED_M_S = 6.0

@@ -9,11 +9,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from controller.hal.errors import SpecError
-from controller.hal.types import CommandMode, JointCommands, JointKind, JointSpec, PlantSpec
-from controller.locomotion.diff_drive import DiffDriveLocomotion
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import DIFF_DRIVE, POINT_MASS, WHEEL_LEFT, WHEEL_RIGHT
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
+    CommandMode,
+    JointCommands,
+    JointKind,
+    JointSpec,
+    PlantSpec,
+)
+from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS, WHEEL_LEFT, WHEEL_RIGHT
 from tests.navigation.states import diff_drive_robot, spec_of_models, state_for
 
 GAIN_PER_S = 2.0

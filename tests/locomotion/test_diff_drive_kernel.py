@@ -29,8 +29,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from controller.hal.errors import SpecError
-from controller.hal.types import (
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
     FloatArray,
@@ -40,9 +40,9 @@ from controller.hal.types import (
     PlantSpec,
     RobotSpec,
 )
-from controller.locomotion.diff_drive import DiffDriveLocomotion
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT, joints_for
+from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT, joints_for
 from tests.contract.specs import diff_drive_robot, limits, point_mass_robot
 from tests.navigation.states import state_for
 

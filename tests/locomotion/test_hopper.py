@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.hal import CommandMode, Health, JointCommands
-from controller.locomotion import LocomotionController
-from controller.locomotion.hopper import HopperGains, HopperLocomotion, hip_angles_for
-from controller.navigation.desired import DesiredVelocity
+from herdsman.controller.hal import CommandMode, Health, JointCommands
+from herdsman.controller.locomotion import LocomotionController
+from herdsman.controller.locomotion.hopper import HopperGains, HopperLocomotion, hip_angles_for
+from herdsman.controller.navigation.desired import DesiredVelocity
 from tests.locomotion.hopper_sim import constant, make_hoppers
 
 HOP_HEIGHT_M = HopperGains().hop_height_m

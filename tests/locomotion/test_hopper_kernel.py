@@ -13,9 +13,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controller.hal import JointCommands
-from controller.locomotion.hopper import HopperLocomotion
-from controller.navigation.desired import DesiredVelocity
+from herdsman.controller.hal import JointCommands
+from herdsman.controller.locomotion.hopper import HopperLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity
 from tests.locomotion.hopper_reference import HopperLocomotionReference
 from tests.locomotion.hopper_sim import CONTROL_PERIOD_S, make_hoppers
 

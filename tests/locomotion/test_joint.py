@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.joint import JointGains, pd_efforts
+from herdsman.controller.joint import JointGains, pd_efforts
 
 
 def _gains() -> JointGains:

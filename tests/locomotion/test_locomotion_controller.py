@@ -6,12 +6,24 @@ import math
 import numpy as np
 import pytest
 
-from controller.hal.errors import SpecError
-from controller.hal.safety import filter_commands
-from controller.hal.types import CommandMode, JointCommands, JointKind, JointSpec, PlantSpec
-from controller.locomotion import LocomotionController
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import DIFF_DRIVE, DRIVE_X, POINT_MASS, WHEEL_LEFT, WHEEL_RIGHT
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.safety import filter_commands
+from herdsman.controller.hal.types import (
+    CommandMode,
+    JointCommands,
+    JointKind,
+    JointSpec,
+    PlantSpec,
+)
+from herdsman.controller.locomotion import LocomotionController
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import (
+    DIFF_DRIVE,
+    DRIVE_X,
+    POINT_MASS,
+    WHEEL_LEFT,
+    WHEEL_RIGHT,
+)
 from tests.navigation.states import diff_drive_robot, point_mass_robot, spec_of_models, state_for
 
 
@@ -128,7 +140,7 @@ class _JunkNumpy:
 def test_fresh_commands_are_those_of_every_part_writing_into_disabled_ones(
     models: list[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import controller.locomotion as locomotion
+    import herdsman.controller.locomotion as locomotion
 
     monkeypatch.setattr(locomotion, "np", _JunkNumpy())
     spec = _spec_with_a_tank() if models == ["tank"] else spec_of_models(models)

@@ -8,10 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from controller.hal.types import CommandMode, JointCommands
-from controller.locomotion.point_mass import PointMassLocomotion
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
+from herdsman.controller.hal.types import CommandMode, JointCommands
+from herdsman.controller.locomotion.point_mass import PointMassLocomotion
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
 from tests.navigation.states import POINT_MASS_LIMITS, spec_of_models, state_for
 
 

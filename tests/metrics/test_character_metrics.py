@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-from controller.character_metrics import CharacterMetrics
-from controller.hal.types import JointCommands, PlantSpec, PlantState
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from controller.runtime.loop import CycleRecord
+from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.hal.types import JointCommands, PlantSpec, PlantState
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.controller.runtime.loop import CycleRecord
 from tests.contract.specs import diff_drive_robot
 from tests.locomotion.hopper_sim import hopper_robot
 

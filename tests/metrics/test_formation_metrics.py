@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from controller.formation_metrics import FormationMetrics
-from controller.hal import Health, JointCommands
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from controller.runtime import CycleRecord
+from herdsman.controller.formation_metrics import FormationMetrics
+from herdsman.controller.hal import Health, JointCommands
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.controller.runtime import CycleRecord
 from tests.navigation.states import diff_drive_robot, state_for
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.types import FloatArray
+from herdsman.controller.hal.types import FloatArray
 
 
 def loop_points(n_points: int = 20) -> FloatArray:

@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal.types import Health, MobilityLimits, PlantSpec, PlantState, RobotSpec
-from controller.robot_models import DIFF_DRIVE, POINT_MASS, build_spec
+from herdsman.controller.hal.types import Health, MobilityLimits, PlantSpec, PlantState, RobotSpec
+from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS, build_spec
 from tests.contract.specs import diff_drive_robot
 
 DIFF_DRIVE_LIMITS = MobilityLimits(max_speed_m_s=2.0, max_accel_m_s2=1.5, max_turn_rate_rad_s=2.5)

@@ -8,13 +8,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.errors import SpecError
-from controller.hal.types import FloatArray, Health
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.terms import NavigationContext, TermOutput
-from controller.robot_models import DIFF_DRIVE, POINT_MASS
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import FloatArray, Health
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.terms import NavigationContext, TermOutput
+from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS
 from tests.navigation.courses import hairpin_points, loop_points
 from tests.navigation.states import DIFF_DRIVE_LIMITS, POINT_MASS_LIMITS, make_state, spec_of_models
 

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from controller.hal.types import Health
-from controller.navigation.obstacles import (
+from herdsman.controller.hal.types import Health
+from herdsman.controller.navigation.obstacles import (
     FAULTED_RADIUS_FACTOR,
     AvoidanceParameters,
     Obstacles,
     ObstacleTerm,
 )
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.path_following import PathFollowing
-from controller.navigation.terms import NavigationContext
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.path_following import PathFollowing
+from herdsman.controller.navigation.terms import NavigationContext
 from tests.navigation.states import make_state
 
 STRAIGHT = CatmullRomPath(np.array([[-40.0, 0.0], [60.0, 0.0]]), half_width_m=5.0, closed=False)

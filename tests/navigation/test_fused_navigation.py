@@ -26,21 +26,26 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import FloatArray
-from controller.navigation import _kernels
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.desired import DesiredVelocity
-from controller.navigation.herding import (
+from herdsman.controller.hal.types import FloatArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.navigation.herding import (
     WEIGHT_DISTANCE_FLOOR_FRACTION,
     HerdingParameters,
     HerdingTerm,
     VelocityMatchingTerm,
     herding_terms,
 )
-from controller.navigation.obstacles import AvoidanceParameters, Circle, Obstacles, ObstacleTerm
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.path_following import PathFollowing
-from controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
+from herdsman.controller.navigation.obstacles import (
+    AvoidanceParameters,
+    Circle,
+    Obstacles,
+    ObstacleTerm,
+)
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.path_following import PathFollowing
+from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
 from tests.navigation.states import DIFF_DRIVE_LIMITS, POINT_MASS_LIMITS, make_state
 
 CLOSED = CatmullRomPath(

@@ -11,13 +11,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-import controller.navigation.herding as herding_module
-from config import team_from_dict
-from config.schema import HerdingConfig
-from controller.hal.types import FloatArray, IntArray
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.navigation.herding import (
+import herdsman.controller.navigation.herding as herding_module
+from herdsman.config import team_from_dict
+from herdsman.config.schema import HerdingConfig
+from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.herding import (
     WEIGHT_DISTANCE_FLOOR_FRACTION,
     HerdingParameters,
     HerdingTerm,
@@ -28,9 +28,9 @@ from controller.navigation.herding import (
     herding_terms,
     hidden_neighbours,
 )
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.terms import NavigationContext, TermOutput
-from controller.service.assembly import assemble
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.terms import NavigationContext, TermOutput
+from herdsman.service.assembly import assemble
 from tests.contract.specs import DIFF_DRIVE_LIMITS, POINT_MASS_LIMITS
 from tests.navigation.courses import loop_points
 from tests.navigation.states import make_state

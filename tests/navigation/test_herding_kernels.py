@@ -1,6 +1,6 @@
 """The compiled herding kernels against the numpy implementation they replaced.
 
-The ``_reference_*`` functions are the numpy code of :mod:`controller.navigation.herding`
+The ``_reference_*`` functions are the numpy code of :mod:`herdsman.controller.navigation.herding`
 as it was before its per-(robot, neighbour) work was compiled (commit 2f50c84), kept
 verbatim (docstrings dropped), and the old ``HerdingTerm.compute`` /
 ``VelocityMatchingTerm.compute`` rebuilt from them. The compiled code must agree with it to
@@ -19,11 +19,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import BoolArray, FloatArray, IntArray
-from controller.navigation import _kernels
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.desired import MIN_VECTOR_NORM
-from controller.navigation.herding import (
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
+from herdsman.controller.navigation.herding import (
     WEIGHT_DISTANCE_FLOOR_FRACTION,
     HerdingParameters,
     HerdingTerm,
@@ -34,9 +34,9 @@ from controller.navigation.herding import (
     herd_speed_m_s,
     hidden_neighbours,
 )
-from controller.navigation.neighbours import Neighbourhood
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.terms import NavigationContext, TermOutput
+from herdsman.controller.navigation.neighbours import Neighbourhood
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.terms import NavigationContext, TermOutput
 from tests.contract.specs import DIFF_DRIVE_LIMITS
 from tests.navigation.states import make_state
 

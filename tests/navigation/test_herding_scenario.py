@@ -1,8 +1,8 @@
 """A 30-robot herd on twisting courses, through the real stack on the reduced-order plant.
 
-Team data → :func:`config.team_from_dict` → :func:`controller.service.assembly.assemble` →
+Team data → :func:`herdsman.config.team_from_dict` → :func:`herdsman.service.assembly.assemble` →
 the simulated plant, navigation (path following + herding + velocity matching) and
-locomotion in the :class:`~controller.runtime.loop.ControlLoop`, for 60 s of plant time.
+locomotion in the :class:`~herdsman.controller.runtime.loop.ControlLoop`, for 60 s of plant time.
 The spacing is measured independently of the code under test (a scipy k-d tree).
 """
 
@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from config import team_from_dict
-from controller.hal.types import Health
-from controller.metrics import GroupMetrics
-from controller.navigation.herding import HerdingTerm
-from controller.runtime.loop import ControlLoop, CycleRecord
-from controller.service.assembly import assemble
+from herdsman.config import team_from_dict
+from herdsman.controller.hal.types import Health
+from herdsman.controller.metrics import GroupMetrics
+from herdsman.controller.navigation.herding import HerdingTerm
+from herdsman.controller.runtime.loop import ControlLoop, CycleRecord
+from herdsman.service.assembly import assemble
 from tests.navigation.courses import loop_points
 
 DURATION_S = 60.0

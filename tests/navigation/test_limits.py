@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from controller.navigation.desired import DesiredVelocity, wrap_angle
-from controller.navigation.limits import clamp_to_mobility
+from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.limits import clamp_to_mobility
 
 PERIOD_S = 0.1
 

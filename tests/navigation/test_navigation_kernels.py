@@ -4,8 +4,8 @@
 ``NavigationController._combine`` and of the end of ``NavigationController.update`` as it
 was before it was compiled into ``_kernels.accumulate_vote`` and
 ``_kernels.steer_and_clamp`` (kept verbatim, but for the split at the votes);
-:func:`~controller.navigation.limits.clamp_to_mobility` and
-:func:`~controller.navigation.desired.wrap_angle` are unchanged and serve as their own
+:func:`~herdsman.controller.navigation.limits.clamp_to_mobility` and
+:func:`~herdsman.controller.navigation.desired.wrap_angle` are unchanged and serve as their own
 reference. The compiled code must agree to 1e-9 (angles compared modulo 2π) on random
 inputs: robots exactly on their targets (path direction = tangent), zero and non-finite
 votes, votes cancelling the path term, headings on ±π, zero and infinite limits,
@@ -22,11 +22,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import BoolArray, FloatArray
-from controller.navigation import _kernels
-from controller.navigation.controller import wanted_heading
-from controller.navigation.desired import MIN_VECTOR_NORM, DesiredVelocity, wrap_angle
-from controller.navigation.limits import clamp_to_mobility
+from herdsman.controller.hal.types import BoolArray, FloatArray
+from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation.controller import wanted_heading
+from herdsman.controller.navigation.desired import MIN_VECTOR_NORM, DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.limits import clamp_to_mobility
 
 TOLERANCE = 1e-9
 

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import FloatArray
-from controller.navigation.neighbours import (
+from herdsman.controller.hal.types import FloatArray
+from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
     find_neighbours,

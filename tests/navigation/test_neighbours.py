@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import controller.navigation.neighbours as neighbours_module
-from controller.hal.types import BoolArray, FloatArray
-from controller.navigation.neighbours import (
+import herdsman.controller.navigation.neighbours as neighbours_module
+from herdsman.controller.hal.types import BoolArray, FloatArray
+from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     find_neighbours,
     find_neighbours_reference,

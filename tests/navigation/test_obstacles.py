@@ -13,10 +13,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import FloatArray, IntArray
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.herding import HerdingParameters, HerdingTerm
-from controller.navigation.obstacles import (
+from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm
+from herdsman.controller.navigation.obstacles import (
     AvoidanceParameters,
     Circle,
     MovingObstacle,
@@ -27,9 +27,9 @@ from controller.navigation.obstacles import (
     circle_surface,
     polygon_surface,
 )
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.path_following import PathFollowing
-from controller.navigation.terms import NavigationContext, TermOutput
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.path_following import PathFollowing
+from herdsman.controller.navigation.terms import NavigationContext, TermOutput
 from tests.navigation.states import make_state
 
 SQRT_HALF = math.sqrt(0.5)

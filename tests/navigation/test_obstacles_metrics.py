@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from controller.hal import JointCommands
-from controller.hal.types import PlantSpec
-from controller.metrics import PENETRATION_CHECK_PERIOD_S, GroupMetrics
-from controller.navigation.desired import DesiredVelocity
-from controller.navigation.obstacles import Circle, MovingObstacle, Obstacles, Polygon
-from controller.navigation.path import PathProjection
-from controller.robot_models import build_spec
-from controller.runtime import CycleRecord
+from herdsman.controller.hal import JointCommands
+from herdsman.controller.hal.types import PlantSpec
+from herdsman.controller.metrics import PENETRATION_CHECK_PERIOD_S, GroupMetrics
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.navigation.obstacles import Circle, MovingObstacle, Obstacles, Polygon
+from herdsman.controller.navigation.path import PathProjection
+from herdsman.controller.robot_models import build_spec
+from herdsman.controller.runtime import CycleRecord
 from tests.navigation.states import diff_drive_robot, state_for
 
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from config import load_team, team_from_dict
-from controller.navigation.obstacles import ObstacleTerm
-from controller.service.assembly import Team, assemble
-from controller.service.run import run_team
+from herdsman.config import load_team, team_from_dict
+from herdsman.controller.navigation.obstacles import ObstacleTerm
+from herdsman.service.assembly import Team, assemble
+from herdsman.service.run import run_team
 
 ROCK_X_M = 30.0
 ROCK_RADIUS_M = 2.0

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.navigation.path import CatmullRomPath, PathProjection
+from herdsman.controller.navigation.path import CatmullRomPath, PathProjection
 from tests.navigation.courses import circle_points, hairpin_points, hill_points, loop_points
 
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.path_following import PathFollowing
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.path_following import PathFollowing
 from tests.navigation.courses import loop_points
 
 NOMINAL_M_S = 1.5

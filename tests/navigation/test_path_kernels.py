@@ -19,9 +19,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller.hal.types import FloatArray, IntArray
-from controller.navigation import _kernels, _split
-from controller.navigation.path import DEFAULT_HINT_WINDOW_M, CatmullRomPath, PathProjection
+from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.navigation import _kernels, _split
+from herdsman.controller.navigation.path import (
+    DEFAULT_HINT_WINDOW_M,
+    CatmullRomPath,
+    PathProjection,
+)
 from tests.navigation.courses import circle_points, hairpin_points, hill_points, loop_points
 
 _MIN_VECTOR_NORM = 1e-12

@@ -18,11 +18,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from benchmarks.reduced_order import build_scene
-from controller.hal.types import PlantState
-from controller.navigation import _background, _kernels, _split
-from controller.navigation.desired import DesiredVelocity
-from controller.navigation.herding import HerdingParameters, herding_terms
-from controller.navigation.neighbours import NeighbourTracker, find_neighbours
+from herdsman.controller.hal.types import PlantState
+from herdsman.controller.navigation import _background, _kernels, _split
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.navigation.herding import HerdingParameters, herding_terms
+from herdsman.controller.navigation.neighbours import NeighbourTracker, find_neighbours
 from tests.navigation.test_fused_navigation import _herd_arguments, _herd_outputs
 
 N_ROBOTS = 2 * _split.MIN_ROWS_TO_SPLIT + 37  # above the threshold, not a multiple of 64

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.hal.types import FloatArray
-from controller.navigation import _trig
+from herdsman.controller.hal.types import FloatArray
+from herdsman.controller.navigation import _trig
 
 
 def _ulps(got: FloatArray, want: FloatArray) -> FloatArray:

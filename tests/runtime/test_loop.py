@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from controller.hal import CommandMode, Health, JointCommands, PlantSetup, PlantState
-from controller.hal.registry import create_plant
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from controller.runtime import ControlLoop, CycleRecord, LoopRates, SimulatedClock
+from herdsman.controller.hal import CommandMode, Health, JointCommands, PlantSetup, PlantState
+from herdsman.controller.hal.registry import create_plant
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.controller.runtime import ControlLoop, CycleRecord, LoopRates, SimulatedClock
 from tests.contract.specs import diff_drive_robot
 
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from config import load_team, shipped_teams
-from controller.service.run import run_team
+from herdsman.config import load_team, shipped_teams
+from herdsman.service.run import run_team
 
 
 def _run(name: str, folder: Path) -> dict[str, object]:

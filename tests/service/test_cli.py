@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from config import shipped_teams
-from controller.service.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from herdsman.config import shipped_teams
+from herdsman.service.cli import EXIT_BAD_INPUT, EXIT_OK, main
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -112,7 +112,7 @@ def test_unknown_backend_is_reported_with_the_group_and_known_backends(
 def test_console_script_reports_a_missing_file_without_traceback(tmp_path: Path) -> None:
     missing = tmp_path / "nope.toml"
     done = subprocess.run(
-        [sys.executable, "-m", "controller.service.cli", "check", str(missing)],
+        [sys.executable, "-m", "herdsman.service.cli", "check", str(missing)],
         capture_output=True,
         text=True,
         timeout=60,
@@ -180,7 +180,7 @@ def test_a_bad_thread_setting_is_refused_before_the_run(
 
 
 def test_one_thread_runs_the_team(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from controller.navigation import set_threads, split_threads
+    from herdsman.controller.navigation import set_threads, split_threads
 
     monkeypatch.setenv("HERDSMAN_THREADS", "auto")
     args = ["run", str(_small_team()), "--out", str(tmp_path / "r"), "--duration", "1"]

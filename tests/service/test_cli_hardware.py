@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from config import shipped_teams
-from controller.service.cli import EXIT_BAD_INPUT, EXIT_OK, main
-from sim_backend.devices.dynamixel.process import EmulatorProcess
+from herdsman.config import shipped_teams
+from herdsman.service.cli import EXIT_BAD_INPUT, EXIT_OK, main
+from herdsman.sim_backend.devices.dynamixel.process import EmulatorProcess
 
 TEAM = shipped_teams()["turtles_dynamixel"]
 
@@ -87,7 +87,7 @@ def test_emulate_serves_the_team_and_run_connects_through_the_port_override(
     tmp_path: Path,
 ) -> None:
     with subprocess.Popen(
-        [sys.executable, "-m", "controller.service.cli", "emulate", str(TEAM)],
+        [sys.executable, "-m", "herdsman.service.cli", "emulate", str(TEAM)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -129,7 +129,7 @@ def _run_against(
         [
             sys.executable,
             "-m",
-            "controller.service.cli",
+            "herdsman.service.cli",
             "run",
             str(team),
             "--port",
@@ -155,7 +155,7 @@ def _run_against(
 def test_emulate_serves_modbus_rtu_drives_on_a_pseudo_terminal(tmp_path: Path) -> None:
     team = shipped_teams()["modbus_agv"]
     with subprocess.Popen(
-        [sys.executable, "-m", "controller.service.cli", "emulate", str(team)],
+        [sys.executable, "-m", "herdsman.service.cli", "emulate", str(team)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

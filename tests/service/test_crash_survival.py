@@ -14,7 +14,7 @@ import pytest
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
-from config import shipped_teams
+from herdsman.config import shipped_teams
 
 
 def _messages_before_truncation(path: Path) -> dict[str, list[bytes]]:
@@ -40,7 +40,7 @@ def test_a_killed_run_keeps_the_telemetry_written_before_the_kill(tmp_path: Path
         [
             sys.executable,
             "-m",
-            "controller.service.cli",
+            "herdsman.service.cli",
             "run",
             str(shipped_teams()["corridor"]),
             "--out",
@@ -88,7 +88,7 @@ def test_ctrl_c_stops_the_run_safely_and_still_writes_every_output(tmp_path: Pat
         [
             sys.executable,
             "-m",
-            "controller.service.cli",
+            "herdsman.service.cli",
             "run",
             str(shipped_teams()["small"]),
             "--out",

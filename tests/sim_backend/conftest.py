@@ -7,8 +7,8 @@ from typing import Any
 
 import pytest
 
-from controller.hal import PlantSetup, RobotSpec, create_plant
-from sim_backend.reduced_order import ReducedOrderPlant
+from herdsman.controller.hal import PlantSetup, RobotSpec, create_plant
+from herdsman.sim_backend.reduced_order import ReducedOrderPlant
 from tests.contract.leaks import no_leaked_threads
 from tests.contract.specs import placed_setup, spec_of
 

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from controller.hal import (
+from herdsman.controller.hal import (
     CommandMode,
     Health,
     JointCommands,
@@ -18,10 +18,10 @@ from controller.hal import (
     SpecError,
     create_plant,
 )
-from controller.navigation.desired import DesiredVelocity
-from controller.robot_models import build_spec
-from sim_backend import _articulated_kernels as kernels
-from sim_backend.articulated import (
+from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend import _articulated_kernels as kernels
+from herdsman.sim_backend.articulated import (
     RUNAWAY_SPEED,
     UNSTABLE_REASON,
     ArticulatedPlant,

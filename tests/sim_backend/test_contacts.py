@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from sim_backend.contacts import (
+from herdsman.sim_backend.contacts import (
     ContactTracker,
     ContactWorkspace,
     find_contact_pairs,

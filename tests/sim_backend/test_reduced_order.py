@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from controller.hal import (
+from herdsman.controller.hal import (
     CommandMode,
     Health,
     JointCommands,
@@ -19,9 +19,9 @@ from controller.hal import (
     SpecError,
     create_plant,
 )
-from controller.hal.types import JointKind, JointSpec, PlantSpec, RobotSpec
-from controller.robot_models import build_spec
-from sim_backend.reduced_order import (
+from herdsman.controller.hal.types import JointKind, JointSpec, PlantSpec, RobotSpec
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend.reduced_order import (
     ROLLING_DAMPING_1_S,
     ReducedOrderPlant,
     _DiffDriveGroup,

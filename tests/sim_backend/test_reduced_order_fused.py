@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.hal import CommandMode, Health, JointCommands, MobilityLimits, PlantState
-from controller.hal.types import PlantSpec, RobotSpec
-from controller.robot_models import build_spec
-from sim_backend import reduced_order
-from sim_backend.contacts import ContactTracker
-from sim_backend.reduced_order import (
+from herdsman.controller.hal import CommandMode, Health, JointCommands, MobilityLimits, PlantState
+from herdsman.controller.hal.types import PlantSpec, RobotSpec
+from herdsman.controller.robot_models import build_spec
+from herdsman.sim_backend import reduced_order
+from herdsman.sim_backend.contacts import ContactTracker
+from herdsman.sim_backend.reduced_order import (
     ReducedOrderPlant,
     _DiffDriveGroup,
     _ModelGroup,

@@ -1,7 +1,7 @@
 """One emulated CiA 402 drive: the power drive state machine, its modes and its motor.
 
 No bus here: :class:`Cia402Drive` takes controlwords, targets and time, and reports a
-statusword and actual values in device units. :mod:`sim_backend.devices.canopen.emulated`
+statusword and actual values in device units. :mod:`herdsman.sim_backend.devices.canopen.emulated`
 wires it to a canopen ``LocalNode`` on python-can's virtual bus.
 
 State machine (CiA 402, transitions numbered as in the standard)::
@@ -43,7 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
-from drivers.canopen.objects import (
+from herdsman.drivers.canopen.objects import (
     CONTROL_NEW_SET_POINT,
     STATUS_REMOTE,
     STATUS_SET_POINT_ACKNOWLEDGE,

@@ -1,9 +1,9 @@
 """CiA 402 drives on python-can's virtual bus, for the CANopen driver to talk to.
 
-:class:`CanOpenEmulatedBus` is the :class:`~sim_backend.emulated_hardware.EmulatedBus` of
+:class:`CanOpenEmulatedBus` is the :class:`~herdsman.sim_backend.emulated_hardware.EmulatedBus` of
 protocol ``"canopen"``: one virtual CAN channel per instance (``herdsman-<id>``), and on it
 one canopen ``LocalNode`` per drive, built from the drive's EDS, with a
-:class:`~sim_backend.devices.canopen.drive.Cia402Drive` behind its object dictionary. The
+:class:`~herdsman.sim_backend.devices.canopen.drive.Cia402Drive` behind its object dictionary. The
 driver sees the bus table rewritten to ``interface = "virtual"`` and that channel.
 
 What the emulator adds to ``LocalNode`` (which has no CiA 402 behaviour, sends no PDOs and
@@ -55,17 +55,17 @@ from canopen.network import PeriodicMessageTask
 from canopen.objectdictionary import ODVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
-from config.hardware import BusConfig
-from controller.hal.errors import SpecError
-from drivers.canopen.codec import (
+from herdsman.config.hardware import BusConfig
+from herdsman.controller.hal.errors import SpecError
+from herdsman.drivers.canopen.codec import (
     EmcyMessage,
     FrameError,
     PdoEntry,
     decode_nmt,
     encode_emcy,
 )
-from drivers.canopen.eds import object_dictionary, resolve_eds
-from drivers.canopen.objects import (
+from herdsman.drivers.canopen.eds import object_dictionary, resolve_eds
+from herdsman.drivers.canopen.objects import (
     COB,
     EMCY_BASE,
     MODE_OF_OPERATION,
@@ -73,8 +73,8 @@ from drivers.canopen.objects import (
     NmtCommand,
     Obj,
 )
-from drivers.errors import UnknownModelError
-from sim_backend.devices.canopen.drive import Cia402Drive, DriveMotor
+from herdsman.drivers.errors import UnknownModelError
+from herdsman.sim_backend.devices.canopen.drive import Cia402Drive, DriveMotor
 
 __all__ = ["CanOpenEmulatedBus", "CanOpenFaults", "EmulatedCia402Node"]
 

@@ -12,8 +12,8 @@ Layers (each usable alone)::
 until killed and prints ``listening pty=/dev/pts/N`` (or ``--tcp PORT`` → ``listening
 tcp=127.0.0.1:PORT``).
 
-The codec is the drivers' own (:mod:`drivers.dynamixel.protocol`) and the control tables
-are :data:`drivers.dynamixel.control_table.MODELS`, so the emulator and the driver agree on
+The codec is the drivers' own (:mod:`herdsman.drivers.dynamixel.protocol`) and the control tables
+are :data:`herdsman.drivers.dynamixel.control_table.MODELS`, so the emulator and the driver agree on
 every byte by construction; the tests check both against the ROBOTIS e-manual examples and
 against dynamixel-sdk itself.
 
@@ -25,16 +25,26 @@ Example (in process)::
     model_number, result, error = dynamixel_sdk.PacketHandler(2.0).ping(port, 1)
 """
 
-from sim_backend.devices.dynamixel.chain import ChainFaults, ReplyChunk, ServoChain, wire_time_s
-from sim_backend.devices.dynamixel.process import EmulatorProcess, EmulatorStartError
-from sim_backend.devices.dynamixel.servers import PtyServer, TcpServer, serve_pty, serve_tcp
-from sim_backend.devices.dynamixel.servo import (
+from herdsman.sim_backend.devices.dynamixel.chain import (
+    ChainFaults,
+    ReplyChunk,
+    ServoChain,
+    wire_time_s,
+)
+from herdsman.sim_backend.devices.dynamixel.process import EmulatorProcess, EmulatorStartError
+from herdsman.sim_backend.devices.dynamixel.servers import (
+    PtyServer,
+    TcpServer,
+    serve_pty,
+    serve_tcp,
+)
+from herdsman.sim_backend.devices.dynamixel.servo import (
     BUS_WATCHDOG_UNIT_S,
     RETURN_DELAY_UNIT_S,
     EmulatedServo,
     MotorParameters,
 )
-from sim_backend.devices.dynamixel.transports import InProcessSerial, schedule_replies
+from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial, schedule_replies
 
 __all__ = [
     "BUS_WATCHDOG_UNIT_S",

@@ -19,11 +19,16 @@ import sys
 from collections.abc import Sequence
 from types import FrameType
 
-from drivers.dynamixel.control_table import MODELS, model_by_name
-from drivers.errors import UnknownModelError
-from sim_backend.devices.dynamixel.chain import ServoChain
-from sim_backend.devices.dynamixel.servers import PtyServer, TcpServer, serve_pty, serve_tcp
-from sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.drivers.dynamixel.control_table import MODELS, model_by_name
+from herdsman.drivers.errors import UnknownModelError
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.servers import (
+    PtyServer,
+    TcpServer,
+    serve_pty,
+    serve_tcp,
+)
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -1,8 +1,9 @@
 r"""A chain of emulated servos on one bus: bytes in, status packets out, fault injection.
 
 :class:`ServoChain` is the core the transports wrap: it parses instruction packets with the
-drivers' own :class:`~drivers.dynamixel.protocol.PacketParser`, executes them on its
-:class:`~sim_backend.devices.dynamixel.servo.EmulatedServo` objects and answers per Protocol
+drivers' own :class:`~herdsman.drivers.dynamixel.protocol.PacketParser`, executes them on its
+:class:`~herdsman.sim_backend.devices.dynamixel.servo.EmulatedServo` objects and answers per
+Protocol
 2.0 (ROBOTIS e-manual, https://emanual.robotis.com/docs/en/dxl/protocol2/):
 
 - PING answered whatever the Status Return Level; a broadcast PING by every servo in ID
@@ -34,8 +35,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import Final
 
-from drivers.dynamixel.control_table import HardwareError, ModelInfo, model_by_name
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.control_table import HardwareError, ModelInfo, model_by_name
+from herdsman.drivers.dynamixel.protocol import (
     BROADCAST_ID,
     ErrorCode,
     FastReadEntry,
@@ -50,7 +51,7 @@ from drivers.dynamixel.protocol import (
     parse_sync_write_parameters,
     parse_write_parameters,
 )
-from sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
 
 __all__ = ["ChainFaults", "ReplyChunk", "ServoChain", "wire_time_s"]
 

@@ -66,7 +66,12 @@ class EmulatorProcess:
         seed: int = 0,
         startup_timeout_s: float = 20.0,
     ) -> None:
-        command = [sys.executable, "-m", "sim_backend.devices.dynamixel", "--exit-on-stdin-eof"]
+        command = [
+            sys.executable,
+            "-m",
+            "herdsman.sim_backend.devices.dynamixel",
+            "--exit-on-stdin-eof",
+        ]
         if ids:
             command += ["--ids", *map(str, ids), "--model", model]
         for device_id, servo_model in servos:

@@ -1,7 +1,7 @@
 """Served emulators: a servo chain behind a pseudo-terminal or a TCP port.
 
 Meant to run in their own process (``python -m sim_backend.devices.dynamixel``, see
-:mod:`sim_backend.devices.dynamixel.process`): dynamixel-sdk busy-waits with the GIL held,
+:mod:`herdsman.sim_backend.devices.dynamixel.process`): dynamixel-sdk busy-waits with the GIL held,
 so an emulator thread in the driver's process slows both down. In served mode the chain
 advances itself on the wall clock before each request.
 
@@ -10,7 +10,7 @@ advances itself on the wall clock before each request.
   reads EIO between clients) and reads the speed the client set on it, so servos set to
   another baud rate stay deaf as on a real bus.
 - :class:`TcpServer`: a listening socket (127.0.0.1 unless told otherwise); clients use
-  ``socket://host:port`` through :class:`drivers.dynamixel.port.SerialPortHandler`. Each
+  ``socket://host:port`` through :class:`herdsman.drivers.dynamixel.port.SerialPortHandler`. Each
   connection has its own parser; TCP_NODELAY is set.
 
 Both stop when :meth:`stop` is called (from a signal handler or another thread), or when a
@@ -30,10 +30,10 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Final
 
-from drivers.dynamixel.control_table import BAUD_RATES
-from drivers.dynamixel.protocol import PacketParser
-from sim_backend.devices.dynamixel.chain import ServoChain
-from sim_backend.devices.dynamixel.transports import schedule_replies, wait_until
+from herdsman.drivers.dynamixel.control_table import BAUD_RATES
+from herdsman.drivers.dynamixel.protocol import PacketParser
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.transports import schedule_replies, wait_until
 
 __all__ = ["PtyServer", "TcpServer", "serve_pty", "serve_tcp"]
 

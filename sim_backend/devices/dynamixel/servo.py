@@ -1,7 +1,7 @@
 r"""One emulated Dynamixel X-series servo: control-table memory, rules and motor.
 
 The control table is a little-endian ``bytearray`` laid out by the model's
-:class:`~drivers.dynamixel.control_table.ModelInfo`; the present-state items (position,
+:class:`~herdsman.drivers.dynamixel.control_table.ModelInfo`; the present-state items (position,
 velocity, current, PWM, moving, tick, voltage, temperature) are recomputed from the motor
 state before every read. The rules a driver relies on (ROBOTIS e-manual, X series):
 
@@ -20,7 +20,7 @@ state before every read. The rules a driver relies on (ROBOTIS e-manual, X serie
   goal write is refused with a data range error until 0 is written to it (a non-zero write
   while tripped is refused too).
 - A hardware error (Hardware Error Status (70), see
-  :class:`~drivers.dynamixel.control_table.HardwareError`) clears Torque Enable when its
+  :class:`~herdsman.drivers.dynamixel.control_table.HardwareError`) clears Torque Enable when its
   bit is enabled in Shutdown (63), sets the alert bit of every status packet, and refuses
   Torque Enable = 1 (result fail) until REBOOT.
 - REBOOT restores every RAM item to its initial value (torque off, watchdog 0, status
@@ -50,7 +50,7 @@ present value; Homing Offset (20) is added to the present position.
 
 Example::
 
-    >>> from drivers.dynamixel.control_table import Item, model_by_name
+    >>> from herdsman.drivers.dynamixel.control_table import Item, model_by_name
     >>> servo = EmulatedServo(1, model_by_name("XM430-W350"))
     >>> servo.write(64, b"\x01")  # torque on
     0
@@ -64,7 +64,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final
 
-from drivers.dynamixel.control_table import (
+from herdsman.drivers.dynamixel.control_table import (
     BAUD_RATES,
     POSITION_TICKS_PER_TURN,
     Field,
@@ -74,7 +74,7 @@ from drivers.dynamixel.control_table import (
     OperatingMode,
     baud_rate_index,
 )
-from drivers.dynamixel.protocol import ALERT_BIT, ErrorCode
+from herdsman.drivers.dynamixel.protocol import ALERT_BIT, ErrorCode
 
 __all__ = ["BUS_WATCHDOG_UNIT_S", "RETURN_DELAY_UNIT_S", "EmulatedServo", "MotorParameters"]
 
@@ -149,7 +149,7 @@ class MotorParameters:
 class EmulatedServo:
     """A Dynamixel servo's control table and motor, driven by instructions and time.
 
-    Instructions arrive through :class:`~sim_backend.devices.dynamixel.chain.ServoChain`,
+    Instructions arrive through :class:`~herdsman.sim_backend.devices.dynamixel.chain.ServoChain`,
     which calls :meth:`read`, :meth:`write`, :meth:`ping`, :meth:`reboot` … and advances
     time with :meth:`step`. Every method returns a protocol error number (0 = success)
     instead of raising, the way the device answers.

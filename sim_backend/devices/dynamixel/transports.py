@@ -1,4 +1,4 @@
-"""Transports that put a :class:`~sim_backend.devices.dynamixel.chain.ServoChain` on a "wire".
+"""Transports that put an emulated servo chain (:class:`.chain.ServoChain`) on a "wire".
 
 :class:`InProcessSerial` is a pyserial-compatible object for unit tests and in-process HIL:
 no threads, no file descriptors. Writing a request runs the chain at once; the reply bytes
@@ -10,7 +10,7 @@ a SYNC_READ costs both transmissions, as on a half-duplex bus. Reads poll (the D
 busy-waits on ``read``), so a short wait is spent spinning on ``time.perf_counter``.
 
 :func:`schedule_replies` is the timing rule, shared with the served transports of
-:mod:`sim_backend.devices.dynamixel.servers`.
+:mod:`herdsman.sim_backend.devices.dynamixel.servers`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from types import TracebackType
 
 import serial
 
-from sim_backend.devices.dynamixel.chain import ReplyChunk, ServoChain, wire_time_s
+from herdsman.sim_backend.devices.dynamixel.chain import ReplyChunk, ServoChain, wire_time_s
 
 __all__ = ["InProcessSerial", "schedule_replies", "wait_until"]
 

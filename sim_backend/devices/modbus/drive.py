@@ -1,6 +1,6 @@
 """One emulated Modbus motor drive: registers per its map, motors, watchdog and faults.
 
-The drive follows its register map (:class:`drivers.modbus.register_map.DriveMap`, e.g.
+The drive follows its register map (:class:`herdsman.drivers.modbus.register_map.DriveMap`, e.g.
 the ZLAC8015D's) the way the real one behaves as far as a driver can tell:
 
 - The operating mode register powers up as 0 (no mode); writing a mode the map names
@@ -33,7 +33,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from drivers.modbus.register_map import DriveMap, Register, decode_value, encode_value
+from herdsman.drivers.modbus.register_map import DriveMap, Register, decode_value, encode_value
 
 __all__ = ["AxisMotor", "EmulatedDrive", "Injection"]
 

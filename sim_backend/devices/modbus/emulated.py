@@ -1,7 +1,7 @@
 """Emulated Modbus drives behind a pymodbus server, on loopback TCP or a pseudo-terminal.
 
-:class:`ModbusEmulatedBus` is the :class:`~sim_backend.emulated_hardware.EmulatedBus` of
-``modbus_tcp`` and ``modbus_rtu`` buses: one :class:`~sim_backend.devices.modbus.drive.
+:class:`ModbusEmulatedBus` is the :class:`~herdsman.sim_backend.emulated_hardware.EmulatedBus` of
+``modbus_tcp`` and ``modbus_rtu`` buses: one :class:`~herdsman.sim_backend.devices.modbus.drive.
 EmulatedDrive` per unit id of the team file, served by a pymodbus server (the current
 ``SimDevice`` datastore, whose action hook hands every request to the drive) that runs in a
 background thread with its own event loop:
@@ -23,9 +23,9 @@ Fault injection, per unit (``bus.drive(unit).injection`` and the drive's methods
   timeout: timeouts);
 * a drive fault (:meth:`ModbusEmulatedBus.hardware_fault`: the map's ``hardware_fault``,
   over-current on the ZLAC8015D; or any fault of the map with
-  :meth:`~sim_backend.devices.modbus.drive.EmulatedDrive.inject_fault`);
+  :meth:`~herdsman.sim_backend.devices.modbus.drive.EmulatedDrive.inject_fault`);
 * a drive that restarts and comes back with reset registers
-  (:meth:`~sim_backend.devices.modbus.drive.EmulatedDrive.restart`).
+  (:meth:`~herdsman.sim_backend.devices.modbus.drive.EmulatedDrive.restart`).
 
 The drives' motors and communication-loss watchdogs run on the emulated clock
 (:meth:`advance`); ``wire_time`` is accepted for the interface but not modelled (the
@@ -44,11 +44,11 @@ import tty
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
-from config.hardware import BusConfig
-from controller.hal.errors import SpecError
-from drivers.errors import UnknownModelError
-from drivers.modbus.register_map import DriveMap, load_map
-from sim_backend.devices.modbus.drive import EmulatedDrive
+from herdsman.config.hardware import BusConfig
+from herdsman.controller.hal.errors import SpecError
+from herdsman.drivers.errors import UnknownModelError
+from herdsman.drivers.modbus.register_map import DriveMap, load_map
+from herdsman.sim_backend.devices.modbus.drive import EmulatedDrive
 
 __all__ = ["ModbusEmulatedBus"]
 
@@ -117,7 +117,7 @@ class ModbusEmulatedBus:
 
     Args:
         bus: The bus table (``modbus_tcp`` or ``modbus_rtu``).
-        devices: The axes to emulate (:class:`~sim_backend.emulated_hardware.
+        devices: The axes to emulate (:class:`~herdsman.sim_backend.emulated_hardware.
             EmulatedDevice`); axes with the same ``id`` are one drive.
         clock: The emulated time.
         seed: Unused (the drives have no random draws); accepted for the interface.
@@ -201,7 +201,7 @@ class ModbusEmulatedBus:
         The thread runs only while a driver is connected, so a plant that is never
         configured (or whose configuration fails) leaves no thread behind.
         """
-        from drivers.modbus.bus import make_client
+        from herdsman.drivers.modbus.bus import make_client
 
         self._start()
         return _StoppingClient(make_client(self._bus), self._stop_server)

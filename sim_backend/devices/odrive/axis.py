@@ -1,7 +1,7 @@
 """One emulated ODrive axis: its state machine, its controller settings, its motor.
 
 What it models (ODrive firmware 0.6.x behaviour as documented; see
-:mod:`drivers.odrive.protocol`):
+:mod:`herdsman.drivers.odrive.protocol`):
 
 * States IDLE and CLOSED_LOOP_CONTROL. A request for closed loop with active errors is
   refused (the axis stays IDLE, procedure result DISARMED); any other requested state is
@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drivers.odrive.protocol import AxisState, ControlMode, InputMode, ProcedureResult
+from herdsman.drivers.odrive.protocol import AxisState, ControlMode, InputMode, ProcedureResult
 
 __all__ = ["DC_BUS_OVER_VOLTAGE", "MOTOR_OVER_TEMP", "AxisSettings", "EmulatedAxis"]
 

@@ -1,6 +1,6 @@
 """Emulated ODrive axes on python-can's virtual bus, driven by the emulated clock.
 
-:class:`ODriveEmulatedBus` is the :class:`~sim_backend.emulated_hardware.EmulatedBus` of
+:class:`ODriveEmulatedBus` is the :class:`~herdsman.sim_backend.emulated_hardware.EmulatedBus` of
 protocol ``"odrive_can"``. It opens two endpoints of one virtual channel named uniquely per
 instance: its own (the axes) and the driver's, which it hands over as ``port`` (and points
 the bus table at, interface ``"virtual"``). Frames from the driver are handled by the axes
@@ -37,8 +37,8 @@ import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus, channels_lock
 
-from config.hardware import BusConfig
-from drivers.odrive.protocol import (
+from herdsman.config.hardware import BusConfig
+from herdsman.drivers.odrive.protocol import (
     MESSAGES,
     Command,
     ControlMode,
@@ -46,7 +46,7 @@ from drivers.odrive.protocol import (
     decode,
     encode,
 )
-from sim_backend.devices.odrive.axis import (
+from herdsman.sim_backend.devices.odrive.axis import (
     DC_BUS_OVER_VOLTAGE,
     ESTOP_REQUESTED,
     MOTOR_OVER_TEMP,

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.canopen.codec import (
+from herdsman.drivers.canopen.codec import (
     EmcyMessage,
     FrameError,
     PdoEntry,
@@ -26,7 +26,7 @@ from drivers.canopen.codec import (
     encode_sdo,
     encode_sync,
 )
-from drivers.canopen.objects import (
+from herdsman.drivers.canopen.objects import (
     STATUSWORD_BITS,
     Command,
     DriveState,

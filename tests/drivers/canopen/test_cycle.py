@@ -17,17 +17,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig
-from drivers.bus import GoalKind
-from drivers.canopen.bus import CanOpenBus
-from drivers.canopen.objects import (
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
+from herdsman.drivers.bus import GoalKind
+from herdsman.drivers.canopen.bus import CanOpenBus
+from herdsman.drivers.canopen.objects import (
     COB,
     CONTROL_CHANGE_SET_IMMEDIATELY,
     CONTROL_NEW_SET_POINT,
     Command,
 )
-from drivers.hardware_plant import SlotSpec
-from sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
 
 MODES = ("velocity", "position", "current", "velocity")
 

@@ -16,16 +16,16 @@ import can
 import numpy as np
 import pytest
 
-from config import shipped_teams, team_from_dict
-from config.hardware import BusConfig, HardwareConfig
-from controller.hal.types import CommandMode, Health, JointCommands
-from controller.service.assembly import Team, assemble
-from drivers.canopen.bus import CanOpenBus
-from drivers.canopen.objects import DriveState, Obj
-from drivers.errors import BusOpenError, DeviceFaultError, DeviceMissingError, DriverError
-from drivers.hardware_plant import SlotSpec
-from sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.config import shipped_teams, team_from_dict
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.controller.hal.types import CommandMode, Health, JointCommands
+from herdsman.drivers.canopen.bus import CanOpenBus
+from herdsman.drivers.canopen.objects import DriveState, Obj
+from herdsman.drivers.errors import BusOpenError, DeviceFaultError, DeviceMissingError, DriverError
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.service.assembly import Team, assemble
+from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.drivers.hil import drive, forward, run_loop
 
 TEAM_FILE = shipped_teams()["canopen_pair"]

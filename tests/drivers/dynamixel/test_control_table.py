@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.dynamixel.control_table import (
+from herdsman.drivers.dynamixel.control_table import (
     BAUD_RATES,
     MODELS,
     Field,
@@ -22,7 +22,7 @@ from drivers.dynamixel.control_table import (
     model_by_name,
     model_by_number,
 )
-from drivers.errors import DriverError, UnknownModelError
+from herdsman.drivers.errors import DriverError, UnknownModelError
 
 # (item, address, size) read off the e-manual RAM/EEPROM tables; identical on all five.
 COMMON_LAYOUT = [

@@ -8,9 +8,9 @@ import dynamixel_sdk as sdk
 import pytest
 import serial
 
-from drivers.dynamixel.port import SDK_LATENCY_TIMER_MS, SerialLike, SerialPortHandler
-from drivers.dynamixel.protocol import Instruction, encode_instruction
-from drivers.errors import BusOpenError
+from herdsman.drivers.dynamixel.port import SDK_LATENCY_TIMER_MS, SerialLike, SerialPortHandler
+from herdsman.drivers.dynamixel.protocol import Instruction, encode_instruction
+from herdsman.drivers.errors import BusOpenError
 from tests.contract.leaks import no_leaked_threads
 
 __all__ = ["no_leaked_threads"]

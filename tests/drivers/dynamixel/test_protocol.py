@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.protocol import (
     ALERT_BIT,
     BROADCAST_ID,
     HEADER,

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig, HardwareLayout
-from controller.hal import PlantSpec, create_plant
-from controller.hal.types import JointCommands
-from sim_backend.devices.modbus.drive import EmulatedDrive
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig, HardwareLayout
+from herdsman.controller.hal import PlantSpec, create_plant
+from herdsman.controller.hal.types import JointCommands
+from herdsman.sim_backend.devices.modbus.drive import EmulatedDrive
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.contract.specs import diff_drive_robot, grid_setup, spec_of
 from tests.drivers.hil import drive
 from tests.drivers.hil import forward as hil_forward

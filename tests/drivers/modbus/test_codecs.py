@@ -13,9 +13,13 @@ from pymodbus.pdu.register_message import (
     WriteMultipleRegistersResponse,
 )
 
-from drivers.errors import UnknownModelError
-from drivers.modbus.bus import ModbusTransactionError, check_read_response, check_write_response
-from drivers.modbus.register_map import (
+from herdsman.drivers.errors import UnknownModelError
+from herdsman.drivers.modbus.bus import (
+    ModbusTransactionError,
+    check_read_response,
+    check_write_response,
+)
+from herdsman.drivers.modbus.register_map import (
     decode_value,
     describe_fault,
     encode_value,

@@ -12,10 +12,10 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from config.hardware import HardwareConfig
-from controller.hal.types import Health
-from drivers.errors import DeviceFaultError, DriverError
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.config.hardware import HardwareConfig
+from herdsman.controller.hal.types import Health
+from herdsman.drivers.errors import DeviceFaultError, DriverError
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.drivers.modbus.rig import WHEEL_RAD_S, drive, drive_of, forward, make_plant
 
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from config.hardware import BusConfig, DeviceConfig
-from controller.service.cli import EXIT_OK, main
-from sim_backend.devices.modbus.emulated import ModbusEmulatedBus
-from sim_backend.emulated_hardware import EmulatedDevice
+from herdsman.config.hardware import BusConfig, DeviceConfig
+from herdsman.service.cli import EXIT_OK, main
+from herdsman.sim_backend.devices.modbus.emulated import ModbusEmulatedBus
+from herdsman.sim_backend.emulated_hardware import EmulatedDevice
 from tests.contract.specs import diff_drive_robot
 
 

@@ -1,7 +1,7 @@
 """The ODrive driver's cyclic path: prebuilt setpoint frames and the listener's change log.
 
 Setpoints go out in one prebuilt frame per axis whose data is rewritten each cycle; the
-payload must be what :func:`~drivers.odrive.protocol.encode` gives. The listener logs what
+payload must be what :func:`~herdsman.drivers.odrive.protocol.encode` gives. The listener logs what
 it stored so a read applies only that; when nobody reads for long the log is dropped and
 the read compares everything instead, with the same result.
 """
@@ -15,10 +15,10 @@ import can
 import numpy as np
 import pytest
 
-from config.hardware import BusConfig, HardwareConfig
-from drivers.hardware_plant import SlotSpec
-from drivers.odrive.bus import ODriveCanBus
-from drivers.odrive.protocol import Command, arbitration_id, encode
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.drivers.odrive.bus import ODriveCanBus
+from herdsman.drivers.odrive.protocol import Command, arbitration_id, encode
 
 MODES = {3: "velocity", 4: "position", 5: "current"}
 

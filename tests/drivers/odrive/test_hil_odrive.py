@@ -18,17 +18,17 @@ import numpy as np
 import pytest
 
 from benchmarks.bus_odrive import cycle_figures
-from config import shipped_teams, team_from_dict
-from config.hardware import BusConfig, DeviceConfig, HardwareConfig
-from controller.hal.types import Health
-from controller.service.assembly import Team, assemble
-from drivers.bus import GoalKind
-from drivers.errors import BusOpenError, DeviceFaultError, DeviceMissingError
-from drivers.hardware_plant import SlotSpec
-from drivers.odrive.bus import ODriveCanBus
-from drivers.odrive.protocol import AxisState, ControlMode
-from sim_backend.devices.odrive.emulated import DC_BUS_OVER_VOLTAGE, ODriveEmulatedBus
-from sim_backend.emulated_hardware import EmulatedHardwarePlant
+from herdsman.config import shipped_teams, team_from_dict
+from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
+from herdsman.controller.hal.types import Health
+from herdsman.drivers.bus import GoalKind
+from herdsman.drivers.errors import BusOpenError, DeviceFaultError, DeviceMissingError
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.drivers.odrive.bus import ODriveCanBus
+from herdsman.drivers.odrive.protocol import AxisState, ControlMode
+from herdsman.service.assembly import Team, assemble
+from herdsman.sim_backend.devices.odrive.emulated import DC_BUS_OVER_VOLTAGE, ODriveEmulatedBus
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.drivers.hil import drive, forward, run_loop
 
 TEAM_FILE = shipped_teams()["odrive_pair"]

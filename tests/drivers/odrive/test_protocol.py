@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from config.hardware import BusConfig, HardwareConfig
-from drivers.hardware_plant import SlotSpec
-from drivers.odrive.bus import ODriveCanBus
-from drivers.odrive.protocol import (
+from herdsman.config.hardware import BusConfig, HardwareConfig
+from herdsman.drivers.hardware_plant import SlotSpec
+from herdsman.drivers.odrive.bus import ODriveCanBus
+from herdsman.drivers.odrive.protocol import (
     AXIS_ERRORS,
     MESSAGES,
     Command,

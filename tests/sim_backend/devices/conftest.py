@@ -8,9 +8,9 @@ from dataclasses import dataclass, field
 import dynamixel_sdk as sdk
 import pytest
 
-from drivers.dynamixel.port import SerialPortHandler
-from sim_backend.devices.dynamixel import InProcessSerial, ServoChain
-from sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.drivers.dynamixel.port import SerialPortHandler
+from herdsman.sim_backend.devices.dynamixel import InProcessSerial, ServoChain
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 
 __all__ = ["Bus", "ManualClock", "make_bus"]
 

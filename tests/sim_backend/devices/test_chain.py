@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.dynamixel.control_table import Item, OperatingMode, model_by_name
-from drivers.dynamixel.protocol import (
+from herdsman.drivers.dynamixel.control_table import Item, OperatingMode, model_by_name
+from herdsman.drivers.dynamixel.protocol import (
     BROADCAST_ID,
     ErrorCode,
     Instruction,
@@ -18,7 +18,7 @@ from drivers.dynamixel.protocol import (
     sync_write_parameters,
     write_parameters,
 )
-from sim_backend.devices.dynamixel import EmulatedServo, MotorParameters, ServoChain
+from herdsman.sim_backend.devices.dynamixel import EmulatedServo, MotorParameters, ServoChain
 
 
 def replies(chain: ServoChain, packet: bytes, now_s: float = 0.0) -> list[Packet]:

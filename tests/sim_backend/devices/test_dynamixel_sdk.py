@@ -7,9 +7,14 @@ import math
 import dynamixel_sdk as sdk
 import pytest
 
-from drivers.dynamixel.control_table import HardwareError, Item, OperatingMode, model_by_name
-from drivers.dynamixel.protocol import ALERT_BIT, ErrorCode
-from sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.drivers.dynamixel.control_table import (
+    HardwareError,
+    Item,
+    OperatingMode,
+    model_by_name,
+)
+from herdsman.drivers.dynamixel.protocol import ALERT_BIT, ErrorCode
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 from tests.sim_backend.devices.conftest import MakeBus
 
 OK = sdk.COMM_SUCCESS

@@ -7,9 +7,13 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 
-from drivers.dynamixel.control_table import Item, OperatingMode
-from drivers.dynamixel.protocol import Instruction, encode_instruction, sync_read_parameters
-from sim_backend.devices.dynamixel import (
+from herdsman.drivers.dynamixel.control_table import Item, OperatingMode
+from herdsman.drivers.dynamixel.protocol import (
+    Instruction,
+    encode_instruction,
+    sync_read_parameters,
+)
+from herdsman.sim_backend.devices.dynamixel import (
     InProcessSerial,
     ReplyChunk,
     ServoChain,

@@ -10,8 +10,8 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 
-from drivers.dynamixel.port import SerialPortHandler
-from sim_backend.devices.dynamixel import EmulatorProcess, EmulatorStartError
+from herdsman.drivers.dynamixel.port import SerialPortHandler
+from herdsman.sim_backend.devices.dynamixel import EmulatorProcess, EmulatorStartError
 
 OK = sdk.COMM_SUCCESS
 
@@ -99,7 +99,7 @@ def test_a_bad_command_line_is_reported() -> None:
         emulator.start()
     assert not emulator.running
     done = subprocess.run(
-        [sys.executable, "-m", "sim_backend.devices.dynamixel", "--pty"],
+        [sys.executable, "-m", "herdsman.sim_backend.devices.dynamixel", "--pty"],
         capture_output=True,
         text=True,
         timeout=30,

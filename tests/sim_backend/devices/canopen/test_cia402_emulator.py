@@ -10,11 +10,11 @@ import can
 import canopen
 import pytest
 
-from config.hardware import BusConfig, DeviceConfig
-from drivers.canopen.codec import decode_emcy
-from drivers.canopen.objects import Command, DriveState, Obj
-from sim_backend.devices.canopen.drive import Cia402Drive, DriveMotor
-from sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
+from herdsman.config.hardware import BusConfig, DeviceConfig
+from herdsman.drivers.canopen.codec import decode_emcy
+from herdsman.drivers.canopen.objects import Command, DriveState, Obj
+from herdsman.sim_backend.devices.canopen.drive import Cia402Drive, DriveMotor
+from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
 
 _PARAMETERS = {
     (Obj.FEED_CONSTANT, 1): 65536,

@@ -7,8 +7,8 @@ import threading
 
 import pytest
 
-from drivers.modbus.register_map import load_map
-from sim_backend.devices.modbus.drive import EmulatedDrive
+from herdsman.drivers.modbus.register_map import load_map
+from herdsman.sim_backend.devices.modbus.drive import EmulatedDrive
 from tests.contract.leaks import leaked_threads
 from tests.drivers.modbus.rig import make_plant
 

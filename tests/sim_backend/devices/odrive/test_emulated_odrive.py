@@ -9,10 +9,10 @@ from types import SimpleNamespace
 import can
 import pytest
 
-from config.hardware import BusConfig, DeviceConfig
-from drivers.odrive.protocol import AxisState, Command, arbitration_id, decode, encode
-from sim_backend.devices.odrive.axis import MOTOR_OVER_TEMP, AxisSettings, EmulatedAxis
-from sim_backend.devices.odrive.emulated import ODriveEmulatedBus
+from herdsman.config.hardware import BusConfig, DeviceConfig
+from herdsman.drivers.odrive.protocol import AxisState, Command, arbitration_id, decode, encode
+from herdsman.sim_backend.devices.odrive.axis import MOTOR_OVER_TEMP, AxisSettings, EmulatedAxis
+from herdsman.sim_backend.devices.odrive.emulated import ODriveEmulatedBus
 
 
 def test_closed_loop_is_refused_while_an_error_is_active_and_persistent_errors_stay() -> None:

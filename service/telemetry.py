@@ -34,8 +34,8 @@ from foxglove import messages
 from foxglove.channels import PosesInFrameChannel
 from foxglove.mcap import MCAPWriteOptions
 
-from controller.hal.types import FloatArray, Health, PlantSpec
-from controller.runtime.loop import CycleRecord, count_filtered
+from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
+from herdsman.controller.runtime.loop import CycleRecord, count_filtered
 
 CHUNK_SIZE_BYTES = 64 * 1024
 FLUSH_INTERVAL_S = 1.0

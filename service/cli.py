@@ -38,14 +38,18 @@ from pathlib import Path
 from types import FrameType
 from typing import TextIO
 
-from config import ConfigError, TeamConfig, default_team_path, load_team, shipped_courses
-from config import shipped_teams as list_shipped_teams
-from controller.hal.errors import HalError
-from controller.hal.registry import available_backends, create_plant, load_backend
-from controller.navigation import THREADS_ENVIRONMENT_VARIABLE, requested_threads, set_threads
-from controller.runtime.loop import ControlLoop
-from controller.service.assembly import AssemblyError, Team, assemble
-from controller.service.run import RunOutputs, run_team
+from herdsman.config import ConfigError, TeamConfig, default_team_path, load_team, shipped_courses
+from herdsman.config import shipped_teams as list_shipped_teams
+from herdsman.controller.hal.errors import HalError
+from herdsman.controller.hal.registry import available_backends, create_plant, load_backend
+from herdsman.controller.navigation import (
+    THREADS_ENVIRONMENT_VARIABLE,
+    requested_threads,
+    set_threads,
+)
+from herdsman.controller.runtime.loop import ControlLoop
+from herdsman.service.assembly import AssemblyError, Team, assemble
+from herdsman.service.run import RunOutputs, run_team
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -480,7 +484,7 @@ def _command_scan(args: argparse.Namespace) -> int:
         return _command_scan_can(args)
     # The drivers are imported only for this command, as backends are: `herdsman run` of a
     # simulated team never loads them.
-    scan = importlib.import_module("drivers.dynamixel.scan")
+    scan = importlib.import_module("herdsman.drivers.dynamixel.scan")
     try:
         servos = scan.scan_port(
             args.port,
@@ -494,7 +498,7 @@ def _command_scan(args: argparse.Namespace) -> int:
 
 
 def _command_scan_modbus(args: argparse.Namespace) -> int:
-    scan = importlib.import_module("drivers.modbus.scan")
+    scan = importlib.import_module("herdsman.drivers.modbus.scan")
     try:
         units = scan.scan_modbus(
             args.modbus,
@@ -516,7 +520,7 @@ def _command_scan_can(args: argparse.Namespace) -> int:
             "scan --can needs --interface (socketcan, pcan, …): it is never read from the "
             "environment"
         )
-    scan = importlib.import_module("drivers.can_scan")
+    scan = importlib.import_module("herdsman.drivers.can_scan")
     try:
         nodes = scan.scan_can(
             args.can, interface=args.interface, protocol=args.protocol, bitrate=args.bitrate
@@ -540,7 +544,7 @@ def _command_emulate(args: argparse.Namespace) -> int:
         team = assemble(config)
     except (ConfigError, AssemblyError, HalError) as err:
         return _error(str(err))
-    emulation = importlib.import_module("sim_backend.emulated_hardware")
+    emulation = importlib.import_module("herdsman.sim_backend.emulated_hardware")
     stop = threading.Event()
 
     def on_sigint(signum: int, frame: FrameType | None) -> None:

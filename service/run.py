@@ -2,8 +2,8 @@
 
 The run folder holds:
 
-* ``telemetry.mcap`` — every robot over time (see :mod:`controller.service.telemetry`);
-* ``metrics.json`` — group and per-robot figures (see :mod:`controller.metrics`) plus the
+* ``telemetry.mcap`` — every robot over time (see :mod:`herdsman.service.telemetry`);
+* ``metrics.json`` — group and per-robot figures (see :mod:`herdsman.controller.metrics`) plus the
   loop's figures (real-time factor, overruns, cycles);
 * ``run.png`` — the course with every trajectory and the metrics over time.
 
@@ -21,17 +21,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from config import TeamConfig
-from controller.character_metrics import CharacterMetrics
-from controller.formation_metrics import FormationMetrics
-from controller.hal.safety import filter_commands
-from controller.hal.types import Health, JointCommands
-from controller.metrics import GroupMetrics
-from controller.runtime.loop import ControlLoop, CycleObserver, LoopResult
-from controller.runtime.status import CycleStatusLog
-from controller.service.assembly import Team, assemble
-from controller.service.plot import TrajectoryRecorder, plot_run
-from controller.service.telemetry import McapTelemetry
+from herdsman.config import TeamConfig
+from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.formation_metrics import FormationMetrics
+from herdsman.controller.hal.safety import filter_commands
+from herdsman.controller.hal.types import Health, JointCommands
+from herdsman.controller.metrics import GroupMetrics
+from herdsman.controller.runtime.loop import ControlLoop, CycleObserver, LoopResult
+from herdsman.controller.runtime.status import CycleStatusLog
+from herdsman.service.assembly import Team, assemble
+from herdsman.service.plot import TrajectoryRecorder, plot_run
+from herdsman.service.telemetry import McapTelemetry
 
 TELEMETRY_FILE = "telemetry.mcap"
 METRICS_FILE = "metrics.json"
@@ -98,7 +98,7 @@ def run_team(
         Paths of the outputs and the metrics summary.
 
     Raises:
-        controller.service.assembly.AssemblyError: the team cannot be assembled.
+        herdsman.service.assembly.AssemblyError: the team cannot be assembled.
         controller.hal.HalError: the backend cannot be loaded or refused the team.
     """
     team = config if isinstance(config, Team) else assemble(config)

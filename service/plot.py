@@ -14,14 +14,14 @@ from matplotlib.axes import Axes
 from matplotlib.patches import Circle as MplCircle
 from matplotlib.patches import Polygon as MplPolygon
 
-from controller.character_metrics import CharacterMetrics
-from controller.formation_metrics import FormationSeries
-from controller.hal.types import FloatArray, Health, PlantSpec
-from controller.metrics import GroupTimeSeries
-from controller.navigation.obstacles import Obstacles
-from controller.navigation.path import CatmullRomPath
-from controller.runtime.loop import CycleRecord
-from controller.runtime.status import CycleStatusLog
+from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.formation_metrics import FormationSeries
+from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
+from herdsman.controller.metrics import GroupTimeSeries
+from herdsman.controller.navigation.obstacles import Obstacles
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.runtime.loop import CycleRecord
+from herdsman.controller.runtime.status import CycleStatusLog
 
 MAX_PLOTTED_ROBOTS = 300
 WIDE_COURSE_ASPECT = 3.0

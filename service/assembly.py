@@ -12,17 +12,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from config import ConfigError, ResolvedRobot, TeamConfig
-from config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
-from config.schema import CircleObstacleConfig, PolygonObstacleConfig
-from controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
-from controller.hal.plant import Plant, PlantSetup
-from controller.hal.registry import create_plant
-from controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
-from controller.locomotion import LocomotionController
-from controller.navigation.controller import NavigationController, NavigationParameters
-from controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
-from controller.navigation.obstacles import (
+from herdsman.config import ConfigError, ResolvedRobot, TeamConfig
+from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
+from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
+from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
+from herdsman.controller.hal.plant import Plant, PlantSetup
+from herdsman.controller.hal.registry import create_plant
+from herdsman.controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
+from herdsman.controller.locomotion import LocomotionController
+from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
+from herdsman.controller.navigation.obstacles import (
     AvoidanceParameters,
     Circle,
     MovingObstacle,
@@ -30,10 +30,10 @@ from controller.navigation.obstacles import (
     ObstacleTerm,
     Polygon,
 )
-from controller.navigation.path import CatmullRomPath
-from controller.navigation.terms import NavigationTerm
-from controller.robot_models import build_spec, joints_for
-from controller.runtime.loop import LoopRates
+from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.terms import NavigationTerm
+from herdsman.controller.robot_models import build_spec, joints_for
+from herdsman.controller.runtime.loop import LoopRates
 
 
 class AssemblyError(ValueError):
@@ -141,7 +141,7 @@ class Team:
         """A fresh navigation controller for this team.
 
         Path following, plus herding and velocity matching
-        (:mod:`controller.navigation.herding`) when ``[navigation.herding]`` is enabled;
+        (:mod:`herdsman.controller.navigation.herding`) when ``[navigation.herding]`` is enabled;
         robots herd within their group (``RobotSpec.group``) unless ``same_group_only`` is
         false.
         """

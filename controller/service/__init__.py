@@ -1,1 +1,0 @@
-"""The service layer: assembling a team from its file, running it, telemetry, plots, CLI."""
