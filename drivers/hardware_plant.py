@@ -517,11 +517,11 @@ class HardwarePlant(LifecyclePlant):
         self._odometry.forget_reference(robots[self._diff])
         self._point_offset_m[robots[self._points]] = np.nan
 
-    def emergency_stop(self, reason: str = "emergency stop") -> None:
-        """Stop every device now and fault every robot (latched until each is re-armed).
+    def _on_emergency_stop(self, reason: str) -> None:
+        """Stop every device now and fault every robot (each stays faulted until re-armed).
 
-        Safe to call from another thread while the loop runs: each bus takes its port lock,
-        so the stop goes out right after the transaction in flight. Never raises.
+        Safe from another thread while the loop runs: each bus takes its port lock, so the
+        stop goes out right after the transaction in flight.
         """
         now_s = self._time.now_s()
         for robot in range(self.spec.n_robots):

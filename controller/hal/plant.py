@@ -11,12 +11,17 @@ Lifecycle (as in ros2_control)::
 * ``deactivate`` is a safe stop and never raises: outside ACTIVE it does nothing.
 * ``shutdown`` may be called any number of times; it deactivates first if needed.
 * ``activate`` starts from the measured state, so stale targets never cause a jump.
+* ``emergency_stop`` is allowed in every state and never raises. It is latched: an ACTIVE
+  plant becomes INACTIVE (commands refused), its actuators are left safe (torque off, quick
+  stop or zero velocity, as the backend does it), and ``activate`` is refused until
+  ``release_emergency_stop`` is called explicitly.
 """
 
 from __future__ import annotations
 
 import abc
 import enum
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -38,6 +43,8 @@ class LifecycleState(enum.Enum):
     ACTIVE = "active"
     FINALIZED = "finalized"
 
+
+_LOG = logging.getLogger(__name__)
 
 # The states read(), write() and advance() need, looked up once: an enum member is a class
 # attribute lookup through the enum machinery (≈ 70 ns each), and these run every tick.
@@ -123,6 +130,19 @@ class Plant(Protocol):
         """Simulated: integrate to ``until_s``. Hardware: wait until that wall time."""
         ...
 
+    def emergency_stop(self, reason: str) -> None:
+        """Stop every actuator now and latch; allowed in any state, never raises."""
+        ...
+
+    @property
+    def emergency_stop_reason(self) -> str | None:
+        """Why the emergency stop is latched, or ``None`` when it is not."""
+        ...
+
+    def release_emergency_stop(self) -> None:
+        """Clear a latched emergency stop; ``activate`` is allowed again afterwards."""
+        ...
+
     def __enter__(self) -> Self:
         """Every plant is a context manager; leaving the block shuts it down."""
         ...
@@ -147,6 +167,7 @@ class LifecyclePlant(abc.ABC):
         self.spec = spec
         self._lifecycle = LifecycleState.UNCONFIGURED
         self._last_state: PlantState | None = None
+        self._emergency_stop_reason: str | None = None
 
     @property
     def lifecycle_state(self) -> LifecycleState:
@@ -175,6 +196,11 @@ class LifecyclePlant(abc.ABC):
     def activate(self) -> None:
         """Accept commands from the measured state on (INACTIVE → ACTIVE)."""
         self._require("activate()", LifecycleState.INACTIVE)
+        if self._emergency_stop_reason is not None:
+            raise LifecycleError(
+                f"activate() refused: emergency stop latched ({self._emergency_stop_reason}); "
+                "call release_emergency_stop() first"
+            )
         # The safety filter's compiled passes are loaded now, not in a tick that needs one.
         warm_kernels()
         self._on_activate()
@@ -199,6 +225,35 @@ class LifecyclePlant(abc.ABC):
             self._lifecycle = LifecycleState.FINALIZED
             if was_configured:
                 self._on_shutdown()
+
+    @property
+    def emergency_stop_reason(self) -> str | None:
+        """Why the emergency stop is latched, or ``None`` when it is not."""
+        return self._emergency_stop_reason
+
+    def emergency_stop(self, reason: str) -> None:
+        """Stop every actuator now and latch (any state); never raises.
+
+        The first reason is kept while latched. An ACTIVE plant becomes INACTIVE first, so
+        no command is accepted from here on, then the backend's stop runs (only where there
+        is something to stop: configured, not yet shut down). A stop that fails is logged;
+        the latch holds all the same.
+        """
+        if self._emergency_stop_reason is None:
+            self._emergency_stop_reason = str(reason) or "emergency stop"
+        was = self._lifecycle
+        if was is LifecycleState.ACTIVE:
+            self._lifecycle = LifecycleState.INACTIVE
+        if was in _CONFIGURED:
+            try:
+                self._on_emergency_stop(self._emergency_stop_reason)
+            except Exception:  # a stop must never raise; the latch is what counts
+                _LOG.exception("emergency stop of %s failed", type(self).__name__)
+
+    def release_emergency_stop(self) -> None:
+        """Clear the latch; the plant stays INACTIVE until ``activate`` (from measured state)."""
+        self._emergency_stop_reason = None
+        self._on_release_emergency_stop()
 
     def read(self) -> PlantState:
         """Every robot's state (INACTIVE or ACTIVE)."""
@@ -272,3 +327,15 @@ class LifecyclePlant(abc.ABC):
     @abc.abstractmethod
     def _on_advance(self, until_s: float) -> None:
         """Move time to ``until_s``."""
+
+    def _on_emergency_stop(self, reason: str) -> None:
+        """Leave every actuator safe now, from INACTIVE or ACTIVE (the safe stop by default).
+
+        Backends with a faster or stronger stop (torque off on every servo, CiA 402 quick
+        stop) override it. It may raise; :meth:`emergency_stop` logs and carries on.
+        """
+        del reason
+        self._on_deactivate()
+
+    def _on_release_emergency_stop(self) -> None:
+        """Backend part of :meth:`release_emergency_stop` (nothing by default). Must not raise."""

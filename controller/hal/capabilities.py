@@ -1,0 +1,55 @@
+"""Optional capabilities of a plant beside the :class:`~herdsman.controller.hal.plant.Plant` seam.
+
+A capability is a small runtime-checkable protocol. The composition root checks once, when
+it builds a team, whether a plant has one (``isinstance(plant, FaultInjection)``), and the
+composite plant forwards each to the parts that have it; nothing reaches a capability by
+``getattr``.
+
+* :class:`FaultInjection` — fault one robot on purpose (scheduled faults, an operator
+  isolating a robot) and re-arm it.
+* :class:`ExternalPoses` — robots whose pose comes from outside the plant (motion capture,
+  a localiser) instead of odometry.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+__all__ = ["ExternalPoses", "FaultInjection"]
+
+
+@runtime_checkable
+class FaultInjection(Protocol):
+    """A plant that can fault a robot on purpose and re-arm it."""
+
+    def inject_fault(self, robot_index: int, reason: str) -> None:
+        """Fault robot ``robot_index`` now with ``reason``; its actuators are stopped.
+
+        Raises:
+            LifecycleError: the plant is not configured.
+            SpecError: no such robot, or an empty reason.
+        """
+        ...
+
+    def clear_fault(self, robot_index: int) -> None:
+        """Re-arm a faulted robot from its measured state (nothing if it is not faulted).
+
+        Raises:
+            LifecycleError: the plant is not configured.
+            SpecError: no such robot.
+        """
+        ...
+
+
+@runtime_checkable
+class ExternalPoses(Protocol):
+    """A plant some of whose robots take their pose from outside (``pose_source``)."""
+
+    def feed_pose(self, robot_name: str, *, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Set the current pose of robot ``robot_name`` (world frame, metres and radians).
+
+        Raises:
+            SpecError: unknown robot, a robot whose pose is not external, or a non-finite
+                value.
+        """
+        ...
