@@ -5,6 +5,7 @@ its :class:`PlantSpec`, the batched :class:`PlantState` and :class:`JointCommand
 Backends are created by name through :func:`create_plant`.
 """
 
+from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection
 from herdsman.controller.hal.errors import (
     BackendNotFoundError,
     BackendUnavailableError,
@@ -14,10 +15,10 @@ from herdsman.controller.hal.errors import (
 )
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, Plant, PlantSetup
 from herdsman.controller.hal.registry import (
-    BACKENDS,
     available_backends,
     create_plant,
     load_backend,
+    register_backend,
 )
 from herdsman.controller.hal.safety import filter_commands
 from herdsman.controller.hal.types import (
@@ -36,11 +37,12 @@ from herdsman.controller.hal.types import (
 )
 
 __all__ = [
-    "BACKENDS",
     "BackendNotFoundError",
     "BackendUnavailableError",
     "BoolArray",
     "CommandMode",
+    "ExternalPoses",
+    "FaultInjection",
     "FloatArray",
     "HalError",
     "Health",
@@ -62,4 +64,5 @@ __all__ = [
     "create_plant",
     "filter_commands",
     "load_backend",
+    "register_backend",
 ]

@@ -8,21 +8,29 @@ part gets its own robots' slice.
 Time: parts are advanced in order, real-time parts (hardware) last, so the simulated parts
 step ahead at once and the hardware part's wait for the wall clock paces the whole team.
 The state's ``time_s`` is the last part's (the pacing part's) time.
+
+An emergency stop reaches every part, whatever its state, before the composite itself
+latches. The optional capabilities (:mod:`herdsman.controller.hal.capabilities`) are checked
+once per part when the composite is built and forwarded to the part that holds the robot.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import LifecyclePlant, Plant, PlantSetup
 from herdsman.controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
 
 __all__ = ["CompositePart", "CompositePlant", "split_spec"]
+
+_LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -91,6 +99,8 @@ class CompositePlant(LifecyclePlant):
             if part.plant.spec.n_joints != joints.size:
                 raise SpecError("composite plant: a part's joints do not match its robots")
             self._joint_slices.append(joints)
+        self._fault_injection = tuple(isinstance(p.plant, FaultInjection) for p in parts)
+        self._external_poses = tuple(isinstance(p.plant, ExternalPoses) for p in parts)
 
     @property
     def parts(self) -> tuple[CompositePart, ...]:
@@ -183,33 +193,69 @@ class CompositePlant(LifecyclePlant):
         for part in self._parts:
             part.plant.advance(until_s)
 
-    def _part_of(self, robot_index: int) -> tuple[Plant, int]:
+    def emergency_stop(self, reason: str) -> None:
+        """Stop every part now (each part latches), then latch the composite; never raises."""
         for part in self._parts:
+            try:
+                part.plant.emergency_stop(reason)
+            except Exception:  # a part breaking its contract must not spare the others
+                _LOG.exception("emergency stop of a %s part failed", type(part.plant).__name__)
+        super().emergency_stop(reason)
+
+    def _on_emergency_stop(self, reason: str) -> None:
+        del reason  # every part was stopped by emergency_stop itself, first
+
+    def _on_release_emergency_stop(self) -> None:
+        for part in self._parts:
+            part.plant.release_emergency_stop()
+
+    def _part_of(self, robot_index: int) -> tuple[int, int]:
+        for number, part in enumerate(self._parts):
             local = np.flatnonzero(part.robots == robot_index)
             if local.size:
-                return part.plant, int(local[0])
+                return number, int(local[0])
         raise SpecError(f"no robot {robot_index}; the plant has {self.spec.n_robots}")
 
+    def _fault_part(self, robot_index: int) -> tuple[FaultInjection, int]:
+        number, local = self._part_of(robot_index)
+        plant = self._parts[number].plant
+        if not self._fault_injection[number] or not isinstance(plant, FaultInjection):
+            raise SpecError(
+                f"robot {robot_index}: its backend ({type(plant).__name__}) cannot inject "
+                "or clear faults"
+            )
+        return plant, local
+
     def inject_fault(self, robot_index: int, reason: str) -> None:
-        """Fault one robot in its part (the part must support fault injection).
+        """Fault one robot in its part (see :class:`FaultInjection`).
 
         Raises:
             SpecError: no such robot, or its part cannot inject faults.
         """
-        plant, local = self._part_of(robot_index)
-        inject = getattr(plant, "inject_fault", None)
-        if inject is None:
-            raise SpecError(f"robot {robot_index}: its backend cannot inject faults")
-        inject(local, reason)
+        plant, local = self._fault_part(robot_index)
+        plant.inject_fault(local, reason)
 
     def clear_fault(self, robot_index: int) -> None:
-        """Re-arm one robot in its part.
+        """Re-arm one robot in its part (see :class:`FaultInjection`).
 
         Raises:
             SpecError: no such robot, or its part cannot re-arm robots.
         """
-        plant, local = self._part_of(robot_index)
-        clear = getattr(plant, "clear_fault", None)
-        if clear is None:
-            raise SpecError(f"robot {robot_index}: its backend cannot re-arm robots")
-        clear(local)
+        plant, local = self._fault_part(robot_index)
+        plant.clear_fault(local)
+
+    def feed_pose(self, robot_name: str, *, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Set an external pose in the part that drives the robot (see :class:`ExternalPoses`).
+
+        Raises:
+            SpecError: unknown robot, its part takes no external poses, or the part refuses
+                the pose (odometry robot, non-finite value).
+        """
+        number, _ = self._part_of(self.spec.robot_index(robot_name))
+        plant = self._parts[number].plant
+        if not self._external_poses[number] or not isinstance(plant, ExternalPoses):
+            raise SpecError(
+                f"robot {robot_name!r}: its backend ({type(plant).__name__}) takes no external "
+                "poses"
+            )
+        plant.feed_pose(robot_name, x_m=x_m, y_m=y_m, yaw_rad=yaw_rad)

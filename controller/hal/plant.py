@@ -337,5 +337,5 @@ class LifecyclePlant(abc.ABC):
         del reason
         self._on_deactivate()
 
-    def _on_release_emergency_stop(self) -> None:
+    def _on_release_emergency_stop(self) -> None:  # noqa: B027 - optional hook, no-op default
         """Backend part of :meth:`release_emergency_stop` (nothing by default). Must not raise."""

@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from herdsman.controller.hal import (
-    BACKENDS,
     BackendNotFoundError,
     BackendUnavailableError,
     CommandMode,
@@ -24,8 +23,9 @@ from herdsman.controller.hal import (
     SpecError,
     filter_commands,
     load_backend,
+    register_backend,
 )
-from herdsman.controller.hal.registry import BackendEntry
+from herdsman.controller.hal.registry import available_backends, unregister_backend
 from herdsman.controller.robot_models import build_spec
 from tests.contract.specs import diff_drive_robot, point_mass_robot
 
@@ -166,23 +166,35 @@ def test_unknown_backend_lists_the_known_ones() -> None:
         load_backend("warp-drive")
 
 
-def test_backend_that_cannot_import_says_what_to_install(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    monkeypatch.setitem(
-        BACKENDS,
-        "mujoco",
-        BackendEntry(
-            module="herdsman_missing_module_for_test",
-            attribute="Plant",
-            install_hint="pip install 'herdsman[mujoco]'",
-            description="test entry",
-        ),
-    )
-    with pytest.raises(
-        BackendUnavailableError, match=r"install it with: pip install 'herdsman\[mujoco\]'"
-    ):
-        load_backend("mujoco")
+def test_backend_that_cannot_import_says_what_to_install() -> None:
+    register_backend("warp-drive", "herdsman_missing_module_for_test.plant:Plant")
+    try:
+        with pytest.raises(
+            BackendUnavailableError,
+            match=r"module 'herdsman_missing_module_for_test' is missing; install it",
+        ):
+            load_backend("warp-drive")
+    finally:
+        unregister_backend("warp-drive")
+
+
+def test_a_backend_registered_at_run_time_is_listed_and_loads() -> None:
+    register_backend("plain-sim", "herdsman.sim_backend.reduced_order:ReducedOrderPlant")
+    try:
+        assert "plain-sim" in available_backends()
+        assert load_backend("plain-sim") is load_backend("sim")
+    finally:
+        unregister_backend("plain-sim")
+    assert "plain-sim" not in available_backends()
+
+
+def test_the_shipped_backends_come_from_the_entry_point_group() -> None:
+    assert {"sim", "mujoco", "hardware", "emulated"} <= set(available_backends())
+
+
+def test_a_malformed_target_is_refused() -> None:
+    with pytest.raises(ValueError, match="module:Class"):
+        register_backend("bad", "no_colon_here")
 
 
 def test_the_sim_backend_loads_lazily() -> None:
