@@ -15,7 +15,8 @@ from typing import Any
 import pytest
 
 from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig, HardwareLayout
-from herdsman.controller.hal import Plant, PlantSetup, PlantSpec, create_plant
+from herdsman.controller.hal import FaultInjection, Plant, PlantSetup, PlantSpec, create_plant
+from herdsman.controller.hal.checker import CheckTolerances, PlantUnderTest
 from herdsman.controller.robot_models import DIFF_DRIVE
 from tests.contract.leaks import no_leaked_threads
 from tests.contract.specs import diff_drive_robot, grid_setup, mixed_spec, spec_of
@@ -23,25 +24,7 @@ from tests.contract.specs import diff_drive_robot, grid_setup, mixed_spec, spec_
 __all__ = ["BACKEND_CASES", "BackendCase", "Tolerances", "no_leaked_threads"]
 
 
-@dataclass(frozen=True, kw_only=True)
-class Tolerances:
-    """How closely a backend must match the ideal behaviour the contract checks.
-
-    Attributes:
-        speed_fraction: Relative error allowed on a steady speed.
-        heading_rad: Largest angle between a diff-drive robot's displacement and its heading
-            when driven straight.
-        settle_s: Time a robot needs to reach a commanded speed from rest.
-        position_m: How far a robot may be from its initial position at configure, or
-            drift in a second without commands.
-        yaw_rad: How far its yaw may be from the initial yaw at configure.
-    """
-
-    speed_fraction: float = 0.05
-    heading_rad: float = 0.02
-    settle_s: float = 2.0
-    position_m: float = 1e-9
-    yaw_rad: float = 1e-9
+Tolerances = CheckTolerances
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,13 +57,32 @@ class BackendCase:
         spec = self.make_spec()
         return create_plant(self.backend, spec, self.make_setup(spec, seed, options or {}))
 
+    def subject(self) -> PlantUnderTest:
+        """This case as the public plant checker takes it."""
+
+        def make_plant(*, seed: int = 0, noisy: bool = False) -> Plant:
+            return self.build(seed=seed, options=self.noise_options if noisy else None)
+
+        spec = self.make_spec()
+        setup = self.make_setup(spec, 0, {})
+        return PlantUnderTest(
+            make_plant=make_plant,
+            initial_position_world_m=setup.initial_position_world_m,
+            initial_yaw_rad=setup.initial_yaw_rad,
+            break_robot=self.break_robot,
+            has_noise=self.noise_options is not None,
+            tolerances=self.tolerances,
+            control_period_s=self.control_period_s,
+        )
+
 
 def _sim_setup(spec: PlantSpec, seed: int, options: Mapping[str, Any]) -> PlantSetup:
     return grid_setup(spec, spacing_m=3.0, seed=seed, options=options)
 
 
 def _sim_break_robot(plant: Plant, robot_index: int) -> None:
-    plant.inject_fault(robot_index, "motor driver overheated")  # type: ignore[attr-defined]
+    assert isinstance(plant, FaultInjection)
+    plant.inject_fault(robot_index, "motor driver overheated")
 
 
 BACKEND_CASES: list[BackendCase] = [
