@@ -47,7 +47,7 @@ class LifecycleState(enum.Enum):
 _LOG = logging.getLogger(__name__)
 
 # The states read(), write() and advance() need, looked up once: an enum member is a class
-# attribute lookup through the enum machinery (≈ 70 ns each), and these run every tick.
+# attribute lookup through the enum machinery, and these run every tick.
 _ACTIVE = LifecycleState.ACTIVE
 _CONFIGURED = (LifecycleState.INACTIVE, LifecycleState.ACTIVE)
 
@@ -282,8 +282,8 @@ class LifecyclePlant(abc.ABC):
         """Move plant time forward to ``until_s`` (INACTIVE or ACTIVE)."""
         if self._lifecycle not in _CONFIGURED:
             self._require("advance()", *_CONFIGURED)
-        # math.isfinite for the usual float (0.4 µs less a tick); np.isfinite for anything
-        # else, so other argument types behave exactly as before.
+        # math.isfinite for the usual float (cheaper than a numpy call every tick);
+        # np.isfinite for anything else, so other argument types are accepted as before.
         finite = math.isfinite(until_s) if type(until_s) is float else np.isfinite(until_s)
         if not finite:
             raise SpecError(f"advance() needs a finite time, got {until_s}")

@@ -4,20 +4,13 @@ Every backend passes commands through :func:`filter_commands` (the lifecycle bas
 does it in ``write``), so NaN or inf never reaches an actuator whatever a controller
 computes, and ``write`` can return what was really sent.
 
-:func:`filter_commands` is one compiled pass over the joints (numba, as the navigation
-kernels: ``controller.navigation._kernels`` says why); :func:`filter_commands_reference`
-is the same rules as whole-array numpy operations, kept for the tests, which check that
-both give the same commands (``tests/hal/test_safety.py``). Measured at 100,000
-diff-drive robots (200,000 joints) on the 2-core development machine, A/B in one
-process: ≈ 3.3 ms per cycle for the numpy passes, ≈ 0.7 ms for the compiled pass.
-
-The usual tick (every joint in VELOCITY mode with a finite value, every robot enabled,
-on a spec whose joints all accept VELOCITY) first tries a branch-free pass that the
-compiler vectorises; it gives the general pass's commands to the bit, and the general
-pass runs only when it reports that the tick is not the usual one. At 10,000 diff drives
-(20,000 joints), ≈ 10 µs instead of ≈ 42 µs for the compiled passes alone, and the
-plant's whole ``write`` in ``benchmarks/navigation.py``'s loop ≈ 0.06 ms instead of
-≈ 0.12 ms (with :func:`filter_commands_by_health`, which spares the (N,) enabled mask).
+:func:`filter_commands` is one compiled pass over the joints: the filter runs every control
+tick over every joint of the group, so it must cost little more than reading the arrays
+once. The usual tick (every joint in VELOCITY mode with a finite value, every robot
+enabled, on a spec whose joints all accept VELOCITY) first tries a branch-free pass that
+the compiler vectorises; it gives the general pass's commands to the bit, and the general
+pass runs only when it reports that the tick is not the usual one. The tests compare both
+with the same rules written as whole-array numpy operations.
 """
 
 from __future__ import annotations
@@ -27,8 +20,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from herdsman.controller.compiled import compiled
 from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
@@ -47,7 +40,7 @@ _VELOCITY = int(CommandMode.VELOCITY)
 _FAULT = int(Health.FAULT)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _filter_kernel(
     mode_in: Any,
     value_in: Any,
@@ -66,7 +59,7 @@ def _filter_kernel(
     A robot is enabled when its ``robot_flag`` differs from ``off_code``: the caller passes
     either ``robot_enabled`` (as uint8, off code 0) or a plant's health codes (off code
     FAULT), which spares the plant a whole-array comparison every tick. The operations
-    and their order are those of :func:`filter_commands_reference`, so the results are
+    and their order are those of the numpy statement of the rules the tests keep, so the results are
     the same values; only a zero's sign may differ, where a value ties with its bound
     (``min``/``max`` keep the value, ``np.clip`` returns the bound: a −0.0 sent to a
     DISABLED joint stays −0.0 here).
@@ -93,7 +86,7 @@ def _filter_kernel(
         out_value[j] = value
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _velocity_kernel(
     mode_in: Any,
     value_in: Any,
@@ -110,8 +103,7 @@ def _velocity_kernel(
     not None; the caller checks). Then each joint keeps its mode and its value is clamped
     with the general kernel's expression to bounds whose bits are its bounds' (``−L`` is
     the lower bound exactly): the same bits. Branch-free passes without early exits, so
-    the compiler vectorises them (measured at 20,000 joints: ≈ 10 µs instead of ≈ 42 µs
-    for the general kernel). The cheap tests on robots and modes come first, so a tick
+    the compiler vectorises them. The cheap tests on robots and modes come first, so a tick
     that leaves this path (a faulted robot, a joint in another mode) costs little more
     than the general kernel.
     """
@@ -300,47 +292,3 @@ def _read_only(array: npt.NDArray[Any]) -> npt.NDArray[Any]:
 def _joint_robot(spec: PlantSpec) -> IntArray:
     index: IntArray = np.asarray(spec.joint_robot_index, dtype=np.intp)
     return index
-
-
-def filter_commands_reference(
-    spec: PlantSpec,
-    commands: JointCommands,
-    *,
-    measured_position: FloatArray,
-    robot_enabled: BoolArray,
-) -> JointCommands:
-    """:func:`filter_commands` as whole-array numpy operations (for tests and benchmarks).
-
-    Args:
-        spec: The plant's spec (limits and accepted modes).
-        commands: Requested commands, shape (J,).
-        measured_position: (J,) last measured joint positions, used to hold a joint.
-        robot_enabled: (N,) robots whose joints may be commanded.
-
-    Returns:
-        New commands, the same as :func:`filter_commands`'s.
-    """
-    n_modes = len(CommandMode)
-    mode = commands.mode.astype(np.intp)
-    value = commands.value.astype(np.float64)
-    flat_base = np.arange(spec.n_joints, dtype=np.intp) * n_modes
-
-    known = (mode >= 0) & (mode < n_modes)
-    mode = np.where(known, mode, CommandMode.DISABLED)
-    allowed = spec.joint_mode_allowed.ravel()[flat_base + mode]
-    allowed &= known & robot_enabled[spec.joint_robot_index]
-    mode = np.where(allowed, mode, CommandMode.DISABLED)
-
-    # A non-finite position goal holds the measured position; if that is not finite
-    # either, the joint is disabled. Any other non-finite value becomes 0.
-    hold = (mode == CommandMode.POSITION) & ~np.isfinite(value)
-    value = np.where(hold, measured_position, value)
-    finite = np.isfinite(value)
-    mode = np.where(hold & ~finite, CommandMode.DISABLED, mode)
-    value = np.where(finite, value, 0.0)
-
-    # Clamp to the bounds of each joint's mode (DISABLED is bounded to [0, 0]).
-    lower, upper = spec.joint_command_bounds
-    index = flat_base + mode
-    value = np.clip(value, lower[index], upper[index])
-    return JointCommands(mode.astype(np.int8), value)

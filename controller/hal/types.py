@@ -423,8 +423,8 @@ class PlantState:
         """The state ``PlantState(...)`` builds from the same fields, built faster.
 
         For a backend that makes a state every tick: a frozen dataclass's ``__init__``
-        sets each of the 12 fields through ``object.__setattr__`` (≈ 1.5 µs in all); this
-        fills the instance dictionary directly (≈ 0.4 µs). The result is the same object
+        sets each of the 12 fields through ``object.__setattr__``; this fills the instance
+        dictionary directly, in one step. The result is the same object
         (the same fields in the same order, nothing converted or checked, as ``__init__``
         checks nothing); ``tests/hal/test_hal.py`` compares the two, so a field added to
         the class without being added here fails there.
@@ -520,7 +520,7 @@ class JointCommands:
         """Commands that disable every joint."""
         n = spec.n_joints
         # DISABLED is 0 (tests/hal/test_hal.py checks it): np.zeros is one calloc, where
-        # np.full of the enum member went through the enum machinery (≈ 1.5 µs more).
+        # np.full of the enum member would go through the enum machinery every call.
         return cls(np.zeros(n, dtype=np.int8), np.zeros(n, dtype=np.float64))
 
     def copy(self) -> JointCommands:

@@ -15,7 +15,6 @@ from herdsman.controller.hal import safety
 from herdsman.controller.hal.safety import (
     filter_commands,
     filter_commands_by_health,
-    filter_commands_reference,
 )
 from herdsman.controller.hal.types import (
     CommandMode,
@@ -28,6 +27,7 @@ from herdsman.controller.hal.types import (
     RobotSpec,
 )
 from herdsman.controller.robot_models import build_spec
+from tests.hal.references import filter_commands_reference
 
 
 def _spec(n: int):  # type: ignore[no-untyped-def]
