@@ -14,22 +14,30 @@ joint's direction, zero offset and gear ratio, which the plant applies. Device u
 
 from __future__ import annotations
 
+import abc
+import contextlib
 import enum
 import threading
 import time
-from collections.abc import Mapping
+import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Final, Protocol
+from types import TracebackType
+from typing import Any, Final, Protocol, Self
 
 import numpy as np
 
+from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import BoolArray, FloatArray, Int8Array
+from herdsman.drivers.errors import DriverError
 
 __all__ = [
     "MODE_GOAL_KIND",
+    "BusBase",
     "BusSample",
     "DeviceBus",
     "GoalKind",
+    "SlotSpec",
     "TimeSource",
     "WallTimeSource",
     "port_lock",
@@ -69,6 +77,42 @@ def port_lock(port_name: str) -> threading.Lock:
     """
     with _LOCKS_GUARD:
         return _PORT_LOCKS.setdefault(port_name, threading.Lock())
+
+
+@dataclass(frozen=True, kw_only=True)
+class SlotSpec:
+    """One device on a bus, as a bus driver receives it from the hardware plant.
+
+    The joint's direction, zero offset and gear ratio stay with the plant (bus values are at
+    the device's shaft), so a slot holds only what the driver needs to find, check and drive
+    the device.
+
+    Attributes:
+        device_id: Id on the bus (Dynamixel id, CANopen or ODrive node id, Modbus unit id).
+        mode: The device's loop, a key of :data:`MODE_GOAL_KIND`: ``"velocity"``,
+            ``"position"``, ``"extended_position"`` or ``"current"``.
+        model: Expected model name, or ``None`` to accept any model the driver knows.
+        min_firmware: Lowest accepted firmware version, or ``None``.
+        label: How messages name the device: ``"robot 'a' joint 'wheel_left' (chain id 1)"``.
+        channel: Axis of a multi-axis device (0 for single-axis devices).
+
+    Raises:
+        ValueError: an unknown mode, or a negative id or channel.
+    """
+
+    device_id: int
+    mode: str
+    model: str | None
+    min_firmware: int | None
+    label: str
+    channel: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODE_GOAL_KIND:
+            known = ", ".join(MODE_GOAL_KIND)
+            raise ValueError(f"{self.label}: unknown mode {self.mode!r}; known: {known}")
+        if self.device_id < 0 or self.channel < 0:
+            raise ValueError(f"{self.label}: device id and channel must not be negative")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -162,6 +206,135 @@ class DeviceBus(Protocol):
     def close(self) -> None:
         """Release the port (idempotent)."""
         ...
+
+
+class BusBase(abc.ABC):
+    """What every bus driver shares: its table, its slots, open/close bookkeeping and stop.
+
+    A driver implements :meth:`_open` (port open, devices checked), :meth:`_release` (give
+    the port back; idempotent, may raise: :meth:`close` swallows it) and :meth:`stop_slots`;
+    the base gives it :meth:`open`, :meth:`close`, :meth:`stop`, the context manager
+    (``with bus:`` opens, then stops and closes) and a :class:`ResourceWarning` when an open
+    bus is garbage-collected without :meth:`close`, as python-can's ``BusABC`` does: a
+    forgotten port stays locked for every other user until the process ends.
+
+    Args:
+        config: The bus from the team file.
+        slots: The devices on it, in slot order.
+        settings: The team's ``[hardware]`` table (watchdog, stop behaviour).
+        lock: The lock every transaction holds; by default the port's one lock in this
+            process (:func:`port_lock`).
+
+    Attributes:
+        failed_stops: Stop requests that could not be sent (the device watchdog backs
+            them up).
+    """
+
+    def __init__(
+        self,
+        config: BusConfig,
+        slots: Sequence[SlotSpec],
+        *,
+        settings: HardwareConfig,
+        lock: contextlib.AbstractContextManager[Any] | None = None,
+    ) -> None:
+        self._config = config
+        self._slots: tuple[SlotSpec, ...] = tuple(slots)
+        self._settings = settings
+        self._lock: contextlib.AbstractContextManager[Any] = (
+            lock if lock is not None else port_lock(config.port)
+        )
+        self._is_open = False
+        self.failed_stops = 0
+
+    @property
+    def name(self) -> str:
+        """The bus name from the team file."""
+        return self._config.name
+
+    @property
+    def n_slots(self) -> int:
+        """Number of devices on the bus."""
+        return len(self._slots)
+
+    @property
+    def is_open(self) -> bool:
+        """Whether :meth:`open` was called and :meth:`close` not since."""
+        return self._is_open
+
+    @abc.abstractmethod
+    def slot_label(self, slot: int) -> str:
+        """How errors name a slot, e.g. ``"chain id 3"``."""
+
+    def open(self) -> None:
+        """Open the port and check every device (see the driver's ``_open``).
+
+        Raises:
+            drivers.errors.DriverError: the port cannot be opened, or devices are missing or
+                not what the file says (every problem in one message). :meth:`close` still
+                has to be called: part of the port may be open.
+        """
+        self._is_open = True
+        self._open()
+
+    @abc.abstractmethod
+    def _open(self) -> None:
+        """Open the port and check every device."""
+
+    def close(self) -> None:
+        """Release the port (idempotent; never raises)."""
+        self._is_open = False
+        # Closing must not raise: the port is gone either way.
+        with contextlib.suppress(Exception):
+            self._release()
+
+    @abc.abstractmethod
+    def _release(self) -> None:
+        """Give the port back; called by every :meth:`close`, so it must be idempotent."""
+
+    def stop(self) -> None:
+        """Leave every device stopped (torque off or zero goal, per ``[hardware] stop``)."""
+        self.stop_slots(np.arange(self.n_slots))
+
+    @abc.abstractmethod
+    def stop_slots(self, slots: np.ndarray) -> None:
+        """Stop some devices only (a faulted robot's); never raises."""
+
+    def _bus_error(
+        self, cls: type[DriverError], problems: Sequence[str], where: str = ""
+    ) -> DriverError:
+        """One error naming the bus (and ``where``, e.g. its port) and every problem."""
+        place = f" ({where})" if where else ""
+        return cls(f"bus '{self.name}'{place}: " + "; ".join(problems))
+
+    def __enter__(self) -> Self:
+        try:
+            self.open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.stop()
+        self.close()
+
+    def __del__(self) -> None:
+        if getattr(self, "_is_open", False):
+            try:
+                warnings.warn(
+                    f"{type(self).__name__} '{self.name}' was not closed",
+                    ResourceWarning,
+                    stacklevel=2,
+                    source=self,
+                )
+            finally:
+                self.close()
 
 
 class TimeSource(Protocol):

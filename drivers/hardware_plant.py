@@ -3,7 +3,7 @@
 Every robot of the spec is driven by real (or emulated) devices named in the team file
 (:class:`herdsman.config.hardware.HardwareLayout`): one device per joint, on a bus, with the joint's
 direction, zero offset and gear ratio. Buses are opened by protocol (``"dynamixel"``, …)
-from :data:`BUS_PROTOCOLS`, imported lazily like the plant backends.
+from :data:`herdsman.drivers.protocols.BUS_DRIVERS`, imported lazily like the plant backends.
 
 Lifecycle (enforced by :class:`~herdsman.controller.hal.plant.LifecyclePlant`):
 
@@ -18,7 +18,14 @@ Health, per robot: a device that does not answer makes its robot STALE (values a
 good ones, never made up); after ``missed_reads_to_fault`` consecutive misses, or at once on
 a device's hardware fault, the robot is FAULT with a reason naming the joint, the bus and
 the id, its devices are stopped, and the rest of the group goes on. :meth:`clear_fault`
-re-arms it (reboots faulted devices) and restarts it from its measured state.
+re-arms it (reboots faulted devices) and restarts it from its measured state. The records
+are a :class:`~herdsman.controller.hal.health.RobotHealth`.
+
+Emergency stop (any state, latched by the base class): every bus is stopped as ``[hardware]
+stop`` says (one failing bus does not keep the others from stopping) and every robot is
+FAULT with the stop's reason. ``release_emergency_stop`` clears those faults, so the next
+``activate`` drives every robot again from its measured state; a robot faulted for another
+reason before the stop still needs :meth:`HardwarePlant.clear_fault`.
 
 Poses: a differential-drive robot's pose comes from wheel odometry
 (:class:`~herdsman.drivers.odometry.DiffDriveOdometry`), or, with ``pose_source = "external"``,
@@ -32,19 +39,18 @@ so the real driver stack can run faster than real time.
 
 from __future__ import annotations
 
-import importlib
+import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
 
 from herdsman.config.hardware import HardwareLayout
 from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.health import RobotHealth
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
 from herdsman.controller.hal.types import (
     CommandMode,
-    Health,
     IntArray,
     JointCommands,
     PlantSpec,
@@ -58,20 +64,21 @@ from herdsman.controller.robot_models import (
     WHEEL_LEFT,
     WHEEL_RIGHT,
 )
-from herdsman.drivers.bus import MODE_GOAL_KIND, DeviceBus, GoalKind, TimeSource, WallTimeSource
+from herdsman.drivers.bus import (
+    MODE_GOAL_KIND,
+    DeviceBus,
+    GoalKind,
+    SlotSpec,
+    TimeSource,
+    WallTimeSource,
+)
 from herdsman.drivers.errors import DriverError
 from herdsman.drivers.odometry import DiffDriveOdometry
+from herdsman.drivers.protocols import BUS_DRIVERS, load
 
-__all__ = ["BUS_PROTOCOLS", "HardwarePlant", "SlotSpec"]
+__all__ = ["HardwarePlant", "SlotSpec"]
 
-BUS_PROTOCOLS: Final[Mapping[str, str]] = {
-    "dynamixel": "herdsman.drivers.dynamixel.bus:DynamixelBus",
-    "canopen": "herdsman.drivers.canopen.bus:CanOpenBus",
-    "odrive_can": "herdsman.drivers.odrive.bus:ODriveCanBus",
-    "modbus_rtu": "herdsman.drivers.modbus.bus:ModbusBus",
-    "modbus_tcp": "herdsman.drivers.modbus.bus:ModbusBus",
-}
-"""Bus protocol name → ``module:Class`` of its :class:`~herdsman.drivers.bus.DeviceBus`."""
+_LOG = logging.getLogger(__name__)
 
 _COMMAND_GOAL: Final = np.array(
     [GoalKind.STOP, GoalKind.POSITION, GoalKind.VELOCITY, GoalKind.EFFORT], dtype=np.int8
@@ -79,36 +86,8 @@ _COMMAND_GOAL: Final = np.array(
 assert len(_COMMAND_GOAL) == len(CommandMode)
 
 
-@dataclass(frozen=True, kw_only=True)
-class SlotSpec:
-    """One device on a bus, as a bus driver receives it.
-
-    Attributes:
-        device_id: Id on the bus.
-        mode: The device's loop: ``"velocity"``, ``"position"``, ``"extended_position"``
-            or ``"current"``.
-        model: Expected model name, or ``None`` to accept any model the driver knows.
-        min_firmware: Lowest accepted firmware version, or ``None``.
-        label: How messages name the device: ``"robot 'a' joint 'wheel_left' (chain id 1)"``.
-        channel: Axis of a multi-axis device (0 for single-axis devices).
-    """
-
-    device_id: int
-    mode: str
-    model: str | None
-    min_firmware: int | None
-    label: str
-    channel: int = 0
-
-
 def _load_bus_class(protocol: str) -> type[DeviceBus]:
-    try:
-        target = BUS_PROTOCOLS[protocol]
-    except KeyError:
-        known = ", ".join(sorted(BUS_PROTOCOLS))
-        raise SpecError(f"unknown bus protocol {protocol!r}; known: {known}") from None
-    module_name, _, attribute = target.partition(":")
-    cls: type[DeviceBus] = getattr(importlib.import_module(module_name), attribute)
+    cls: type[DeviceBus] = load(BUS_DRIVERS, protocol)
     return cls
 
 
@@ -149,9 +128,9 @@ class HardwarePlant(LifecyclePlant):
         self._velocity = np.zeros(j)
         self._effort = np.zeros(j)
         self._misses = np.zeros(j, dtype=np.int64)
-        self._health = np.zeros(n, dtype=np.int8)
-        self._reasons = [""] * n
-        self._last_good_time_s = np.zeros(n)
+        self._health = RobotHealth(n)
+        # Robots the emergency stop faulted: releasing it clears exactly these.
+        self._estop_faulted: set[int] = set()
         self._external_time_s = np.full(n, -np.inf)
         self._stale_after_s = max(2.0 * layout.settings.watchdog_s, 0.2)
         self._open: list[DeviceBus] = []
@@ -328,28 +307,22 @@ class HardwarePlant(LifecyclePlant):
                 if fault:
                     joint = int(joints[slot])
                     robot = int(self.spec.joints[joint].robot_index)
-                    if self._health[robot] != Health.FAULT:
-                        self._set_fault(robot, f"{self._joint_label[joint]}: {fault}", now_s)
+                    if self._health.fault(robot, f"{self._joint_label[joint]}: {fault}", now_s):
                         newly_faulted.add(robot)
         threshold = self._layout.settings.missed_reads_to_fault
         for missed in np.flatnonzero(self._misses >= threshold):
             joint = int(missed)
             robot = int(self.spec.joints[joint].robot_index)
-            if self._health[robot] != Health.FAULT:
-                self._set_fault(
-                    robot,
-                    f"{self._joint_label[joint]}: no reply for {int(self._misses[joint])} cycles",
-                    now_s,
-                )
+            if not self._health.is_faulted(robot) and self._health.fault(
+                robot,
+                f"{self._joint_label[joint]}: no reply for {int(self._misses[joint])} cycles",
+                now_s,
+            ):
                 newly_faulted.add(robot)
         for robot in newly_faulted:
             self._stop_robot(robot)
         self._now_s = now_s
         return fresh
-
-    def _set_fault(self, robot: int, reason: str, now_s: float) -> None:
-        self._health[robot] = Health.FAULT
-        self._reasons[robot] = reason
 
     def _stop_robot(self, robot: int) -> None:
         joints = np.flatnonzero(self.spec.joint_robot_index == robot)
@@ -398,16 +371,14 @@ class HardwarePlant(LifecyclePlant):
         fresh_robot = stale_joints == 0
         self._update_poses(fresh_robot)
         external_old = self._external & (now_s - self._external_time_s > self._stale_after_s)
-        healthy = self._health != Health.FAULT
+        health = self._health
+        healthy = ~health.faulted
         stale = healthy & (~fresh_robot | external_old)
-        self._health[healthy] = Health.OK
-        self._health[stale] = Health.STALE
-        for robot in np.flatnonzero(healthy):
-            self._reasons[robot] = ""
-        for robot in np.flatnonzero(stale):
-            self._reasons[robot] = self._stale_reason(int(robot), fresh, bool(external_old[robot]))
-        good = healthy & fresh_robot & ~external_old
-        self._last_good_time_s[good] = now_s
+        health.mark_ok(healthy & ~stale, now_s)
+        for robot in np.flatnonzero(stale).tolist():
+            reason = self._stale_reason(robot, fresh, bool(external_old[robot]))
+            health.mark_stale(robot, reason, now_s)
+        snapshot = health.snapshot()
         attitude = np.zeros((n, 3))
         attitude[:, 2] = self._yaw
         angular = np.zeros((n, 3))
@@ -421,9 +392,9 @@ class HardwarePlant(LifecyclePlant):
             joint_position=self._position.copy(),
             joint_velocity=self._velocity.copy(),
             joint_effort=self._effort.copy(),
-            health=self._health.copy(),
-            health_reason=tuple(self._reasons),
-            last_good_time_s=self._last_good_time_s.copy(),
+            health=snapshot.health,
+            health_reason=snapshot.health_reason,
+            last_good_time_s=snapshot.last_good_time_s,
         )
 
     def _stale_reason(self, robot: int, fresh: np.ndarray, external_old: bool) -> str:
@@ -481,8 +452,7 @@ class HardwarePlant(LifecyclePlant):
         index = self._robot(robot_index)
         if not reason:
             raise SpecError("a fault needs a non-empty reason")
-        if self._health[index] != Health.FAULT:
-            self._set_fault(index, reason, self._time.now_s())
+        if self._health.fault(index, reason, self._time.now_s()):
             self._stop_robot(index)
 
     def clear_fault(self, robot_index: int) -> None:
@@ -499,7 +469,7 @@ class HardwarePlant(LifecyclePlant):
         """
         self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
         index = self._robot(robot_index)
-        if self._health[index] != Health.FAULT:
+        if not self._health.is_faulted(index):
             return
         joints = np.flatnonzero(self.spec.joint_robot_index == index)
         now_s = self._time.now_s()
@@ -508,8 +478,8 @@ class HardwarePlant(LifecyclePlant):
             if on_bus.size:
                 bus.rearm(self._joint_slot[on_bus], now_s)
         self._misses[joints] = 0
-        self._health[index] = Health.OK
-        self._reasons[index] = ""
+        self._health.clear(index, now_s)
+        self._estop_faulted.discard(index)
         robots = np.zeros(self.spec.n_robots, dtype=bool)
         robots[index] = True
         # A rebooted device may report another position: take the next reading as the
@@ -518,17 +488,36 @@ class HardwarePlant(LifecyclePlant):
         self._point_offset_m[robots[self._points]] = np.nan
 
     def _on_emergency_stop(self, reason: str) -> None:
-        """Stop every device now and fault every robot (each stays faulted until re-armed).
+        """Stop every device now, as ``[hardware] stop`` says, and fault every robot.
 
-        Safe from another thread while the loop runs: each bus takes its port lock, so the
-        stop goes out right after the transaction in flight.
+        Every bus is stopped, each on its own: one that raises is logged and the others are
+        stopped all the same (the devices' own watchdogs back up a stop that failed). Safe
+        from another thread while the loop runs: each bus takes its port lock, so the stop
+        goes out right after the transaction in flight. The robots stay faulted with
+        ``reason`` until :meth:`release_emergency_stop`.
         """
         now_s = self._time.now_s()
         for robot in range(self.spec.n_robots):
-            if self._health[robot] != Health.FAULT:
-                self._set_fault(robot, reason, now_s)
+            if self._health.fault(robot, reason, now_s):
+                self._estop_faulted.add(robot)
         for bus in self._open:
-            bus.stop()
+            try:
+                bus.stop()
+            except Exception:  # a stop must never raise; the next bus still has to stop
+                _LOG.exception("emergency stop of bus '%s' failed", bus.name)
+
+    def _on_release_emergency_stop(self) -> None:
+        """Clear the faults the emergency stop set; ``activate`` then starts them again.
+
+        Robots that were faulted for another reason before the stop stay faulted until
+        :meth:`clear_fault`. The devices stay stopped until ``activate``, which enables them
+        from their measured state.
+        """
+        now_s = self._time.now_s()
+        for robot in sorted(self._estop_faulted):
+            if self._health.clear(robot, now_s):
+                self._misses[self.spec.joint_robot_index == robot] = 0
+        self._estop_faulted.clear()
 
     def feed_pose(self, robot_name: str, *, x_m: float, y_m: float, yaw_rad: float) -> None:
         """Set the pose of a robot whose ``pose_source`` is ``"external"`` (now).

@@ -78,7 +78,6 @@ import math
 import threading
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from functools import partial
 from typing import Any, Final
 
@@ -91,10 +90,9 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusSample, GoalKind
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
 from herdsman.drivers.canopen.codec import (
     FrameError,
-    PdoEntry,
     PdoLayout,
     decode_emcy,
     decode_heartbeat,
@@ -107,7 +105,6 @@ from herdsman.drivers.canopen.eds import (
     resolve_eds,
 )
 from herdsman.drivers.canopen.objects import (
-    CIA402_PROFILE,
     COB,
     CONTROL_CHANGE_SET_IMMEDIATELY,
     CONTROL_NEW_SET_POINT,
@@ -123,6 +120,15 @@ from herdsman.drivers.canopen.objects import (
     describe_sdo_abort,
     drive_state,
 )
+from herdsman.drivers.canopen.setup import (
+    PDO_VALID_OFF,
+    DriveInfo,
+    fault_reset,
+    identify,
+    map_pdo,
+    mismatch,
+    step_state,
+)
 from herdsman.drivers.errors import (
     BusOpenError,
     BusTimeoutError,
@@ -130,7 +136,6 @@ from herdsman.drivers.errors import (
     DeviceMismatchError,
     DeviceMissingError,
     DeviceRefusedError,
-    DriverError,
     UnknownModelError,
 )
 
@@ -143,7 +148,6 @@ _QUICK_STOP_HOLD: Final = 6  # 0x605A: quick stop ramp, stay in QUICK STOP ACTIV
 _ABORT_QUICK_STOP: Final = 3  # 0x6007: on a communication abort, quick stop
 _ENABLE_GRACE_READS: Final = 3
 _NOTIFIER_CYCLE_S: Final = 0.02  # how long closing may wait for the notifier thread
-_PDO_VALID_OFF: Final = 0x80000000
 _SYNCHRONOUS_EVERY_SYNC: Final = 1
 _ASYNCHRONOUS: Final = 255
 _TARGET_OBJECT: Final = {
@@ -157,35 +161,6 @@ _GOAL_KIND: Final = {
     OperationMode.PROFILE_TORQUE: GoalKind.EFFORT,
 }
 _INT32: Final = 2**31
-
-
-@dataclass(frozen=True, kw_only=True)
-class DriveInfo:
-    """What a drive reported at boot.
-
-    Attributes:
-        node_id: Its node id.
-        eds: What its EDS says.
-        device_type: 0x1000.
-        vendor_id: 0x1018:1.
-        product_code: 0x1018:2.
-        revision: 0x1018:3.
-        feed_units_per_rev: 0x6092 feed / shaft revolutions.
-        rated_torque_n_m: 0x6076 in N·m.
-        max_velocity_units: 0x607F, position units per second.
-        max_torque_permille: 0x6072.
-    """
-
-    node_id: int
-    eds: EdsInfo
-    device_type: int
-    vendor_id: int
-    product_code: int
-    revision: int
-    feed_units_per_rev: float
-    rated_torque_n_m: float
-    max_velocity_units: int
-    max_torque_permille: int
 
 
 class _FrameData(bytearray):
@@ -205,13 +180,13 @@ def _wrap32(value: int) -> int:
     return (value + _INT32) % (2 * _INT32) - _INT32
 
 
-class CanOpenBus:
+class CanOpenBus(BusBase):
     """CiA 402 drives on one CAN bus; see the module docstring.
 
     Args:
         config: The bus table (interface, channel, bit rate, SDO timeout, heartbeat timeout,
             retries).
-        slots: The drives, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
+        slots: The drives, in slot order.
         settings: The ``[hardware]`` table (watchdog, stop, missed reads).
         port: An open ``can.BusABC`` to use instead of opening one, or ``None``.
 
@@ -226,14 +201,12 @@ class CanOpenBus:
     def __init__(
         self,
         config: BusConfig,
-        slots: Sequence[Any],
+        slots: Sequence[SlotSpec],
         *,
         settings: HardwareConfig,
         port: Any = None,
     ) -> None:
-        self._config = config
-        self._slots = tuple(slots)
-        self._settings = settings
+        super().__init__(config, slots, settings=settings)
         self._given_bus = port
         self._can: can.BusABC | None = None
         self._network: canopen.Network | None = None
@@ -276,23 +249,12 @@ class CanOpenBus:
         self._boot_event = [threading.Event() for _ in range(n)]
         self.watchdog_rearms = 0
         self.bad_frames = 0
-        self.failed_stops = 0
         self._rpdo: list[PdoLayout] = []
         self._tpdo_of: dict[int, tuple[int, int]] = {}  # COB-ID -> (slot, TPDO number)
         self._canopen_listeners: list[Any] = []
         self._tpdo_layouts: list[tuple[PdoLayout, PdoLayout]] = []
 
     # -- DeviceBus: identity -------------------------------------------------------------
-
-    @property
-    def name(self) -> str:
-        """The bus name from the team file."""
-        return self._config.name
-
-    @property
-    def n_slots(self) -> int:
-        """Number of drives on the bus."""
-        return len(self._slots)
 
     @property
     def drives(self) -> tuple[DriveInfo, ...]:
@@ -323,7 +285,7 @@ class CanOpenBus:
                 f"{config.interface!r} at {config.baud_rate} bit/s: {err}"
             ) from err
 
-    def open(self) -> None:
+    def _open(self) -> None:
         """Open the bus, boot every drive, check and configure it (see the module doc).
 
         Raises:
@@ -359,7 +321,7 @@ class CanOpenBus:
             network.add_node(node)
             self._nodes.append(node)
         if problems:
-            raise UnknownModelError(f"bus '{self.name}': " + "; ".join(problems))
+            raise self._bus_error(UnknownModelError, problems)
         # The Notifier (made by connect) gets one listener: ours, which forwards all but
         # the TPDOs to canopen's own.
         self._canopen_listeners = list(network.listeners)
@@ -377,22 +339,21 @@ class CanOpenBus:
         drives: list[DriveInfo] = []
         for slot, spec in enumerate(self._slots):
             try:
-                info = self._identify(slot, infos[slot])
+                info = identify(self._ids[slot], infos[slot], partial(self._sdo_read, slot))
             except (BusTimeoutError, DeviceRefusedError) as err:
                 booted = self._boot_event[slot].is_set()
                 missing.append(f"{spec.label}: {err}" + ("" if booted else " (no boot-up)"))
                 continue
-            problem = self._mismatch(spec, info)
+            problem = mismatch(spec, info)
             if problem:
                 mismatched.append(f"{spec.label}: {problem}")
             drives.append(info)
         if missing:
-            raise DeviceMissingError(
-                f"bus '{self.name}' ({self._config.interface} {self._config.port}): "
-                + "; ".join(missing)
+            raise self._bus_error(
+                DeviceMissingError, missing, f"{self._config.interface} {self._config.port}"
             )
         if mismatched:
-            raise DeviceMismatchError(f"bus '{self.name}': " + "; ".join(mismatched))
+            raise self._bus_error(DeviceMismatchError, mismatched)
         self._info = drives
         self._scale_arrays()
         for slot in range(self.n_slots):
@@ -489,51 +450,6 @@ class CanOpenBus:
                 f"{label}: no SDO reply writing 0x{index:04X}:{subindex}"
             ) from err
 
-    def _identify(self, slot: int, eds: EdsInfo) -> DriveInfo:
-        read = partial(self._sdo_read, slot)
-        feed = read(Obj.FEED_CONSTANT, 1)
-        shaft = read(Obj.FEED_CONSTANT, 2) or 1
-        return DriveInfo(
-            node_id=self._ids[slot],
-            eds=eds,
-            device_type=read(Obj.DEVICE_TYPE),
-            vendor_id=read(Obj.IDENTITY, 1),
-            product_code=read(Obj.IDENTITY, 2),
-            revision=read(Obj.IDENTITY, 3),
-            feed_units_per_rev=feed / shaft,
-            rated_torque_n_m=read(Obj.RATED_TORQUE) / 1000.0,
-            max_velocity_units=read(Obj.MAX_PROFILE_VELOCITY),
-            max_torque_permille=read(Obj.MAX_TORQUE),
-        )
-
-    @staticmethod
-    def _mismatch(spec: Any, info: DriveInfo) -> str:
-        eds = info.eds
-        problems = []
-        if info.device_type & 0xFFFF != CIA402_PROFILE:
-            problems.append(
-                f"device type 0x{info.device_type:08X} is profile {info.device_type & 0xFFFF}, "
-                "not a CiA 402 drive"
-            )
-        elif eds.device_type and info.device_type != eds.device_type:
-            problems.append(
-                f"device type 0x{info.device_type:08X}, the EDS says 0x{eds.device_type:08X}"
-            )
-        if eds.vendor_id and info.vendor_id != eds.vendor_id:
-            problems.append(f"vendor 0x{info.vendor_id:08X}, {eds.path.name} says "
-                            f"0x{eds.vendor_id:08X}")
-        if eds.product_code and info.product_code != eds.product_code:
-            problems.append(f"product code 0x{info.product_code:08X}, {eds.path.name} says "
-                            f"0x{eds.product_code:08X} ({eds.product_name})")
-        if spec.min_firmware is not None and info.revision >> 16 < spec.min_firmware:
-            problems.append(
-                f"revision {info.revision >> 16}.{info.revision & 0xFFFF} is older than "
-                f"min_firmware {spec.min_firmware}"
-            )
-        if info.feed_units_per_rev <= 0 or info.rated_torque_n_m <= 0:
-            problems.append("feed constant 0x6092 or rated torque 0x6076 is zero")
-        return "; ".join(problems)
-
     def _scale_arrays(self) -> None:
         infos = self._info
         self._rad_per_unit = np.array([_TAU / info.feed_units_per_rev for info in infos])
@@ -580,8 +496,8 @@ class CanOpenBus:
         if eds.has_abort_connection_option and watchdog_ms:
             write(Obj.ABORT_CONNECTION_OPTION, 0, _ABORT_QUICK_STOP)
         target = pdo_entry(od, _TARGET_OBJECT[self._modes[slot]])
-        self._map_pdo(
-            slot,
+        map_pdo(
+            write,
             Obj.RPDO1_COMMUNICATION,
             Obj.RPDO1_MAPPING,
             COB.RPDO1 + node_id,
@@ -591,8 +507,8 @@ class CanOpenBus:
         )
         layouts = self._tpdo_layouts[slot]
         for number, cob in enumerate((COB.TPDO1, COB.TPDO2)):
-            self._map_pdo(
-                slot,
+            map_pdo(
+                write,
                 Obj.TPDO1_COMMUNICATION + number,
                 Obj.TPDO1_MAPPING + number,
                 cob + node_id,
@@ -604,8 +520,8 @@ class CanOpenBus:
             for number in range(used, 4):
                 if first + number in od:
                     cob_id = self._sdo_read(slot, first + number, 1)
-                    if not cob_id & _PDO_VALID_OFF:
-                        write(first + number, 1, cob_id | _PDO_VALID_OFF)
+                    if not cob_id & PDO_VALID_OFF:
+                        write(first + number, 1, cob_id | PDO_VALID_OFF)
         display = self._sdo_read(slot, Obj.MODES_OF_OPERATION_DISPLAY)
         if display != self._modes[slot]:
             raise DeviceRefusedError(
@@ -620,28 +536,6 @@ class CanOpenBus:
         self._last_raw_position[slot] = None
         self._misses[slot] = 0
         self._heartbeat_s[slot] = math.nan
-
-    def _map_pdo(
-        self,
-        slot: int,
-        communication: int,
-        mapping: int,
-        cob_id: int,
-        entries: Sequence[PdoEntry],
-        *,
-        transmission: int,
-        event_timer_ms: int | None,
-    ) -> None:
-        write = partial(self._sdo_write, slot)
-        write(communication, 1, cob_id | _PDO_VALID_OFF)
-        write(mapping, 0, 0)
-        for sub, entry in enumerate(entries, start=1):
-            write(mapping, sub, entry.mapping_value)
-        write(mapping, 0, len(entries))
-        write(communication, 2, transmission)
-        if event_timer_ms is not None:
-            write(communication, 5, event_timer_ms)
-        write(communication, 1, cob_id)
 
     # -- receive side (notifier thread) ------------------------------------------------------
 
@@ -962,10 +856,6 @@ class CanOpenBus:
             except can.CanError:
                 pass
 
-    def stop(self) -> None:
-        """Leave every drive stopped (Shutdown or Quick stop, per ``[hardware] stop``)."""
-        self.stop_slots(np.arange(self.n_slots))
-
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some drives; they get the stop command every cycle until re-armed. Never raises."""
         chosen = [int(s) for s in slots]
@@ -1035,26 +925,14 @@ class CanOpenBus:
         self._grace[slot] = _ENABLE_GRACE_READS
 
     def _command(self, slot: int, command: Command, reached: DriveState) -> None:
-        """Write a controlword by SDO and wait (bounded) until the statusword shows ``reached``.
-
-        Raises:
-            DriverError: the state is not reached within the enable timeout.
-        """
-        self._sdo_write(slot, Obj.CONTROLWORD, 0, int(command))
-        deadline = time.monotonic() + self._enable_timeout_s()
-        while True:
-            statusword = self._sdo_read(slot, Obj.STATUSWORD)
-            state = drive_state(statusword)
-            if state is reached:
-                return
-            if time.monotonic() > deadline:
-                shown = state.value if state is not None else "an undefined state"
-                raise DriverError(
-                    f"{self._slots[slot].label}: controlword 0x{int(command):04X} did not "
-                    f"reach {reached.value} within {self._enable_timeout_s():.2f} s: {shown} "
-                    f"(statusword 0x{statusword:04X})"
-                )
-            time.sleep(0.001)
+        step_state(
+            partial(self._sdo_read, slot),
+            partial(self._sdo_write, slot),
+            self._slots[slot].label,
+            command,
+            reached,
+            self._enable_timeout_s(),
+        )
 
     def rearm(self, slots: np.ndarray, now_s: float) -> None:
         """Fault reset (or re-configure a restarted drive), then enable from the measured state.
@@ -1075,7 +953,12 @@ class CanOpenBus:
                     self._configure(slot)
                 state = drive_state(statusword)
                 if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                    self._fault_reset(slot)
+                    fault_reset(
+                        partial(self._sdo_read, slot),
+                        partial(self._sdo_write, slot),
+                        label,
+                        self._enable_timeout_s(),
+                    )
             except BusTimeoutError as err:
                 raise DeviceMissingError(f"{label}: {err}") from err
             self._fault[slot] = ""
@@ -1086,26 +969,8 @@ class CanOpenBus:
             self._heartbeat_s[slot] = now_s
         self._after_enable(np.array(chosen, dtype=np.intp), now_s)
 
-    def _fault_reset(self, slot: int) -> None:
-        # A rising edge of bit 7: make sure it starts low.
-        self._sdo_write(slot, Obj.CONTROLWORD, 0, int(Command.DISABLE_VOLTAGE))
-        self._sdo_write(slot, Obj.CONTROLWORD, 0, int(Command.FAULT_RESET))
-        deadline = time.monotonic() + self._enable_timeout_s()
-        while True:
-            statusword = self._sdo_read(slot, Obj.STATUSWORD)
-            if drive_state(statusword) not in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                self._sdo_write(slot, Obj.CONTROLWORD, 0, int(Command.DISABLE_VOLTAGE))
-                return
-            if time.monotonic() > deadline:
-                code = self._sdo_read(slot, Obj.ERROR_CODE)
-                raise DeviceFaultError(
-                    f"{self._slots[slot].label}: still in FAULT after fault reset (error code "
-                    f"0x{code:04X}: {describe_emcy(code)})"
-                )
-            time.sleep(0.001)
-
-    def close(self) -> None:
-        """Stop the notifier and release the CAN channel (idempotent; never raises)."""
+    def _release(self) -> None:
+        """Stop the notifier and release the CAN channel."""
         network, self._network = self._network, None
         if network is not None:
             with contextlib.suppress(Exception):
@@ -1114,5 +979,4 @@ class CanOpenBus:
                 network.notifier = None
         bus, self._can = self._can, None
         if bus is not None:
-            with contextlib.suppress(Exception):
-                bus.shutdown()
+            bus.shutdown()

@@ -29,7 +29,6 @@ Rules the driver keeps:
 
 from __future__ import annotations
 
-import contextlib
 import math
 import struct
 import time
@@ -42,7 +41,7 @@ from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import MODE_GOAL_KIND, BusSample, GoalKind, port_lock
+from herdsman.drivers.bus import MODE_GOAL_KIND, BusBase, BusSample, GoalKind, SlotSpec
 from herdsman.drivers.dynamixel.control_table import (
     Item,
     ModelInfo,
@@ -169,12 +168,12 @@ def _result_text(handler: Any, result: int, error: int = 0) -> str:
     return packet_text.removeprefix("[RxPacketError] ")
 
 
-class DynamixelBus:
+class DynamixelBus(BusBase):
     """One Dynamixel chain on one serial port; see the module docstring.
 
     Args:
         config: The bus from the team file (port, baud rate, latency timer, retries).
-        slots: The servos on it, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
+        slots: The servos on it, in slot order.
         settings: The team's ``[hardware]`` table (watchdog, stop behaviour).
         port: An already-open serial-like object to use instead of opening ``config.port``
             (an emulated transport), or ``None``.
@@ -183,19 +182,16 @@ class DynamixelBus:
     def __init__(
         self,
         config: BusConfig,
-        slots: Sequence[Any],
+        slots: Sequence[SlotSpec],
         *,
         settings: HardwareConfig,
         port: Any = None,
     ) -> None:
-        self._config = config
-        self._slots = tuple(slots)
-        self._settings = settings
+        super().__init__(config, slots, settings=settings)
         self._serial = port
         self._handler: Any = None
         self._parser = PacketParser()
         self._port: Any = None
-        self._lock = port_lock(config.port)
         n = len(self._slots)
         self._ids = [int(slot.device_id) for slot in self._slots]
         self._modes = [str(slot.mode) for slot in self._slots]
@@ -216,20 +212,8 @@ class DynamixelBus:
         self.late_reply_flushes = 0
         """Times the driver waited out late replies after an incomplete read."""
         self._late_replies_possible = False
-        self.failed_stops = 0
-        """Stop requests that raised inside the SDK (the device watchdog then stops them)."""
 
     # -- DeviceBus ----------------------------------------------------------------------
-
-    @property
-    def name(self) -> str:
-        """The bus name from the team file."""
-        return self._config.name
-
-    @property
-    def n_slots(self) -> int:
-        """Number of servos on the bus."""
-        return len(self._slots)
 
     @property
     def servos(self) -> tuple[ServoInfo, ...]:
@@ -245,7 +229,7 @@ class DynamixelBus:
         """``"<bus> id <n>"``."""
         return f"{self._config.name} id {self._ids[slot]}"
 
-    def open(self) -> None:
+    def _open(self) -> None:
         """Open the port, ping every servo and check its model, firmware and mode.
 
         Raises:
@@ -278,12 +262,13 @@ class DynamixelBus:
                     mismatched.append(f"{slot.label}: {problem}")
                 infos.append(info)
         if missing:
-            raise DeviceMissingError(
-                f"bus '{self.name}' ({self._config.port} at {self._config.baud_rate} bps): "
-                + "; ".join(missing)
+            raise self._bus_error(
+                DeviceMissingError,
+                missing,
+                f"{self._config.port} at {self._config.baud_rate} bps",
             )
         if mismatched:
-            raise DeviceMismatchError(f"bus '{self.name}': " + "; ".join(mismatched))
+            raise self._bus_error(DeviceMismatchError, mismatched)
         self._info = infos
         self._fast = self._config.fast_sync_read and all(
             info.model.fast_sync_read_available(info.firmware_version) for info in infos
@@ -394,7 +379,7 @@ class DynamixelBus:
             reason = _result_text(handler, result, error)
         raise DeviceMissingError(f"READ of {length} bytes at {address} failed ({reason})")
 
-    def _mismatch(self, slot: Any, info: ServoInfo) -> str:
+    def _mismatch(self, slot: SlotSpec, info: ServoInfo) -> str:
         problems: list[str] = []
         model = info.model
         if slot.model is not None:
@@ -738,10 +723,6 @@ class DynamixelBus:
             params += field.encode(value)
         self._send(Instruction.SYNC_WRITE, params)
 
-    def stop(self) -> None:
-        """Leave every servo stopped (torque off or zero goal, per ``[hardware] stop``)."""
-        self.stop_slots(np.arange(self.n_slots))
-
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some servos; they get no goals until re-armed. Never raises."""
         if self._handler is None or self._port is None:
@@ -802,10 +783,8 @@ class DynamixelBus:
                 self._misses[slot] = 0
         self._last_write_s = now_s
 
-    def close(self) -> None:
-        """Close the port (idempotent; an emulated serial object is closed too)."""
+    def _release(self) -> None:
+        """Close the port (an emulated serial object is closed too)."""
         port, self._port = self._port, None
         if port is not None:
-            # Closing must not raise; the port is gone either way.
-            with contextlib.suppress(Exception):
-                port.closePort()
+            port.closePort()

@@ -44,7 +44,6 @@ endpoint) serialises every transaction group in this process.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 from collections.abc import Sequence
@@ -55,7 +54,7 @@ import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import Int8Array
-from herdsman.drivers.bus import MODE_GOAL_KIND, BusSample, port_lock
+from herdsman.drivers.bus import MODE_GOAL_KIND, BusBase, BusSample, SlotSpec
 from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
@@ -240,13 +239,13 @@ def _group_spans(
     return spans
 
 
-class ModbusBus:
+class ModbusBus(BusBase):
     """Modbus drives on one RTU line or TCP endpoint; see the module docstring.
 
     Args:
         config: The bus (protocol ``modbus_rtu`` or ``modbus_tcp``, port, baud rate,
             timeout, retries).
-        slots: The axes on it, in slot order (:class:`herdsman.drivers.hardware_plant.SlotSpec`).
+        slots: The axes on it, in slot order.
         settings: The team's ``[hardware]`` table (watchdog, stop behaviour).
         port: A pymodbus synchronous client to use instead of building one from
             ``config``, a callable that returns one (an emulator's factory: called at
@@ -261,18 +260,15 @@ class ModbusBus:
     def __init__(
         self,
         config: BusConfig,
-        slots: Sequence[Any],
+        slots: Sequence[SlotSpec],
         *,
         settings: HardwareConfig,
         port: Any = None,
     ) -> None:
-        self._config = config
-        self._slots = tuple(slots)
-        self._settings = settings
+        super().__init__(config, slots, settings=settings)
         is_client = hasattr(port, "read_holding_registers")
         self._client: Any = port if is_client else None
         self._client_factory: Any = port if port is not None and not is_client else None
-        self._lock = port_lock(config.port)
         n = len(self._slots)
         self._fault = [""] * n
         self._stopped = np.ones(n, dtype=bool)
@@ -288,8 +284,6 @@ class ModbusBus:
         self._slot_axis: list[int] = [0] * n
         self.watchdog_rearms = 0
         """Times a gap in the writes made the driver enable the drives again."""
-        self.failed_stops = 0
-        """Stop requests that failed on the wire (the drive watchdog then stops the motors)."""
         self.transactions = 0
         """Transactions sent since open (cycle and configuration)."""
         self.last_errors: list[str] = []
@@ -344,7 +338,7 @@ class ModbusBus:
             self._slot_unit[index] = self._units.index(unit)
             self._slot_axis[index] = axis
         if problems:
-            raise DriverError(f"bus '{self.name}': " + "; ".join(problems))
+            raise self._bus_error(DriverError, problems)
         for unit in self._units:
             drive_map = unit.drive_map
             reads = [
@@ -361,16 +355,6 @@ class ModbusBus:
             ]
 
     # -- DeviceBus ----------------------------------------------------------------------
-
-    @property
-    def name(self) -> str:
-        """The bus name from the team file."""
-        return self._config.name
-
-    @property
-    def n_slots(self) -> int:
-        """Number of axes on the bus."""
-        return len(self._slots)
 
     def slot_label(self, slot: int) -> str:
         """``"<bus> unit <id> axis <n>"``."""
@@ -394,7 +378,7 @@ class ModbusBus:
         """Wait of a cycle in which every transaction times out, in s."""
         return self.transactions_per_cycle * self.transaction_budget_s
 
-    def open(self) -> None:
+    def _open(self) -> None:
         """Connect, check the time budget, probe every unit and read its fault codes.
 
         Raises:
@@ -459,12 +443,11 @@ class ModbusBus:
                     if code:
                         self._fault[slot] = describe_fault(drive_map, code)
         if missing:
-            raise DeviceMissingError(
-                f"bus '{self.name}' ({self._config.protocol} {self._config.port}): "
-                + "; ".join(missing)
+            raise self._bus_error(
+                DeviceMissingError, missing, f"{self._config.protocol} {self._config.port}"
             )
         if mismatched:
-            raise DeviceMismatchError(f"bus '{self.name}': " + "; ".join(mismatched))
+            raise self._bus_error(DeviceMismatchError, mismatched)
 
     def _unit_label(self, unit: _Unit) -> str:
         labels = [self._slots[slot].label for slot in unit.axis_slot.values()]
@@ -789,10 +772,6 @@ class ModbusBus:
                 errors.append(str(err))
         self.watchdog_rearms += int(rearmed)
 
-    def stop(self) -> None:
-        """Leave every axis stopped (torque off or zero target, per ``[hardware] stop``)."""
-        self.stop_slots(np.arange(self.n_slots))
-
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some axes; they get zero targets until re-armed. Never raises."""
         chosen = {int(s) for s in slots}
@@ -871,12 +850,11 @@ class ModbusBus:
             axis: self._read_values(unit, register, axis)[0] for axis in unit.axis_slot
         }
 
-    def close(self) -> None:
-        """Close the client (idempotent)."""
+    def _release(self) -> None:
+        """Close the client."""
         client, self._client = self._client, None
         if client is not None:
-            with contextlib.suppress(Exception):  # the line is gone either way
-                client.close()
+            client.close()
 
 
 def _encode(value: int, register: Register, word_order: str) -> list[int]:

@@ -75,7 +75,7 @@ import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusSample, GoalKind
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
 from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
@@ -154,13 +154,13 @@ def _reply_budget_s(config: BusConfig) -> float:
     return max(config.timeout_s, 0.005) * (config.retries + 1)
 
 
-class ODriveCanBus:
+class ODriveCanBus(BusBase):
     """ODrive axes on one CAN bus; see the module docstring.
 
     Args:
         config: The bus from the team file (interface, channel in ``port``, bit rate,
             ``timeout_s`` = largest age of a valid estimate, ``heartbeat_timeout_s``).
-        slots: One :class:`herdsman.drivers.hardware_plant.SlotSpec` per axis, in slot order.
+        slots: One slot per axis, in slot order.
         settings: The team's ``[hardware]`` table (stop behaviour; see the module
             docstring for the watchdog).
         port: An open :class:`can.BusABC` to use instead of opening one (an emulator's
@@ -174,14 +174,13 @@ class ODriveCanBus:
     def __init__(
         self,
         config: BusConfig,
-        slots: Sequence[Any],
+        slots: Sequence[SlotSpec],
         *,
         settings: HardwareConfig,
         port: Any = None,
     ) -> None:
-        self._config = config
-        self._slots = tuple(slots)
-        self._settings = settings
+        # Re-entrant: a re-arm holds it while it enables and sends.
+        super().__init__(config, slots, settings=settings, lock=threading.RLock())
         self._given = port
         self._can: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
@@ -234,21 +233,10 @@ class ODriveCanBus:
             for node, control in zip(self._ids, self._control, strict=True)
         ]
         self._setpoint_structs = [MESSAGES[_SETPOINT[c]].struct for c in self._control]
-        self._lock = threading.RLock()
         self.garbage_frames = 0
         self.send_failures = 0
 
     # -- DeviceBus ----------------------------------------------------------------------
-
-    @property
-    def name(self) -> str:
-        """The bus name from the team file."""
-        return self._config.name
-
-    @property
-    def n_slots(self) -> int:
-        """Number of axes on the bus."""
-        return len(self._slots)
 
     def slot_label(self, slot: int) -> str:
         """``"<bus> node <n>"``."""
@@ -264,7 +252,7 @@ class ODriveCanBus:
         except ValueError:
             return AxisState.UNDEFINED
 
-    def open(self) -> None:
+    def _open(self) -> None:
         """Open the channel, wait for every axis's heartbeat and estimates, configure modes.
 
         Raises:
@@ -311,9 +299,8 @@ class ODriveCanBus:
                     "<axis>.config.can.encoder_msg_rate_ms, e.g. 10)"
                 )
         if missing:
-            raise DeviceMissingError(
-                f"bus '{self.name}' ({self._config.interface} {self._config.port}): "
-                + "; ".join(missing)
+            raise self._bus_error(
+                DeviceMissingError, missing, f"{self._config.interface} {self._config.port}"
             )
         # Configure: old errors cleared, each axis in its mode (it stays IDLE until activate).
         for slot in range(self.n_slots):
@@ -332,7 +319,7 @@ class ODriveCanBus:
             if node in seen:
                 problems.append(f"{spec.label}: node id {node} used twice on the bus")
             seen.add(node)
-            if int(getattr(spec, "channel", 0)) != 0:
+            if spec.channel != 0:
                 problems.append(
                     f"{spec.label}: ODrive axes are addressed by node id; channel must be 0"
                 )
@@ -343,7 +330,7 @@ class ODriveCanBus:
                     "or leave it out"
                 )
         if problems:
-            raise DeviceMismatchError(f"bus '{self.name}': " + "; ".join(problems))
+            raise self._bus_error(DeviceMismatchError, problems)
 
     def activate(self, now_s: float) -> None:
         """Clear errors, set each axis's mode, hold the measured state, request closed loop.
@@ -453,10 +440,6 @@ class ODriveCanBus:
             return False
         return True
 
-    def stop(self) -> None:
-        """Leave every axis stopped (IDLE, or zero goal, per ``[hardware] stop``)."""
-        self.stop_slots(np.arange(self.n_slots))
-
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some axes; they get no goals until activated or re-armed. Never raises."""
         with self._lock:
@@ -520,16 +503,15 @@ class ODriveCanBus:
             self._velocity_limit_turns_s[slot] = turns_s
             self._send(slot, Command.SET_LIMITS, turns_s, current_limit_a)
 
-    def close(self) -> None:
-        """Stop the Notifier and release the channel (idempotent; a given bus is left open)."""
+    def _release(self) -> None:
+        """Stop the Notifier and release the channel (a given bus is left open)."""
         notifier, self._notifier = self._notifier, None
         if notifier is not None:
             with contextlib.suppress(Exception):
                 notifier.stop(timeout=2.0)
         bus, self._can = self._can, None
         if bus is not None and bus is not self._given:
-            with contextlib.suppress(Exception):
-                bus.shutdown()
+            bus.shutdown()
 
     # -- internals ----------------------------------------------------------------------
 

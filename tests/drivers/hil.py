@@ -8,9 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from herdsman.config import TeamConfig, shipped_teams, team_from_dict
-from herdsman.controller.hal.types import CommandMode, JointCommands, PlantState
+from herdsman.controller.hal.errors import LifecycleError
+from herdsman.controller.hal.plant import LifecycleState
+from herdsman.controller.hal.types import CommandMode, Health, JointCommands, PlantState
 from herdsman.controller.runtime.loop import ControlLoop
 from herdsman.service.assembly import Team, assemble
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
@@ -76,3 +79,50 @@ def run_loop(team: Team, seconds: float) -> PlantState:
         loop = ControlLoop(plant, team.navigation(), team.locomotion(), rates=team.rates)
         loop.run(duration_s=seconds)
         return plant.read()
+
+
+def check_emergency_stop(
+    make_plant: Callable[[], EmulatedHardwarePlant],
+    go: Callable[[EmulatedHardwarePlant, float], list[PlantState]],
+    assert_safe: Callable[[EmulatedHardwarePlant], None],
+) -> None:
+    """The emergency stop in every lifecycle state, as an operator uses it.
+
+    It never raises; it latches (commands refused, ``activate`` refused, the first reason
+    kept); ``assert_safe`` finds the actuators in the configured stop state; and after
+    ``release_emergency_stop`` + ``activate`` every robot drives again.
+    """
+    plant = make_plant()
+    with plant:
+        plant.emergency_stop("before configure")
+        plant.configure()
+        with pytest.raises(LifecycleError, match="emergency stop"):
+            plant.activate()
+        plant.release_emergency_stop()
+        plant.activate()
+        go(plant, 0.1)
+        plant.deactivate()
+        plant.emergency_stop("while inactive")
+        assert_safe(plant)
+        plant.release_emergency_stop()
+        plant.activate()
+        go(plant, 0.3)
+        plant.emergency_stop("while driving")
+        plant.emergency_stop("pressed again")
+        assert plant.lifecycle_state is LifecycleState.INACTIVE
+        assert plant.emergency_stop_reason == "while driving"
+        with pytest.raises(LifecycleError):
+            plant.write(forward(plant, 1.0))
+        state = plant.read()
+        assert np.all(state.health == Health.FAULT)
+        assert set(state.health_reason) == {"while driving"}
+        assert_safe(plant)
+        with pytest.raises(LifecycleError, match="emergency stop"):
+            plant.activate()
+        plant.release_emergency_stop()
+        plant.activate()
+        end = go(plant, 0.5)[-1]
+        assert np.all(end.health == Health.OK), end.health_reason
+        assert np.all(np.abs(end.joint_velocity) > 1.0)
+    plant.emergency_stop("after shutdown")
+    assert plant.lifecycle_state is LifecycleState.FINALIZED

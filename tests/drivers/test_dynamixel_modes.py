@@ -3,19 +3,29 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
-from herdsman.drivers.bus import GoalKind
+from herdsman.drivers.bus import GoalKind, SlotSpec
 from herdsman.drivers.dynamixel.bus import DynamixelBus
 from herdsman.drivers.dynamixel.control_table import Item, model_by_name
 from herdsman.drivers.errors import DeviceMismatchError, DeviceMissingError
-from herdsman.drivers.hardware_plant import SlotSpec
 from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
 from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
+
+_RIGS: list[Rig] = []
+
+
+@pytest.fixture(autouse=True)
+def _close_rigs() -> Iterator[None]:
+    """Every rig's bus is closed after its test, whatever the test left open."""
+    yield
+    while _RIGS:
+        _RIGS.pop().bus.close()
 
 
 class Rig:
@@ -34,6 +44,7 @@ class Rig:
             name="rig", protocol="dynamixel", port="emulated://rig", latency_timer_ms=1.0
         )
         self.bus = DynamixelBus(config, slots, settings=HardwareConfig(), port=self.serial)
+        _RIGS.append(self)
 
     def run(self, kind: list[GoalKind], goal: list[float], seconds: float) -> np.ndarray:
         sample = None

@@ -13,11 +13,20 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.errors import LifecycleError, SpecError
+from herdsman.controller.hal.plant import LifecycleState
 from herdsman.controller.hal.types import CommandMode, Health, JointCommands
 from herdsman.drivers.dynamixel.control_table import Item
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
-from tests.drivers.hil import drive, emulated_team, forward, run_loop, simulated_twin, team_data
+from tests.drivers.hil import (
+    check_emergency_stop,
+    drive,
+    emulated_team,
+    forward,
+    run_loop,
+    simulated_twin,
+    team_data,
+)
 
 WHEEL_RAD_S = 3.0
 
@@ -256,13 +265,38 @@ def test_emergency_stop_from_another_thread_stops_every_servo_and_latches(
     stopper = threading.Thread(target=plant.emergency_stop, args=("e-stop pressed",))
     stopper.start()
     stopper.join()
-    states = drive(plant, 0.2, lambda _s: forward(plant, WHEEL_RAD_S))
-    assert all(reason == "e-stop pressed" for reason in states[-1].health_reason)
-    assert np.all(states[-1].health == Health.FAULT)
+    assert plant.lifecycle_state is LifecycleState.INACTIVE
+    with pytest.raises(LifecycleError):
+        plant.write(forward(plant, WHEEL_RAD_S))
+    state = plant.read()
+    assert all(reason == "e-stop pressed" for reason in state.health_reason)
+    assert np.all(state.health == Health.FAULT)
     for device_id in range(1, 7):
         assert not _servo(plant, device_id).torque_enabled
-    plant.clear_fault(0)
-    assert drive(plant, 0.2, lambda _s: forward(plant, WHEEL_RAD_S))[-1].health[0] == Health.OK
+    with pytest.raises(LifecycleError, match="emergency stop"):
+        plant.activate()
+    plant.release_emergency_stop()
+    plant.activate()
+    end = drive(plant, 0.5, lambda _s: forward(plant, WHEEL_RAD_S))[-1]
+    assert np.all(end.health == Health.OK)
+    np.testing.assert_allclose(end.joint_velocity, WHEEL_RAD_S, rtol=0.05)
+
+
+@pytest.mark.parametrize("stop", ["torque_off", "zero_goal"])
+def test_emergency_stop_in_every_state_leaves_the_servos_as_the_team_file_says(stop: str) -> None:
+    def make() -> EmulatedHardwarePlant:
+        made = emulated_team(team_data(hardware={"watchdog_s": 0.1, "stop": stop})).create_plant()
+        assert isinstance(made, EmulatedHardwarePlant)
+        return made
+
+    def safe(plant: EmulatedHardwarePlant) -> None:
+        for device_id in range(1, 7):
+            servo = _servo(plant, device_id)
+            assert servo.torque_enabled == (stop == "zero_goal")
+            if stop == "zero_goal":
+                assert servo.value(Item.GOAL_VELOCITY) == 0
+
+    check_emergency_stop(make, lambda p, s: drive(p, s, lambda _s: forward(p, WHEEL_RAD_S)), safe)
 
 
 def test_an_external_pose_replaces_odometry_and_goes_stale_when_not_fed() -> None:

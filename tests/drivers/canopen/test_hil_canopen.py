@@ -26,7 +26,7 @@ from herdsman.drivers.hardware_plant import SlotSpec
 from herdsman.service.assembly import Team, assemble
 from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
-from tests.drivers.hil import drive, forward, run_loop
+from tests.drivers.hil import check_emergency_stop, drive, forward, run_loop
 
 TEAM_FILE = shipped_teams()["canopen_pair"]
 WHEEL_RAD_S = 4.0
@@ -234,6 +234,22 @@ def test_zero_goal_stop_is_quick_stop_holding_zero_velocity() -> None:
             drive_model = _emulator(plant).node(node_id).drive
             assert drive_model.state is DriveState.QUICK_STOP_ACTIVE
             assert abs(drive_model.velocity_rad_s) < 0.01
+
+
+@pytest.mark.parametrize(
+    ("stop", "stopped"),
+    [("torque_off", DriveState.READY_TO_SWITCH_ON), ("zero_goal", DriveState.QUICK_STOP_ACTIVE)],
+)
+def test_emergency_stop_in_every_state_is_shutdown_or_quick_stop(
+    stop: str, stopped: DriveState
+) -> None:
+    def safe(plant: EmulatedHardwarePlant) -> None:
+        for node_id in range(1, 5):
+            assert _state(plant, node_id) is stopped
+
+    check_emergency_stop(
+        lambda: _plant(team_data(hardware={"watchdog_s": 0.1, "stop": stop})), _go, safe
+    )
 
 
 def test_nan_and_out_of_limit_commands_are_never_written(plant: EmulatedHardwarePlant) -> None:

@@ -16,6 +16,7 @@ from herdsman.config.hardware import HardwareConfig
 from herdsman.controller.hal.types import Health
 from herdsman.drivers.errors import DeviceFaultError, DriverError
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
+from tests.drivers.hil import check_emergency_stop
 from tests.drivers.modbus.rig import WHEEL_RAD_S, drive, drive_of, forward, make_plant
 
 
@@ -189,6 +190,23 @@ def test_stop_leaves_the_drives_as_the_team_file_says(stop: str) -> None:
             assert emulated.enabled == (stop == "zero_goal")
     finally:
         plant.shutdown()
+
+
+@pytest.mark.parametrize("stop", ["torque_off", "zero_goal"])
+def test_emergency_stop_in_every_state_runs_the_disable_sequence_or_zeroes_targets(
+    stop: str,
+) -> None:
+    def safe(plant: EmulatedHardwarePlant) -> None:
+        for unit in (1, 2):
+            emulated = drive_of(plant, unit)
+            assert emulated.targets_raw == [0, 0]
+            assert emulated.enabled == (stop == "zero_goal")
+
+    check_emergency_stop(
+        lambda: make_plant(2, settings=HardwareConfig(stop=stop)),  # type: ignore[arg-type]
+        lambda p, s: drive(p, s, lambda _s: forward(p)),
+        safe,
+    )
 
 
 def test_a_nan_goal_is_never_written() -> None:

@@ -29,7 +29,7 @@ from herdsman.drivers.odrive.protocol import AxisState, ControlMode
 from herdsman.service.assembly import Team, assemble
 from herdsman.sim_backend.devices.odrive.emulated import DC_BUS_OVER_VOLTAGE, ODriveEmulatedBus
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
-from tests.drivers.hil import drive, forward, run_loop
+from tests.drivers.hil import check_emergency_stop, drive, forward, run_loop
 
 TEAM_FILE = shipped_teams()["odrive_pair"]
 WHEEL_RAD_S = 3.0
@@ -277,6 +277,23 @@ def test_zero_goal_stop_keeps_closed_loop_and_holds_zero_velocity() -> None:
             assert abs(axis.shaft_velocity_rad_s) < 0.01
     finally:
         made.shutdown()
+
+
+@pytest.mark.parametrize("stop", ["torque_off", "zero_goal"])
+def test_emergency_stop_in_every_state_leaves_the_axes_idle_or_at_zero_velocity(
+    stop: str,
+) -> None:
+    def safe(plant: EmulatedHardwarePlant) -> None:
+        for node in range(1, 5):
+            axis = _bus(plant).axis(node)
+            if stop == "torque_off":
+                assert axis.state == AxisState.IDLE
+            else:
+                assert axis.input_vel_turns_s == 0.0
+
+    check_emergency_stop(
+        lambda: _plant(_data(hardware={"stop": stop, "watchdog_s": 0.1})), _run, safe
+    )
 
 
 def test_nan_and_wrong_mode_commands_are_sent_as_zero(plant: EmulatedHardwarePlant) -> None:
