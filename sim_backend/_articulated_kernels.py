@@ -4,43 +4,36 @@ Used by :mod:`herdsman.sim_backend.articulated`.
 
 Nothing here is public. Each control tick the plant reads every robot's state out of
 MuJoCo's arrays, checks the physics stayed finite, looks for falls and for contacts between
-robots. As whole-array numpy operations these were a dozen gathers and temporaries each,
-about 100 µs per tick for 105 hoppers (2-core development machine), a fifth of the physics
-time; as one loop each they cost a few µs. Around every ``mj_step`` call the guard uses
-two fused passes (:func:`snapshot_if_sound` before, :func:`sound_and_falls` after), since
-each compiled call costs about 0.1 µs per argument to dispatch and, right after a physics
-step, several µs more for cold caches. The arithmetic is that of the numpy formulation
-(:func:`herdsman.sim_backend.articulated.rpy_from_quaternion`,
-:func:`~herdsman.sim_backend.articulated.rotate_to_world`) in the same order; ``atan2`` and ``asin``
-come from the C library here and from numpy's own vectorised routines there, which may
-differ in the last bit.
+robots. As whole-array numpy operations these would be a dozen gathers and temporaries
+each, a sizeable share of the physics time for large groups; as one loop each they cost
+little. Around every ``mj_step`` call the guard uses two fused passes
+(:func:`snapshot_if_sound` before, :func:`sound_and_falls` after), since each compiled call
+costs a dispatch per argument and, right after a physics step, more for cold caches. The
+arithmetic is that of the numpy formulation
+(:func:`herdsman.sim_backend.articulated_model.rpy_from_quaternion`, and the rotation to
+the world frame the tests keep as an oracle) in the same order; ``atan2`` and ``asin`` come
+from the C library here and from numpy's own vectorised routines there, which may differ in
+the last bit.
 
-``cache=True`` keeps the machine code in ``__pycache__`` (only the first use after an edit
-compiles); ``nogil=True`` lets other Python threads run meanwhile; no ``fastmath``. The
-kernels do not check bounds: the plant builds every index array from the compiled model.
+The kernels are compiled with :func:`herdsman.controller.compiled.compiled` (no
+``fastmath``). They do not check bounds: the plant builds every index array from the
+compiled model.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, Final, TypeVar, cast
+from typing import Final
 
 import numpy as np
-from numba import njit
 
+from herdsman.controller.compiled import compiled
 from herdsman.controller.hal.types import BoolArray, FloatArray, Health, Int8Array, IntArray
-
-_Function = TypeVar("_Function", bound=Callable[..., Any])
 
 _FAULT: Final = int(Health.FAULT)
 
 
-def _compiled(function: _Function) -> _Function:
-    return cast(_Function, njit(cache=True, nogil=True, error_model="numpy")(function))
-
-
-@_compiled
+@compiled
 def read_state(
     qpos: FloatArray,
     qvel: FloatArray,
@@ -95,7 +88,7 @@ def read_state(
         joint_out[2, j] = qfrc_actuator[joint_dof[j]]
 
 
-@_compiled
+@compiled
 def state_is_sound(
     qpos: FloatArray,
     qvel: FloatArray,
@@ -118,7 +111,7 @@ def state_is_sound(
     return sound
 
 
-@_compiled
+@compiled
 def find_falls(
     qpos: FloatArray, root_qpos: IntArray, health: Int8Array, cos_fall_tilt: float, out: BoolArray
 ) -> bool:
@@ -144,7 +137,7 @@ def find_falls(
     return any_fell
 
 
-@_compiled
+@compiled
 def contact_keys(contact_geom: IntArray, geom_robot: IntArray, n_robots: int) -> IntArray:
     """Sorted, unique ``low · N + high`` keys of the robot pairs with a contact.
 
@@ -170,7 +163,7 @@ def contact_keys(contact_geom: IntArray, geom_robot: IntArray, n_robots: int) ->
     return np.unique(keys[:count])
 
 
-@_compiled
+@compiled
 def apply_efforts(
     mode: Int8Array,
     value: FloatArray,
@@ -194,7 +187,7 @@ def apply_efforts(
         ctrl[effort_actuator[k]] = value[joint] if mode[joint] == effort_mode else 0.0
 
 
-@_compiled
+@compiled
 def snapshot_if_sound(
     qpos: FloatArray,
     qvel: FloatArray,
@@ -232,7 +225,7 @@ def snapshot_if_sound(
     return sound
 
 
-@_compiled
+@compiled
 def sound_and_falls(
     qpos: FloatArray,
     qvel: FloatArray,
@@ -257,7 +250,7 @@ def sound_and_falls(
     return 1
 
 
-@_compiled
+@compiled
 def any_robot_pair(contact_geom: IntArray, geom_robot: IntArray) -> bool:
     """Whether any contact is between two robots (the usual answer, no, without allocating).
 

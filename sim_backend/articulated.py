@@ -24,8 +24,8 @@ Physics
   confirms it (:func:`explicit_damping_is_accurate`). For such a model the two integrators
   differ only in the damping force, taken at the start of the step instead of its end: a
   relative difference of order h·b/m (0.02 for the hopper's leg) in a small force. It
-  saves the factorisation of M + h·D in every step, about an eighth of the physics time of
-  105 hoppers (measured, ``benchmarks/characters.py``).
+  saves the factorisation of M + h·D in every step, a noticeable share of the physics
+  time of a large group.
 * ``advance(until_s)`` runs whole physics steps, in as few ``mujoco.mj_step(model, data,
   nstep=k)`` calls as possible (split only where a scheduled fault is due). Plant time is
   set to ``until_s`` exactly; physics time is the last whole step at or before it (the
@@ -77,10 +77,9 @@ Cost per tick
 -------------
 
 Reading the state, applying efforts, the stability and fall checks and the contact scan
-are compiled passes over MuJoCo's arrays (:mod:`herdsman.sim_backend._articulated_kernels`, numba):
-about 20 µs per control tick together for 105 hoppers on the 2-core development machine,
-against about 500 µs for the two physics steps. ``physics_wall_s`` counts the time spent
-inside MuJoCo's step.
+are compiled passes over MuJoCo's arrays (:mod:`herdsman.sim_backend._articulated_kernels`,
+numba), small beside the physics steps themselves. ``physics_wall_s`` counts the time
+spent inside MuJoCo's step.
 
 Around each ``mj_step`` call the guard makes two compiled calls: before it, one pass that
 checks the state and copies it into a preallocated snapshot (two buffers, swapped after a
@@ -89,11 +88,9 @@ looks for falls. Falls are still checked after every ``mj_step`` call, so a fall
 is faulted before the ``advance`` that saw it fall returns (within one control period of
 the fall), and ``contact_pairs`` are those of the last physics step. The contact scan
 first asks, without allocating, whether any contact is between two robots (usually only
-the ground is touched). Measured A/B in one process against the earlier guard (a fresh
-snapshot, separate check and fall passes; alternated runs of the shipped teams with their
-controllers, median of 6): ``read`` + ``write`` + ``advance`` besides MuJoCo's step,
-105 hoppers 86 → 77 µs per tick, 6 bicyclists 47 → 36 µs; the trajectories are
-bit-identical.
+the ground is touched). Fusing the check with the snapshot and with the fall test saves
+the dispatch and the cold-cache cost of separate passes; the trajectories are the same to
+the bit either way.
 
 Options (``PlantSetup.options``)
 --------------------------------
@@ -114,11 +111,8 @@ Unknown keys raise :class:`~herdsman.controller.hal.SpecError`.
 from __future__ import annotations
 
 import math
-import operator
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, Final
+from typing import Final
 
 import mujoco
 import numpy as np
@@ -133,56 +127,29 @@ from herdsman.controller.hal.types import (
     Int8Array,
     IntArray,
     JointCommands,
-    JointKind,
     PlantSpec,
     PlantState,
 )
 from herdsman.sim_backend import _articulated_kernels as kernels
 from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
-from herdsman.sim_backend.characters.base import VELOCITY_ACTUATOR_SUFFIX, Character, load_character
-from herdsman.sim_backend.reduced_order import ScheduledFault, parse_scheduled_faults
+from herdsman.sim_backend.articulated_model import (
+    _STEP_TOLERANCE,
+    ArticulatedOptions,
+    ModelLayout,
+    Snapshot,
+    explicit_damping_is_accurate,
+    physics_step_for,
+    rpy_from_quaternion,
+)
+from herdsman.sim_backend.characters.base import Character, load_character
+from herdsman.sim_backend.faults import checked_fault_reason, checked_robot_index
 
-__all__ = [
-    "DEFAULT_PHYSICS_STEP_S",
-    "EXPLICIT_DAMPING_LIMIT",
-    "KNOWN_OPTIONS",
-    "MAX_PHYSICS_STEP_S",
-    "RUNAWAY_SPEED",
-    "ArticulatedPlant",
-    "explicit_damping_is_accurate",
-]
+__all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
 
-DEFAULT_PHYSICS_STEP_S: Final = 0.001
-"""Physics step used when the setup asks for more than :data:`MAX_PHYSICS_STEP_S`."""
-MAX_PHYSICS_STEP_S: Final = 0.002
-"""Longest physics step the characters are stable at."""
 RUNAWAY_SPEED: Final = 1.0e3
 """A joint or body faster than this (m/s or rad/s) is a simulation that has blown up."""
 UNSTABLE_REASON: Final = "physics unstable (non-finite or runaway state)"
 
-OPTION_FAULTS: Final = "faults"
-OPTION_FALL_TILT: Final = "fall_tilt_rad"
-OPTION_POSITION_NOISE: Final = "initial_position_noise_m"
-OPTION_YAW_NOISE: Final = "initial_yaw_noise_rad"
-OPTION_DISTURBANCE: Final = "disturbance_force_std_n"
-OPTION_SOLVER_ITERATIONS: Final = "solver_iterations"
-KNOWN_OPTIONS: Final = (
-    OPTION_DISTURBANCE,
-    OPTION_FALL_TILT,
-    OPTION_FAULTS,
-    OPTION_POSITION_NOISE,
-    OPTION_SOLVER_ITERATIONS,
-    OPTION_YAW_NOISE,
-)
-
-EXPLICIT_DAMPING_LIMIT: Final = 0.05
-"""Largest h·b/m (physics step × joint damping × the dof's inverse mass at rest) integrated
-explicitly. Per step, explicit and implicit damping differ by about (h·b/m)² of the
-velocity, which is h·b/m of the damper's own effect: at this limit like a damper 5 % off
-(the hopper's leg: 0.023, about 2 %). Explicit damping alone is stable up to h·b/m = 2."""
-
-_STEP_TOLERANCE: Final = 1e-9
-"""Relative tolerance under which a time counts as a whole number of physics steps."""
 _NO_ROBOTS: Final = np.zeros(0, dtype=np.intp)
 _NO_PAIRS: Final = np.zeros((0, 2), dtype=np.intp)
 _NO_KEYS: Final = np.zeros(0, dtype=np.int64)
@@ -191,248 +158,6 @@ _EFFORT: Final = int(CommandMode.EFFORT)
 _CHECKED_UNSOUND: Final = 0
 _CHECKED_OK: Final = 1
 _CHECKED_FELL: Final = 2
-
-
-def physics_step_for(requested_s: float) -> float:
-    """The physics step the plant uses for a requested ``physics_step_s``.
-
-    Args:
-        requested_s: The setup's physics step (s), > 0.
-
-    Returns:
-        ``requested_s`` if it is at most :data:`MAX_PHYSICS_STEP_S`, else ``requested_s / k``
-        with the smallest integer k that makes it at most :data:`DEFAULT_PHYSICS_STEP_S`.
-    """
-    if requested_s <= MAX_PHYSICS_STEP_S * (1.0 + _STEP_TOLERANCE):
-        return float(requested_s)
-    return float(requested_s / math.ceil(requested_s / DEFAULT_PHYSICS_STEP_S - _STEP_TOLERANCE))
-
-
-def _number(options: Mapping[str, Any], key: str, default: float, *, positive: bool) -> float:
-    value = options.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise SpecError(f"option {key!r} must be a number, got {value!r}")
-    ok = 0 < value < math.inf if positive else 0 <= value < math.inf
-    if not ok:
-        bound = "> 0" if positive else "≥ 0"
-        raise SpecError(f"option {key!r} must be finite and {bound}, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class _Options:
-    faults: tuple[ScheduledFault, ...]
-    fall_tilt_rad: float
-    position_noise_m: float
-    yaw_noise_rad: float
-    disturbance_force_std_n: float
-    solver_iterations: int
-
-    @classmethod
-    def parse(cls, spec: PlantSpec, options: Mapping[str, Any]) -> _Options:
-        unknown = set(options) - set(KNOWN_OPTIONS)
-        if unknown:
-            raise SpecError(
-                f"unknown mujoco options {sorted(unknown)}; known options: {list(KNOWN_OPTIONS)}"
-            )
-        fall_tilt_rad = _number(options, OPTION_FALL_TILT, 1.0, positive=True)
-        if fall_tilt_rad > math.pi:
-            raise SpecError(f"option {OPTION_FALL_TILT!r} must be at most π, got {fall_tilt_rad}")
-        iterations = options.get(OPTION_SOLVER_ITERATIONS, 20)
-        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-            raise SpecError(f"option {OPTION_SOLVER_ITERATIONS!r} must be an integer ≥ 1")
-        return cls(
-            faults=parse_scheduled_faults(spec, options.get(OPTION_FAULTS, [])),
-            fall_tilt_rad=fall_tilt_rad,
-            position_noise_m=_number(options, OPTION_POSITION_NOISE, 0.0, positive=False),
-            yaw_noise_rad=_number(options, OPTION_YAW_NOISE, 0.0, positive=False),
-            disturbance_force_std_n=_number(options, OPTION_DISTURBANCE, 0.0, positive=False),
-            solver_iterations=iterations,
-        )
-
-
-def rpy_from_quaternion(quat: FloatArray) -> FloatArray:
-    """Roll, pitch, yaw (Z-Y-X) of unit quaternions.
-
-    Args:
-        quat: (N, 4) quaternions (w, x, y, z).
-
-    Returns:
-        (N, 3) angles in rad; yaw in (−π, π] (adding 0.0 turns a −0.0 sine into +0.0).
-    """
-    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    rpy = np.empty((quat.shape[0], 3))
-    rpy[:, 0] = np.arctan2(2.0 * (w * x + y * z) + 0.0, 1.0 - 2.0 * (x * x + y * y))
-    rpy[:, 1] = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
-    rpy[:, 2] = np.arctan2(2.0 * (w * z + x * y) + 0.0, 1.0 - 2.0 * (y * y + z * z))
-    return rpy
-
-
-def rotate_to_world(quat: FloatArray, vector_body: FloatArray) -> FloatArray:
-    """Vectors given in body frames, expressed in the world frame.
-
-    Args:
-        quat: (N, 4) unit quaternions (w, x, y, z) of the body frames.
-        vector_body: (N, 3) vectors in the body frames.
-
-    Returns:
-        (N, 3) the same vectors in the world frame: v + 2 w (u × v) + 2 u × (u × v),
-        u = (x, y, z).
-    """
-    u = quat[:, 1:]
-    t = 2.0 * _cross(u, vector_body)
-    rotated: FloatArray = vector_body + quat[:, :1] * t + _cross(u, t)
-    return rotated
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    # np.cross spends most of its time moving axes around for arrays this small.
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
-def explicit_damping_is_accurate(model: mujoco.MjModel) -> bool:
-    """Whether semi-implicit Euler with explicit damping integrates ``model`` as accurately.
-
-    True when no force but joint damping depends on velocity (no actuator with a velocity
-    term in its gain or bias, no tendon damping, no fluid) and every damped dof has h·b/m
-    at most :data:`EXPLICIT_DAMPING_LIMIT`; ``implicitfast`` then computes the same update
-    but for the damping force.
-
-    Args:
-        model: A compiled model (its ``opt.timestep`` is used).
-    """
-    gain, bias = model.actuator_gaintype, model.actuator_biastype
-    affine_gain = gain == mujoco.mjtGain.mjGAIN_AFFINE
-    affine_bias = bias == mujoco.mjtBias.mjBIAS_AFFINE
-    if not np.all(affine_gain | (gain == mujoco.mjtGain.mjGAIN_FIXED)):
-        return False  # muscles and user gains may depend on velocity
-    if not np.all(affine_bias | (bias == mujoco.mjtBias.mjBIAS_NONE)):
-        return False
-    if np.any(affine_gain & (model.actuator_gainprm[:, 2] != 0)):
-        return False
-    if np.any(affine_bias & (model.actuator_biasprm[:, 2] != 0)):
-        return False
-    if np.any(model.tendon_damping) or model.opt.density or model.opt.viscosity:
-        return False
-    ratio = model.opt.timestep * model.dof_damping * model.dof_invweight0
-    return bool(np.max(ratio, initial=0.0) <= EXPLICIT_DAMPING_LIMIT)
-
-
-@dataclass
-class _Snapshot:
-    """The part of the MuJoCo state a step changes (enough to undo it)."""
-
-    time: float
-    qpos: FloatArray
-    qvel: FloatArray
-    act: FloatArray
-    warmstart: FloatArray
-
-
-class _Layout:
-    """Where each robot's and joint's numbers live in the compiled model.
-
-    Attributes use MuJoCo's addresses: ``qpos`` index, ``qvel`` (dof) index, actuator id.
-    """
-
-    def __init__(
-        self, spec: PlantSpec, model: mujoco.MjModel, prefixes: tuple[str, ...]
-    ) -> None:
-        n = spec.n_robots
-        self.root_body = np.empty(n, dtype=np.intp)
-        for index, prefix in enumerate(prefixes):
-            name = f"{prefix}root"
-            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
-            robot = spec.robots[index].name
-            if body < 0:
-                raise SpecError(f"robot {robot!r}: its character made no body {name!r}")
-            free = int(model.body_jntadr[body])
-            if free < 0 or model.jnt_type[free] != mujoco.mjtJoint.mjJNT_FREE:
-                raise SpecError(f"robot {robot!r}: body {name!r} needs a <freejoint/> first")
-            if model.body_parentid[body] != 0:
-                raise SpecError(f"robot {robot!r}: body {name!r} must be a top-level body")
-            self.root_body[index] = body
-        root_joint = model.body_jntadr[self.root_body]
-        self.root_qpos = model.jnt_qposadr[root_joint].astype(np.intp)
-        self.root_dof = model.jnt_dofadr[root_joint].astype(np.intp)
-        self.root_mass_kg = model.body_subtreemass[self.root_body].astype(np.float64)
-
-        j = spec.n_joints
-        self.joint_qpos = np.empty(j, dtype=np.intp)
-        self.joint_dof = np.empty(j, dtype=np.intp)
-        effort_actuator = np.full(j, -1, dtype=np.intp)
-        velocity_actuator = np.full(j, -1, dtype=np.intp)
-        expected_type = {
-            JointKind.REVOLUTE: mujoco.mjtJoint.mjJNT_HINGE,
-            JointKind.PRISMATIC: mujoco.mjtJoint.mjJNT_SLIDE,
-        }
-        for index, spec_joint in enumerate(spec.joints):
-            prefix = prefixes[spec_joint.robot_index]
-            where = f"robot {spec.robots[spec_joint.robot_index].name!r}, joint {spec_joint.name!r}"
-            name = f"{prefix}{spec_joint.name}"
-            joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
-            if joint_id < 0:
-                raise SpecError(f"{where}: the model has no joint {name!r}")
-            if model.jnt_type[joint_id] != expected_type[spec_joint.kind]:
-                raise SpecError(f"{where}: MuJoCo joint {name!r} is not a {spec_joint.kind} joint")
-            self.joint_qpos[index] = model.jnt_qposadr[joint_id]
-            self.joint_dof[index] = model.jnt_dofadr[joint_id]
-            for mode, suffix, table in (
-                (CommandMode.EFFORT, "", effort_actuator),
-                (CommandMode.VELOCITY, VELOCITY_ACTUATOR_SUFFIX, velocity_actuator),
-            ):
-                actuator_name = f"{name}{suffix}"
-                actuator = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, actuator_name)
-                if mode not in spec_joint.modes:
-                    if actuator >= 0 and mode is CommandMode.EFFORT:
-                        raise SpecError(
-                            f"{where}: takes no effort but has an actuator {actuator_name!r}"
-                        )
-                    continue
-                if actuator < 0:
-                    raise SpecError(f"{where}: accepts {mode.name} but has no {actuator_name!r}")
-                if (
-                    model.actuator_trntype[actuator] != mujoco.mjtTrn.mjTRN_JOINT
-                    or model.actuator_trnid[actuator, 0] != joint_id
-                ):
-                    raise SpecError(f"{where}: actuator {actuator_name!r} does not drive it")
-                table[index] = actuator
-        self.effort_joint = np.flatnonzero(effort_actuator >= 0)
-        self.effort_actuator = effort_actuator[self.effort_joint]
-        self.velocity_joint = np.flatnonzero(velocity_actuator >= 0)
-        self.velocity_actuator = velocity_actuator[self.velocity_joint]
-        self.velocity_act = model.actuator_actadr[self.velocity_actuator].astype(np.intp)
-        if np.any(self.velocity_act < 0):
-            raise SpecError("every velocity servo needs a first-order filter (dyntype)")
-        self.velocity_gain = model.actuator_gainprm[self.velocity_actuator, 0].copy()
-        self.velocity_dof = self.joint_dof[self.velocity_joint]
-
-        # Robot of every body, geom, qpos, dof and activation (−1: the world).
-        robot_of_root = np.full(model.nbody, -1, dtype=np.intp)
-        robot_of_root[self.root_body] = np.arange(n)
-        body_robot = robot_of_root[model.body_rootid]
-        self.geom_robot = body_robot[model.geom_bodyid]
-        joint_robot = body_robot[model.jnt_bodyid]
-        self.qpos_robot = np.full(model.nq, -1, dtype=np.intp)
-        for joint_id in range(model.njnt):
-            start = int(model.jnt_qposadr[joint_id])
-            end = int(model.jnt_qposadr[joint_id + 1]) if joint_id + 1 < model.njnt else model.nq
-            self.qpos_robot[start:end] = joint_robot[joint_id]
-        self.dof_robot = body_robot[model.dof_bodyid]
-        self.actuator_robot = np.full(model.nu, -1, dtype=np.intp)
-        joint_actuators = model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT
-        self.actuator_robot[joint_actuators] = joint_robot[
-            model.actuator_trnid[joint_actuators, 0]
-        ]
-        self.act_robot = np.full(model.na, -1, dtype=np.intp)
-        for actuator in np.flatnonzero(model.actuator_actadr >= 0).tolist():
-            address = int(model.actuator_actadr[actuator])
-            count = int(model.actuator_actnum[actuator])
-            self.act_robot[address : address + count] = self.actuator_robot[actuator]
 
 
 class ArticulatedPlant(LifecyclePlant):
@@ -470,7 +195,7 @@ class ArticulatedPlant(LifecyclePlant):
         super().__init__(spec)
         setup.check(spec)
         self._setup = setup
-        self._options = _Options.parse(spec, setup.options)
+        self._options = ArticulatedOptions.parse(spec, setup.options)
         self.physics_step_s = physics_step_for(setup.physics_step_s)
         self._characters: dict[str, Character] = {}
         for robot in spec.robots:
@@ -487,7 +212,7 @@ class ArticulatedPlant(LifecyclePlant):
         self._prefixes = tuple(f"r{index}/" for index in range(spec.n_robots))
         self._model: mujoco.MjModel | None = None
         self._data: mujoco.MjData | None = None
-        self._layout: _Layout | None = None
+        self._layout: ModelLayout | None = None
         n = spec.n_robots
         self._time_s = 0.0
         self._steps = 0
@@ -504,10 +229,10 @@ class ArticulatedPlant(LifecyclePlant):
         self.unstable_repairs = 0
         self.physics_wall_s = 0.0
         self._rng = np.random.default_rng(setup.seed)
-        self._last_good: _Snapshot | None = None
+        self._last_good: Snapshot | None = None
         # The buffer the next "before" snapshot is copied into (never ``_last_good``
         # itself): the two are swapped after a sound step, so no step allocates.
-        self._spare: _Snapshot | None = None
+        self._spare: Snapshot | None = None
         self._fallen: BoolArray = np.zeros(n, dtype=np.bool_)
         self._cos_fall_tilt = math.cos(self._options.fall_tilt_rad)
 
@@ -529,7 +254,7 @@ class ArticulatedPlant(LifecyclePlant):
 
     def robot_prefix(self, robot_index: int) -> str:
         """Prefix of every MuJoCo name of robot ``robot_index`` (e.g. ``"r3/"``)."""
-        return self._prefixes[self._robot(robot_index)]
+        return self._prefixes[checked_robot_index(self.spec, robot_index)]
 
     # ---- lifecycle hooks ------------------------------------------------------------------
 
@@ -558,8 +283,7 @@ class ArticulatedPlant(LifecyclePlant):
             for index, robot in enumerate(spec.robots)
         ]
         explicit = all(
-            getattr(character, "explicit_damping", False)
-            for character in self._characters.values()
+            getattr(character, "explicit_damping", False) for character in self._characters.values()
         )
         xml = group_mjcf(
             fragments,
@@ -580,14 +304,13 @@ class ArticulatedPlant(LifecyclePlant):
         if model.neq:
             # Closed kinematic loops (a rider's feet pinned to the pedals) never let PGS
             # converge: it spends its whole iteration budget every step. Newton converges
-            # in one iteration there (6 riders: 8.5x → 13.3x real time, benchmarks/bicycles.py).
+            # in one iteration there, so it is much faster for such a group.
             model.opt.solver = int(mujoco.mjtSolver.mjSOL_NEWTON)
             # For such small systems (the peloton: 6 islands of 15 dofs) Newton is cheaper
             # on the whole sparse system than island by island, and cheaper from a cold
-            # start than from the warm start it would first evaluate: 1.23x physics
-            # together (benchmarks/bicycles.py). Island discovery changes no result here
-            # (1e-13 m over 5 s); without the warm start Newton converges to the same
-            # tolerance in one more iteration.
+            # start than from the warm start it would first evaluate. Island discovery
+            # changes no result here (beyond rounding); without the warm start Newton
+            # converges to the same tolerance in one more iteration.
             model.opt.disableflags |= int(
                 mujoco.mjtDisableBit.mjDSBL_ISLAND | mujoco.mjtDisableBit.mjDSBL_WARMSTART
             )
@@ -598,7 +321,7 @@ class ArticulatedPlant(LifecyclePlant):
             for name, speed in fragment.initial_qvel.items():
                 data.qvel[self._dof_of(model, name)] = speed
         self._model, self._data = model, data
-        self._layout = _Layout(spec, model, self._prefixes)
+        self._layout = ModelLayout(spec, model, self._prefixes)
         self._time_s = 0.0
         self._steps = 0
         tolerance = _STEP_TOLERANCE * self.physics_step_s
@@ -686,7 +409,7 @@ class ArticulatedPlant(LifecyclePlant):
 
     # ---- commands ---------------------------------------------------------------------------
 
-    def _parts(self) -> tuple[mujoco.MjModel, mujoco.MjData, _Layout]:
+    def _parts(self) -> tuple[mujoco.MjModel, mujoco.MjData, ModelLayout]:
         assert self._model is not None
         assert self._data is not None
         assert self._layout is not None
@@ -825,9 +548,9 @@ class ArticulatedPlant(LifecyclePlant):
         if stepped:
             self._update_contacts()
 
-    def _snapshot(self) -> _Snapshot:
+    def _snapshot(self) -> Snapshot:
         _, data, _ = self._parts()
-        return _Snapshot(
+        return Snapshot(
             time=float(data.time),
             qpos=data.qpos.copy(),
             qvel=data.qvel.copy(),
@@ -835,7 +558,7 @@ class ArticulatedPlant(LifecyclePlant):
             warmstart=data.qacc_warmstart.copy(),
         )
 
-    def _restore(self, snapshot: _Snapshot) -> None:
+    def _restore(self, snapshot: Snapshot) -> None:
         _, data, _ = self._parts()
         data.time = snapshot.time
         data.qpos[:] = snapshot.qpos
@@ -921,7 +644,7 @@ class ArticulatedPlant(LifecyclePlant):
         self._last_good = self._snapshot()
         return _CHECKED_UNSOUND
 
-    def _quarantine(self, robots: IntArray, good: _Snapshot) -> None:
+    def _quarantine(self, robots: IntArray, good: Snapshot) -> None:
         """Put ``robots`` back at their pose in ``good``, at rest, actuators off; fault them."""
         _, data, layout = self._parts()
         qpos_mask = np.isin(layout.qpos_robot, robots)
@@ -961,15 +684,6 @@ class ArticulatedPlant(LifecyclePlant):
 
     # ---- health -----------------------------------------------------------------------------
 
-    def _robot(self, robot_index: int) -> int:
-        try:
-            index = operator.index(robot_index)
-        except TypeError:
-            raise SpecError(f"robot index must be an integer, got {robot_index!r}") from None
-        if not 0 <= index < self.spec.n_robots:
-            raise SpecError(f"no robot {index}: the plant has {self.spec.n_robots} robots")
-        return index
-
     def _set_fault(self, robot_index: int, reason: str) -> None:
         if self._health[robot_index] == Health.FAULT:
             return  # the first reason and time are the informative ones
@@ -1004,10 +718,8 @@ class ArticulatedPlant(LifecyclePlant):
             SpecError: no such robot, or an empty reason.
         """
         self._require("inject_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = self._robot(robot_index)
-        if not isinstance(reason, str) or not reason:
-            raise SpecError("a fault needs a non-empty reason")
-        self._set_fault(index, reason)
+        index = checked_robot_index(self.spec, robot_index)
+        self._set_fault(index, checked_fault_reason(reason))
 
     def clear_fault(self, robot_index: int) -> None:
         """Re-arm a faulted robot: health OK again, from its measured state.
@@ -1021,7 +733,7 @@ class ArticulatedPlant(LifecyclePlant):
             SpecError: no such robot.
         """
         self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = self._robot(robot_index)
+        index = checked_robot_index(self.spec, robot_index)
         if self._health[index] != Health.FAULT:
             return
         self._health[index] = Health.OK
@@ -1047,11 +759,10 @@ class ArticulatedPlant(LifecyclePlant):
             SpecError: no such robot, or an impulse that is not three finite numbers.
         """
         self._require("apply_impulse()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = self._robot(robot_index)
+        index = checked_robot_index(self.spec, robot_index)
         impulse = np.asarray(impulse_world_n_s, dtype=np.float64)
         if impulse.shape != (3,) or not np.isfinite(impulse).all():
             raise SpecError(f"an impulse is three finite numbers (N·s), got {impulse_world_n_s}")
         _, data, layout = self._parts()
         dof = int(layout.root_dof[index])
         data.qvel[dof : dof + 3] += impulse / layout.root_mass_kg[index]
-

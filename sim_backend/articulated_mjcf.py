@@ -39,8 +39,7 @@ class PhysicsOptions:
             velocity-dependent actuator forces and with light joint damping (the plant
             decides, see :mod:`herdsman.sim_backend.articulated`): for those both integrators
             compute the same update except that the damping force uses the velocity at
-            the start of the step, and the step skips a factorisation of M + h·D (about
-            35 µs of 290 µs per step for 105 hoppers, measured).
+            the start of the step, and the step skips a factorisation of M + h·D.
     """
 
     timestep_s: float
@@ -61,8 +60,8 @@ def group_mjcf(fragments: Sequence[CharacterFragment], options: PhysicsOptions) 
     ``Euler`` with explicit damping where ``options.explicit_damping`` allows it. The
     friction cones are elliptic: a pyramid's edges lie along the world axes, which made a
     wheeled robot heading 0.7 rad off an axis veer by 0.01 rad while it accelerated, and
-    one heading along the axis not at all. The PGS solver (a quarter faster than Newton on
-    105 hoppers, measured) works per constraint island, so robots that do not touch are
+    one heading along the axis not at all. The PGS solver (faster than Newton on a large
+    group of hoppers) works per constraint island, so robots that do not touch are
     solved independently.
 
     Args:

@@ -67,8 +67,7 @@ element: the tabulated link, or the links rigidly joined in it (frame and pelvis
 head and arms) combined by the parallel-axis theorem, written in its principal frame. All
 geoms have mass 0: they are the picture and the contact surfaces only. (Mass-carrying
 geoms would be kinematics MuJoCo computes every step for nothing: 14 of a rider's 40
-geoms; explicit inertials made the peloton's physics about 5 % faster, measured with
-``benchmarks/bicycles.py``.)
+geoms; explicit inertials spare the physics that work.)
 
 Which rider
 -----------
@@ -867,7 +866,7 @@ class Bicycle:
     """No actuator force depends on velocity (plain motors) and the only damping is the
     wheels' light rolling resistance (h·b/m ≈ 1e-3 at 1 ms), so the plant may integrate a
     group of bicycles with explicit damping (:mod:`herdsman.sim_backend.articulated`): it skips a
-    factorisation per step (about 5 % of the peloton's physics, measured). The Whipple
+    factorisation per step. The Whipple
     benchmark bicycle has no damping at all, for which both integrators compute the same
     step."""
 

@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 from herdsman.controller.hal.types import FloatArray
-from herdsman.sim_backend.articulated import explicit_damping_is_accurate
 from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
+from herdsman.sim_backend.articulated_model import explicit_damping_is_accurate
 from herdsman.sim_backend.characters.bicycle import Bicycle, bicycle_fragment
 from herdsman.sim_backend.characters.bicycle_parameters import load_bicycle
 

@@ -21,17 +21,15 @@ from herdsman.controller.hal import (
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
 from herdsman.sim_backend import _articulated_kernels as kernels
-from herdsman.sim_backend.articulated import (
-    RUNAWAY_SPEED,
-    UNSTABLE_REASON,
-    ArticulatedPlant,
+from herdsman.sim_backend.articulated import RUNAWAY_SPEED, UNSTABLE_REASON, ArticulatedPlant
+from herdsman.sim_backend.articulated_model import (
     explicit_damping_is_accurate,
     physics_step_for,
-    rotate_to_world,
     rpy_from_quaternion,
 )
 from tests.contract.specs import diff_drive_robot, point_mass_robot
 from tests.locomotion.hopper_sim import constant, hopper_robot, make_hoppers
+from tests.sim_backend.articulated_reference import rotate_to_world
 
 
 def _states_equal(first: object, second: object) -> None:

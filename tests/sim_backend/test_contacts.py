@@ -8,11 +8,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from herdsman.sim_backend.contacts import (
+from herdsman.sim_backend.reduced_order.contacts import (
     ContactTracker,
     ContactWorkspace,
     find_contact_pairs,
-    find_contact_pairs_reference,
+    find_contact_pairs_numpy,
 )
 
 
@@ -42,7 +42,7 @@ def groups(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def test_grid_pairs_equal_brute_force(group: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     x, y, radius = group
     want = brute_force(x, y, radius)
-    for search in (find_contact_pairs, find_contact_pairs_reference):  # compiled, numpy
+    for search in (find_contact_pairs, find_contact_pairs_numpy):  # compiled, numpy
         pairs = search(x, y, radius)
         assert pairs.dtype == np.intp
         assert pairs.shape == (want.shape[0], 2)
@@ -59,7 +59,7 @@ def test_the_compiled_grid_equals_the_numpy_one_on_large_groups(spacing_m: float
     radius = rng.uniform(0.1, 0.6 * spacing_m, n)
     compiled = find_contact_pairs(x, y, radius)
     assert compiled.shape[0] > 0
-    np.testing.assert_array_equal(compiled, find_contact_pairs_reference(x, y, radius))
+    np.testing.assert_array_equal(compiled, find_contact_pairs_numpy(x, y, radius))
 
 
 def test_a_reused_workspace_gives_the_same_pairs_as_a_fresh_one() -> None:

@@ -24,10 +24,10 @@ from herdsman.controller.robot_models import build_spec
 from herdsman.sim_backend.reduced_order import (
     ROLLING_DAMPING_1_S,
     ReducedOrderPlant,
-    _DiffDriveGroup,
     half_angle_terms,
     heading_yaw_rad,
 )
+from herdsman.sim_backend.reduced_order.diff_drive import _DiffDriveGroup
 from tests.contract.specs import (
     diff_drive_robot,
     grid_setup,
@@ -728,7 +728,7 @@ def test_the_compiled_step_equals_the_numpy_one(physics_step_s: float, noisy: bo
         noise = rng.normal(0.0, 0.05, (2, n)) if noisy else None
         dt_s = physics_step_s * (1.0 if step % 5 else 0.5)  # also a shorter, partial step
         compiled.step(dt_s, noise)
-        reference._step_reference(dt_s, reference._coefficients(dt_s), noise)
+        reference._step_numpy(dt_s, reference._coefficients(dt_s), noise)
         reference._last_step_s = dt_s
         for name in _KERNEL_STATE:
             np.testing.assert_array_equal(getattr(compiled, name), getattr(reference, name), name)

@@ -1,9 +1,9 @@
 """The compiled passes of the reduced-order plant leave its numpy references' state, bit for bit.
 
-``ReducedOrderPlant(..., compiled=False)`` runs every pass as the whole-array numpy code the
-compiled passes fuse (``_read_reference``, ``set_commands_reference``, ``_step_reference``,
-``renormalise_heading``, ``ContactTracker.update_reference``). These tests drive a compiled
-plant and a reference plant through the same random ticks, over every layout of the model
+:class:`~tests.sim_backend.reduced_order_reference.ReferencePlant` runs every pass as the
+whole-array numpy code the compiled passes fuse (its read, its commands, the diff drives'
+``_step_numpy``, the heading renormalisation, the contact check). These tests drive a
+compiled plant and a reference plant through the same random ticks, over every layout of the model
 groups (one model; two models in blocks, interleaved, or scattered so that the robots of a
 model are no slice), with shared and per-robot parameters, effort and disabled joints,
 noise, faults, partial and multi-step advances, and compare everything: what ``read`` and
@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -26,16 +27,22 @@ import pytest
 from herdsman.controller.hal import CommandMode, Health, JointCommands, MobilityLimits, PlantState
 from herdsman.controller.hal.types import PlantSpec, RobotSpec
 from herdsman.controller.robot_models import build_spec
-from herdsman.sim_backend import reduced_order
-from herdsman.sim_backend.contacts import ContactTracker
-from herdsman.sim_backend.reduced_order import (
-    ReducedOrderPlant,
-    _DiffDriveGroup,
-    _ModelGroup,
-    _PointMassGroup,
-    _same_bits,
-)
+from herdsman.sim_backend.reduced_order import ReducedOrderPlant
+from herdsman.sim_backend.reduced_order import group as group_module
+from herdsman.sim_backend.reduced_order.contacts import ContactTracker
+from herdsman.sim_backend.reduced_order.diff_drive import _DiffDriveGroup
+from herdsman.sim_backend.reduced_order.group import _ModelGroup, _same_bits
+from herdsman.sim_backend.reduced_order.point_mass import _PointMassGroup
 from tests.contract.specs import diff_drive_robot, grid_setup, point_mass_robot
+from tests.sim_backend.reduced_order_reference import (
+    REFERENCE_GROUPS,
+    ReferenceContactTracker,
+    ReferencePlant,
+    as_reference,
+    read_numpy,
+    renormalise_heading,
+    set_commands_numpy,
+)
 
 PERIOD_S = 0.01
 _STATE_FIELDS = tuple(field.name for field in dataclasses.fields(PlantState))
@@ -184,7 +191,7 @@ def _twins(
     """
     setup = grid_setup(spec, spacing_m=0.55, seed=3, physics_step_s=physics_step_s, options=options)
     compiled = ReducedOrderPlant(spec, setup)
-    reference = ReducedOrderPlant(spec, setup, compiled=False)
+    reference = ReferencePlant(spec, setup)
     try:
         for plant in (compiled, reference):
             plant.configure()
@@ -246,8 +253,8 @@ def test_a_compiled_plant_runs_as_its_numpy_reference(layout: str, varied: bool)
         # the paths the layouts are meant to take were taken
         groups = compiled._groups
         assert all(group._contiguous for group in groups) == (layout in ("diff_drive", "blocks"))
-        assert all(group.compiled for group in groups)
-        assert not any(group.compiled for group in reference._groups)
+        assert not any(type(group) in REFERENCE_GROUPS.values() for group in groups)
+        assert all(type(group) in REFERENCE_GROUPS.values() for group in reference._groups)
 
 
 @pytest.mark.parametrize("physics_step_s", [0.001, 0.005, 0.01, 0.1])
@@ -296,7 +303,7 @@ def _scramble(group: _ModelGroup, rng: np.random.Generator, n_joints: int) -> No
     codes = np.array(list(CommandMode), dtype=np.int8)
     flat_mode = rng.choice(codes, size=n_joints)  # every mode, POSITION and DISABLED too
     flat_value = rng.normal(0.0, 3.0, n_joints)
-    group.set_commands_reference(flat_mode, flat_value)
+    set_commands_numpy(group, flat_mode, flat_value)
     group._last_step_s = float(rng.choice([0.005, 0.0037, 0.01]))
     if isinstance(group, _DiffDriveGroup):
         for name in ("speed_m_s", "_speed_before_m_s", "_yaw_rate_before_rad_s", "distance_m"):
@@ -327,7 +334,7 @@ def test_the_compiled_read_equals_the_reference_on_random_states(
             plant._health[...] = np.where(faulted, Health.FAULT, Health.OK)
             plant._fault_time_s[...] = rng.uniform(0.0, 1.0, spec.n_robots)
             plant._time_s = float(rng.uniform(1.0, 2.0))
-            _assert_states_same(plant._on_read(), plant._read_reference(), "random state")
+            _assert_states_same(plant._on_read(), read_numpy(plant), "random state")
 
 
 @pytest.mark.parametrize("model", [_DiffDriveGroup, _PointMassGroup])
@@ -343,7 +350,7 @@ def test_compiled_commands_equal_the_reference_ones(model: type[_ModelGroup]) ->
         np.arange(3, 60, 3),  # evenly spaced
     ):
         compiled = model(spec, rows, 0.005)
-        reference = model(spec, rows, 0.005, compiled=False)
+        reference = REFERENCE_GROUPS[model](spec, rows, 0.005)
         for _ in range(6):
             mode = rng.choice(np.array(list(CommandMode), dtype=np.int8), size=spec.n_joints)
             if rng.random() < 0.3:
@@ -381,13 +388,14 @@ def test_the_one_pass_set_commands_equals_the_numpy_copies_it_fuses(
 
         return call
 
+    model_module = sys.modules[model.__module__]  # where the group calls the kernel
     monkeypatch.setattr(
-        reduced_order,
+        model_module,
         "_take_commands_kernel",
-        counted("one pass", reduced_order._take_commands_kernel),
+        counted("one pass", group_module._take_commands_kernel),
     )
     monkeypatch.setattr(
-        reduced_order, "_count_modes", counted("numpy copies", reduced_order._count_modes)
+        group_module, "_count_modes", counted("numpy copies", group_module._count_modes)
     )
     for rows in (
         np.sort(rng.choice(40, 17, replace=False)),  # scattered: indices
@@ -449,8 +457,7 @@ def test_the_compiled_step_picks_the_series_the_reference_picks(
     )
     compiled = _DiffDriveGroup(spec, np.arange(n), dt_s)
     compiled.reset(rng.uniform(-9, 9, n), rng.uniform(-9, 9, n), rng.uniform(-3, 3, n))
-    reference = copy.deepcopy(compiled)
-    reference.compiled = False
+    reference = as_reference(compiled)
     # Turn rates whose largest half turn is largest_half_rad; τ = 0.05 s, so the goal is
     # reached over a few steps, and the threshold is met on the way.
     yaw_rate = rng.uniform(-1.0, 1.0, n) * (2.0 * largest_half_rad / dt_s)
@@ -465,7 +472,7 @@ def test_the_compiled_step_picks_the_series_the_reference_picks(
         compiled.step(dt_s, None, last=last)
         reference.step(dt_s, None, last=last)
         if last:  # the reference renormalises in finish_advance; the compiled step did
-            reference.renormalise_heading()
+            renormalise_heading(reference)
         for field in ("x_m", "y_m", "heading_cos", "heading_sin", "speed_m_s", "turned_rad"):
             _assert_same_bits(getattr(compiled, field), getattr(reference, field), field)
     assert compiled._heading_renormalised == last
@@ -476,8 +483,7 @@ def test_a_nan_turn_gives_the_reference_a_nan_series_choice_too() -> None:
     spec = build_spec([diff_drive_robot(f"r{k}") for k in range(n)])
     compiled = _DiffDriveGroup(spec, np.arange(n), dt_s)
     compiled.reset(np.zeros(n), np.arange(n, dtype=np.float64), np.zeros(n))
-    reference = copy.deepcopy(compiled)
-    reference.compiled = False
+    reference = as_reference(compiled)
     goal = np.full(n, 1.0)
     goal[7] = np.nan  # numpy's max is NaN: neither series test holds, the long series runs
     for group in (compiled, reference):
@@ -538,7 +544,7 @@ def test_the_compiled_contact_update_equals_the_reference(skin_m: float | None) 
     n = 300
     radius = rng.uniform(0.1, 0.3, n)
     compiled = ContactTracker(radius, skin_m=skin_m)
-    reference = ContactTracker(radius, skin_m=skin_m)
+    reference = ReferenceContactTracker(radius, skin_m=skin_m)
     x, y = rng.uniform(0.0, 10.0, (2, n))
     for step in range(80):
         x = x + rng.normal(0.0, 0.03, n)
@@ -547,7 +553,7 @@ def test_the_compiled_contact_update_equals_the_reference(skin_m: float | None) 
             x[rng.integers(n)] += 4.0  # a jump: the list is rebuilt
         if step % 23 == 22:
             x[:50], y[:50] = 5.0, 5.0  # a pile-up: many pairs at once
-        assert compiled.update(x, y) == reference.update_reference(x, y)
+        assert compiled.update(x, y) == reference.update(x, y)
         _assert_same_bits(compiled.pairs, reference.pairs, f"step {step} pairs")
         assert compiled.events == reference.events
         assert compiled.rebuilds == reference.rebuilds

@@ -1,4 +1,4 @@
-"""Footprint overlap between robots, found over a sorted cell grid in O(N log N).
+"""Footprint contacts of the reduced-order plant, found over a sorted cell grid in O(N log N).
 
 Two robots ``i < j`` are *in contact* when their centres are closer than the sum of their
 footprint radii, ``|p_i − p_j| < r_i + r_j`` (strict: touching footprints are not in
@@ -20,27 +20,19 @@ exact distance test, with the same arithmetic wherever they came from.
 :func:`find_contact_pairs` runs that grid as one compiled pass (numba: two counting sorts
 into cells, the coordinates gathered in cell order, then a sweep that pairs each cell
 with the same four neighbours, one finger per neighbour column);
-:func:`find_contact_pairs_reference` is the numpy formulation above, which it falls back
+:func:`find_contact_pairs_numpy` is the numpy formulation above, which it falls back
 on for groups spread over more than 2³⁰ cells per axis and which the tests compare it
 with (the same pairs: the test on a pair does not depend on which robot comes first).
-Measured at 100,000 robots 2 m apart with 0.6 m radii (a Verlet rebuild's inflated
-footprints): ≈ 15.6 ms in numpy, ≈ 5.9 ms compiled.
 
 :class:`ContactTracker` keeps a Verlet list on top (the pairs within the contact distance
 plus a skin), so most checks only re-test those pairs and the grid is rebuilt only after
 some robot has moved by half the skin. A check is two compiled passes (the movement test,
 then the exact test on the candidates merged with the previous pairs to count the new
-ones); :meth:`ContactTracker.update_reference` is the same check in numpy, which the tests
-compare it with. With 10,000 robots that never touch: ≈ 10 µs a check instead of ≈ 31 µs.
-With 100,000 robots in rows 1.5 m apart crossing at 1 m/s, checked every 10 ms, the
-adaptive skin (see :class:`ContactTracker`) takes ≈ 0.7 ms a check on average instead of
-≈ 1.5 ms (95th percentile ≈ 0.6 ms instead of ≈ 5 ms), but its rarer rebuilds over the
-wider skin take ≈ 13 ms instead of ≈ 7 ms.
-
-Measured on the development machine (2 cores) with 100,000 robots 1.5 m apart, before
-the grid was compiled: a grid rebuild took 6–15 ms (more when robots crowd), a Verlet
-re-test ≈ 1 ms, ≈ 2 ms per check on average while robots cross each other at 1 m/s;
-``cKDTree.query_pairs`` alone takes ≈ 23 ms per check, more than a 10 ms control period.
+ones); the same check as numpy passes is a test oracle
+(``tests/sim_backend/reduced_order_reference.py``), which the tests compare it with. The
+adaptive skin (see :class:`ContactTracker`) trades rarer rebuilds for more candidates to
+re-test while robots cross each other. A k-d tree (``cKDTree.query_pairs``) for every
+check is slower than one control period for large groups, hence the grid and the list.
 """
 
 from __future__ import annotations
@@ -49,9 +41,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 from scipy.spatial import cKDTree
 
+from herdsman.controller.compiled import compiled
 from herdsman.controller.hal.types import FloatArray, IntArray
 
 _EMPTY_PAIRS_SHAPE = (0, 2)
@@ -220,7 +212,7 @@ def _grid_candidates(
     return order[position_a], order[position_b]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _counting_sort(key: Any, n_keys: int, order: Any) -> None:
     """Stable counting sort: reorders ``order`` by ``key[order]``; keys in [0, n_keys)."""
     start = np.zeros(n_keys + 1, dtype=np.intp)
@@ -236,7 +228,7 @@ def _counting_sort(key: Any, n_keys: int, order: Any) -> None:
     order[:] = result
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> Any:
     """Every pair in contact, over a cell grid, in one compiled pass (``find_contact_pairs``).
 
@@ -356,12 +348,12 @@ def _compiled_pairs(x_m: Any, y_m: Any, radius_m: Any, cell_size_m: float) -> An
     return pairs
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _moved_within(x_m: Any, y_m: Any, built_x_m: Any, built_y_m: Any, largest_sq_m2: float) -> bool:
     """Whether no robot moved farther than ``√largest_sq_m2`` since the list was built.
 
-    ``_list_is_valid``'s test, the same arithmetic per robot (a NaN move fails it, as it
-    fails the numpy test). It counts the robots that moved too far rather than stopping at
+    The numpy formulation's test, the same arithmetic per robot (a NaN move fails it, as
+    it fails the numpy test). It counts the robots that moved too far rather than stopping at
     the first: a loop without an exit vectorises, and is faster even when one fails early.
     """
     too_far = 0
@@ -372,21 +364,19 @@ def _moved_within(x_m: Any, y_m: Any, built_x_m: Any, built_y_m: Any, largest_sq
     return too_far == 0
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _reach_sq(candidates: Any, radius_m: Any, out_reach_sq_m2: Any) -> None:
     """Each candidate pair's squared contact distance ``(r_i + r_j)²``, in one pass.
 
-    The operations of the numpy formulation (:meth:`ContactTracker.update_reference`'s
-    rebuild), without its gathers through strided index columns and its temporaries:
-    measured for 40,000 candidates among 10,000 robots ≈ 31 µs instead of ≈ 75 µs, once
-    per rebuild.
+    The operations of the numpy formulation (a gather of both radii, a sum, a square),
+    without its gathers through strided index columns and its temporaries.
     """
     for f in range(candidates.shape[0]):
         reach_m = radius_m[candidates[f, 0]] + radius_m[candidates[f, 1]]
         out_reach_sq_m2[f] = reach_m * reach_m
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def _retest_candidates(
     x_m: Any,
     y_m: Any,
@@ -399,7 +389,7 @@ def _retest_candidates(
 ) -> tuple[int, int]:
     """The exact test on every Verlet candidate, and the pairs that are new.
 
-    The arithmetic of :meth:`ContactTracker.update_reference`. Candidates are sorted with
+    The arithmetic of the numpy formulation (the tests' oracle). Candidates are sorted with
     ``i < j``, so the touching pairs and their keys ``i·n + j`` come out sorted, and one
     merge with the previous check's sorted keys finds the new ones (the reference's
     binary search gives the same count).
@@ -473,10 +463,10 @@ def find_contact_pairs(
             cell_size_m,
         )
         return pairs
-    return find_contact_pairs_reference(x_m, y_m, radius_m, workspace=workspace)
+    return find_contact_pairs_numpy(x_m, y_m, radius_m, workspace=workspace)
 
 
-def find_contact_pairs_reference(
+def find_contact_pairs_numpy(
     x_m: FloatArray,
     y_m: FloatArray,
     radius_m: FloatArray,
@@ -536,19 +526,17 @@ class ContactTracker:
     Args:
         radius_m: (N,) footprint radii; copied.
         skin_m: Margin of the Verlet list (m), ≥ 0; default adaptive: it starts at half the
-            largest radius (the best mean and worst-case cost measured for 100,000 robots
-            crossing at 1 m/s, checked every 10 ms), doubles (up to twice the largest
+            largest radius (the best balance of mean and worst-case cost for large groups
+            crossing each other), doubles (up to twice the largest
             radius) whenever a list is rebuilt at the very next check, as when checks are
             far apart, and halves back toward its start once a list has lasted
             :data:`_SKIN_SHRINK_CHECKS` checks, if it held more than
             :data:`_MANY_CANDIDATES_PER_ROBOT` candidate pairs per robot. A list of at most
             :data:`_FEW_CANDIDATES_PER_ROBOT` per robot is cheaper to re-test than the
             rebuilds a small skin costs: then the skin doubles instead, while lists last
-            fewer than :data:`_SKIN_GROW_CHECKS` checks. Measured with 10,000 robots of
-            0.3 m radius herding round the course of ``benchmarks/reduced_order.py`` at
-            1.2 m/s, checked every 10 ms: the skin settles at twice the radius, a rebuild
-            every ≈ 28 checks instead of ≈ 8 while they drive 2 m apart, and ≈ 0.21 ms a
-            check instead of ≈ 0.30 ms once they crowd into 7,000 contacts. Larger means
+            fewer than :data:`_SKIN_GROW_CHECKS` checks: a herd that drives apart and then
+            crowds together rebuilds rarely while apart and re-tests few pairs when
+            crowded. Larger means
             fewer rebuilds but more pairs to re-test and slower rebuilds. The pairs found
             never depend on the skin.
 
@@ -589,14 +577,6 @@ class ContactTracker:
         """(K, 2) pairs in contact at the last check, ``i < j``, sorted; a copy."""
         return self._pairs.copy()
 
-    def _list_is_valid(self, x_m: FloatArray, y_m: FloatArray) -> bool:
-        if self._built_x_m is None or self._built_x_m.shape != x_m.shape:
-            return False
-        dx_m = x_m - self._built_x_m
-        dy_m = y_m - self._built_y_m
-        moved_sq_m2 = dx_m * dx_m + dy_m * dy_m
-        return bool(moved_sq_m2.max(initial=0.0) <= (0.5 * self._skin_m) ** 2)
-
     def _adapt_skin(self) -> None:
         """Grow the adaptive skin after a list that lasted one check, shrink it after many.
 
@@ -614,20 +594,15 @@ class ContactTracker:
         elif lasted >= _SKIN_SHRINK_CHECKS and candidates > _MANY_CANDIDATES_PER_ROBOT * n:
             self._skin_m = max(0.5 * self._skin_m, self._smallest_skin_m)
 
-    def _rebuild(self, x_m: FloatArray, y_m: FloatArray, *, compiled: bool) -> None:
+    def _rebuild(self, x_m: FloatArray, y_m: FloatArray) -> None:
         self._adapt_skin()
         self._checks_since_build = 0
         # Inflating every radius by skin/2 inflates every pair's reach by the skin.
         self._candidates = find_contact_pairs(
             x_m, y_m, self._radius_m + 0.5 * self._skin_m, workspace=self._workspace
         )
-        if compiled:
-            self._candidate_reach_sq_m2 = np.empty(self._candidates.shape[0])
-            _reach_sq(self._candidates, self._radius_m, self._candidate_reach_sq_m2)
-        else:
-            first, second = self._candidates[:, 0], self._candidates[:, 1]
-            reach_m = self._radius_m[first] + self._radius_m[second]
-            self._candidate_reach_sq_m2 = reach_m * reach_m
+        self._candidate_reach_sq_m2 = np.empty(self._candidates.shape[0])
+        _reach_sq(self._candidates, self._radius_m, self._candidate_reach_sq_m2)
         self._built_x_m = x_m.copy()
         self._built_y_m = y_m.copy()
         self.rebuilds += 1
@@ -644,8 +619,7 @@ class ContactTracker:
         """Check contacts at new positions.
 
         Compiled passes (the movement test, then the exact test on the Verlet candidates
-        merged with the previous pairs); :meth:`update_reference` is the same check as
-        numpy passes, with the same answer.
+        merged with the previous pairs), with the answer of the numpy formulation.
 
         Args:
             x_m: (N,) finite centre x positions in the ground plane.
@@ -663,10 +637,10 @@ class ContactTracker:
             or built_x_m.shape != x_m.shape
             or not _moved_within(x_m, y_m, built_x_m, self._built_y_m, self._largest_move_sq_m2())
         ):
-            self._rebuild(x_m, y_m, compiled=True)
+            self._rebuild(x_m, y_m)
         self._checks_since_build += 1
         # The buffer the last check did not write: the previous keys are in the other one
-        # (or in a buffer of their own, after a rebuild or a reference check).
+        # (or in a buffer of their own, after a rebuild).
         spare_keys, other_keys = self._key_buffers
         found, new_events = _retest_candidates(
             x_m,
@@ -687,34 +661,3 @@ class ContactTracker:
     def _largest_move_sq_m2(self) -> float:
         """Square of the largest move (m²) that keeps the Verlet list exact."""
         return (0.5 * self._skin_m) ** 2
-
-    def update_reference(self, x_m: FloatArray, y_m: FloatArray) -> int:
-        """:meth:`update` as whole-array numpy passes (the reference of the compiled one).
-
-        Args:
-            x_m: (N,) finite centre x positions in the ground plane.
-            y_m: (N,) finite centre y positions.
-
-        Returns:
-            Number of new contact events in this check.
-        """
-        n = x_m.shape[0]
-        if not self._list_is_valid(x_m, y_m):
-            self._rebuild(x_m, y_m, compiled=False)
-        self._checks_since_build += 1
-        first, second = self._candidates[:, 0], self._candidates[:, 1]
-        gap_x_m = x_m[first] - x_m[second]
-        gap_y_m = y_m[first] - y_m[second]
-        touching = gap_x_m * gap_x_m + gap_y_m * gap_y_m < self._candidate_reach_sq_m2
-        pairs = self._candidates[touching]  # candidates are sorted, so the pairs are too
-        keys = pairs[:, 0].astype(np.int64) * n + pairs[:, 1]
-        previous = self._pair_keys
-        if previous.size == 0:
-            new_events = int(keys.size)
-        else:
-            found_at = np.minimum(np.searchsorted(previous, keys), previous.size - 1)
-            new_events = int(np.count_nonzero(previous[found_at] != keys))
-        self._pairs = pairs
-        self._pair_keys = keys
-        self.events += new_events
-        return new_events
