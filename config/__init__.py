@@ -25,6 +25,7 @@ if __name__ != "herdsman.config":
     raise ImportError(f"import herdsman.config, not {__name__} (pip install -e . first)")
 
 from herdsman.config.errors import ConfigError, Problem
+from herdsman.config.hardware import BusProtocol
 from herdsman.config.loader import (
     default_team_path,
     load_course,
@@ -50,6 +51,7 @@ from herdsman.config.schema import (
 )
 
 __all__ = [
+    "BusProtocol",
     "ConfigError",
     "CourseConfig",
     "FaultConfig",

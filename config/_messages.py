@@ -217,6 +217,15 @@ def table_header(loc: Loc) -> str:
     return f"[[{dotted}]]" if isinstance(loc[-1], int) else f"[{dotted}]"
 
 
+def misplaced_top_level_key(unknown: str, header: str) -> str:
+    """Explain a top-level key written below a table header (``header``, e.g. ``[rates]``)."""
+    return (
+        f"unknown key '{unknown}' in {header}; '{unknown}' is a top-level key, but "
+        "every key after a table header belongs to that table: move it above the "
+        "first [table] header of the file"
+    )
+
+
 def _misplaced_key_hint(root: type[BaseModel], table_loc: Loc, unknown: str) -> str | None:
     """Explain an unknown key that belongs to an enclosing table.
 
@@ -232,11 +241,7 @@ def _misplaced_key_hint(root: type[BaseModel], table_loc: Loc, unknown: str) -> 
         if parent is None or unknown not in parent.model_fields:
             continue
         if depth == 0:
-            return (
-                f"unknown key '{unknown}' in {header}; '{unknown}' is a top-level key, but "
-                f"every key after a table header belongs to that table: move it above the "
-                f"first [table] header of the file"
-            )
+            return misplaced_top_level_key(unknown, header)
         return (
             f"unknown key '{unknown}' in {header}; '{unknown}' is a key of "
             f"{table_header(parent_loc)}, but every key after the {header} header belongs "
@@ -326,7 +331,7 @@ def _message(details: ErrorDetails, root: type[BaseModel]) -> str:
             written = f"[[{render_key(loc)}]]"
             return f"must be an array of tables, each written {written}; got {describe(given)}"
         return f"must be an array; got {describe(given)}"
-    if kind == "literal_error":
+    if kind in ("literal_error", "enum"):
         return f"must be {context.get('expected', 'one of the allowed values')}; got {show(given)}"
     bound = _BOUND_MESSAGES.get(kind)
     if bound is not None:

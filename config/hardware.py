@@ -35,17 +35,23 @@ wire protocol, so the same file runs without hardware.
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field, model_validator
+
+from herdsman.config._messages import rule_error
+from herdsman.config._model import ConfigModel
 
 __all__ = [
-    "BUS_PROTOCOLS",
+    "CAN_PROTOCOLS",
+    "DEVICE_ID_RANGES",
     "DEVICE_MODES",
     "HARDWARE_BACKEND",
     "BusConfig",
+    "BusProtocol",
     "DeviceConfig",
     "HardwareConfig",
     "HardwareLayout",
@@ -54,21 +60,38 @@ __all__ = [
 HARDWARE_BACKEND: Final = "hardware"
 """The backend name of robots driven by real (or emulated) devices."""
 
-BUS_PROTOCOLS: Final = ("dynamixel", "canopen", "odrive_can", "modbus_rtu", "modbus_tcp")
-"""Bus protocols a ``[[buses]]`` table may name."""
 
-CAN_PROTOCOLS: Final = ("canopen", "odrive_can")
+class BusProtocol(enum.StrEnum):
+    """The wire protocol of a bus: what the ``protocol`` of a ``[[buses]]`` table may name.
+
+    Tables of protocol facts (drivers, emulators, id ranges) are keyed by its members; a
+    member is a ``str``, so a plain string equal to its value finds the same entry.
+    """
+
+    DYNAMIXEL = "dynamixel"
+    """Dynamixel Protocol 2.0 on a serial chain."""
+    CANOPEN = "canopen"
+    """CiA 402 drives on a CAN bus."""
+    ODRIVE_CAN = "odrive_can"
+    """ODrive axes on a CAN bus (CAN Simple)."""
+    MODBUS_RTU = "modbus_rtu"
+    """Modbus on a serial line."""
+    MODBUS_TCP = "modbus_tcp"
+    """Modbus over TCP."""
+
+
+CAN_PROTOCOLS: Final = frozenset({BusProtocol.CANOPEN, BusProtocol.ODRIVE_CAN})
 """Protocols on a CAN bus (python-can): they need ``interface`` and take ``port`` as channel."""
 
-DEVICE_ID_RANGES: Final = {
-    "dynamixel": (0, 252),
-    "canopen": (1, 127),
-    "odrive_can": (0, 62),
-    "modbus_rtu": (1, 247),
-    "modbus_tcp": (0, 255),
+DEVICE_ID_RANGES: Final[Mapping[BusProtocol, tuple[int, int]]] = {
+    BusProtocol.DYNAMIXEL: (0, 252),
+    BusProtocol.CANOPEN: (1, 127),
+    BusProtocol.ODRIVE_CAN: (0, 62),
+    BusProtocol.MODBUS_RTU: (1, 247),
+    BusProtocol.MODBUS_TCP: (0, 255),
 }
-"""Valid device ids per protocol: Dynamixel ids, CANopen node ids, ODrive axis node ids,
-Modbus unit ids."""
+"""Valid device ids per protocol, both ends included: Dynamixel ids, CANopen node ids, ODrive
+axis node ids, Modbus unit ids."""
 
 DEVICE_MODES: Final = ("velocity", "position", "extended_position", "current")
 """How a device is driven: its own velocity, position, multi-turn position or current loop."""
@@ -79,13 +102,7 @@ _WATCHDOG_UNIT_S: Final = 0.020
 _WATCHDOG_MAX_S: Final = 127 * _WATCHDOG_UNIT_S
 
 
-class _HardwareModel(BaseModel):
-    """Frozen, unknown keys are errors, strict types, finite floats (as every config model)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
-
-
-class BusConfig(_HardwareModel):
+class BusConfig(ConfigModel):
     """One bus: a Dynamixel chain, a CAN bus (CANopen or ODrive) or a Modbus link.
 
     ``port`` is a serial port for ``dynamixel`` and ``modbus_rtu``, ``host:port`` for
@@ -96,9 +113,11 @@ class BusConfig(_HardwareModel):
     name: str = Field(
         min_length=1, pattern=r"^[A-Za-z0-9_-]+$", description="bus name that devices refer to"
     )
-    protocol: Literal["dynamixel", "canopen", "odrive_can", "modbus_rtu", "modbus_tcp"] = Field(
+    # Not strict: a TOML string must become the enum member; only the values listed pass.
+    protocol: BusProtocol = Field(
+        strict=False,
         description="wire protocol on the bus: 'dynamixel' (Protocol 2.0), 'canopen' (CiA 402 "
-        "drives), 'odrive_can' (ODrive CAN Simple), 'modbus_rtu' or 'modbus_tcp'"
+        "drives), 'odrive_can' (ODrive CAN Simple), 'modbus_rtu' or 'modbus_tcp'",
     )
     port: str = Field(
         min_length=1,
@@ -144,8 +163,26 @@ class BusConfig(_HardwareModel):
         description="use FAST_SYNC_READ when every servo on the bus supports it",
     )
 
+    @model_validator(mode="after")
+    def _interface_matches_protocol(self) -> BusConfig:
+        """A CAN bus names its python-can interface; no other bus has one."""
+        is_can = self.protocol in CAN_PROTOCOLS
+        if is_can and self.interface is None:
+            message = (
+                f"required for protocol '{self.protocol}': the python-can interface, e.g. "
+                "'socketcan', 'pcan' or 'virtual' (it is never read from the environment)"
+            )
+        elif not is_can and self.interface is not None:
+            message = (
+                f"only for CAN protocols; a '{self.protocol}' bus has no python-can "
+                "interface, so remove this key"
+            )
+        else:
+            return self
+        raise rule_error([(("interface",), message)])
 
-class DeviceConfig(_HardwareModel):
+
+class DeviceConfig(ConfigModel):
     """The device that drives one joint, and how its units map onto the joint's."""
 
     bus: str = Field(min_length=1, description="name of a [[buses]] table")
@@ -186,7 +223,7 @@ class DeviceConfig(_HardwareModel):
     )
 
 
-class HardwareConfig(_HardwareModel):
+class HardwareConfig(ConfigModel):
     """Safety settings shared by every hardware robot of the team."""
 
     watchdog_s: float = Field(
