@@ -25,31 +25,25 @@ Exit codes: 0 success, 1 the run failed inside (details in the run folder's
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
-import signal
 import sys
-import threading
 import time
-import traceback
-from collections.abc import Callable, Sequence
-from datetime import datetime
+from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-from herdsman.config import ConfigError, TeamConfig, default_team_path, load_team, shipped_courses
-from herdsman.config import shipped_teams as list_shipped_teams
-from herdsman.controller.hal.errors import HalError
-from herdsman.controller.hal.registry import available_backends, create_plant, load_backend
-from herdsman.controller.navigation import (
-    THREADS_ENVIRONMENT_VARIABLE,
-    requested_threads,
-    set_threads,
-)
-from herdsman.controller.runtime.loop import ControlLoop
-from herdsman.service.assembly import AssemblyError, Team, assemble
-from herdsman.service.run import RunOutputs, run_team
+if TYPE_CHECKING:
+    from herdsman.config import TeamConfig
+    from herdsman.service.assembly import Team
+    from herdsman.service.run import RunOutputs
+
+# The command line imports only what the command it runs needs, inside that command: `--help`
+# and `teams` stay instant, and `check` never imports a backend's plant (its physics engine,
+# its bus libraries) unless the team gives that backend options to validate.
+
+_THREADS_VARIABLE = "HERDSMAN_THREADS"
+"""The variable :func:`herdsman.controller.navigation.requested_threads` reads, spelled out so
+the help text does not import navigation (a test keeps the two equal)."""
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -171,7 +165,7 @@ def _parser() -> argparse.ArgumentParser:
         type=_threads,
         metavar="N|auto",
         help="threads a large group's navigation may use (default: auto, or "
-        f"${THREADS_ENVIRONMENT_VARIABLE}; 1: one thread)",
+        f"${_THREADS_VARIABLE}; 1: one thread)",
     )
     _add_hardware_arguments(run)
 
@@ -259,6 +253,8 @@ def _with_ports(config: TeamConfig, overrides: Sequence[str]) -> TeamConfig:
     Raises:
         ConfigError: an override that is not ``BUS=PORT`` or names no bus of the team.
     """
+    from herdsman.config import ConfigError
+
     if not overrides:
         return config
     source = config.source_path or Path("<team>")
@@ -291,40 +287,102 @@ def _error(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
-def _check_runnable(config: TeamConfig, *, emulate: bool = False) -> Team:
-    """Checks beyond the schema: every backend loads, the course builds, the plant accepts.
+def _input_errors() -> tuple[type[Exception], ...]:
+    """The errors that mean bad input (exit code 2), imported only once a command needs them."""
+    from herdsman.config import ConfigError
+    from herdsman.controller.hal.errors import HalError
+    from herdsman.service.assembly import AssemblyError
 
-    Returns the assembled team (with hardware robots on emulated devices if ``emulate``),
-    so a run does not assemble it again.
+    return (ConfigError, AssemblyError, HalError)
+
+
+def _locate_backends(config: TeamConfig, *, emulate: bool) -> None:
+    """Check that every backend the team names is registered and its module is installed.
+
+    The module is located (:func:`importlib.util.find_spec`), not imported: importing a
+    backend loads its physics engine or bus libraries, which ``check`` must not pay for.
 
     Raises:
-        ConfigError: a backend is unknown or cannot be imported, or refuses the team's
-            options.
-        AssemblyError: the course cannot be built.
+        ConfigError: a backend is unknown, or its module (or a package above it) is missing,
+            located at the group or robot that names it.
     """
+    import importlib.util
+
+    from herdsman.config import ConfigError
+    from herdsman.config.hardware import HARDWARE_BACKEND
+    from herdsman.controller.hal.errors import BackendUnavailableError, HalError
+    from herdsman.controller.hal.registry import backend_entry
+    from herdsman.service.assembly import EMULATED_BACKEND
+
     source = config.source_path or Path("<team>")
-    for where, backend in [(f"group {g.name!r}", g.backend) for g in config.groups] + [
-        (f"robot {r.name!r}", r.backend) for r in config.robots
-    ]:
+    named = [(f"group {g.name!r}", g.backend) for g in config.groups]
+    named += [(f"robot {r.name!r}", r.backend) for r in config.robots]
+    for where, backend in named:
+        if emulate and backend == HARDWARE_BACKEND:
+            backend = EMULATED_BACKEND
         try:
-            load_backend(backend)
+            entry = backend_entry(backend)
+            try:
+                found = importlib.util.find_spec(entry.module) is not None
+            except ImportError:  # a package above the module is missing
+                found = False
+            if not found:
+                raise BackendUnavailableError(
+                    f"backend {backend!r} cannot be loaded: module {entry.module!r} is missing; "
+                    f"install the package that provides it"
+                )
         except HalError as err:
             raise ConfigError.single(source, where, "backend", str(err)) from err
-    # Building (not configuring) the plant checks backend options without opening anything.
+
+
+def _check_runnable(config: TeamConfig, *, emulate: bool = False, build: bool = True) -> Team:
+    """Checks beyond the schema: the backends exist, the course builds, the backends accept.
+
+    Args:
+        config: The validated team file.
+        emulate: Put hardware robots on emulated devices (``--emulate``).
+        build: Build (not configure) every part's plant, so each backend checks its options.
+            Without it (``check``), only a part given options (its groups' and robots'
+            ``options``, scheduled faults, hardware devices) is built, and the others'
+            backends are located without being imported.
+
+    Returns:
+        The assembled team, so a run does not assemble it again.
+
+    Raises:
+        ConfigError: a backend is unknown or missing, or refuses the team's options; a
+            hardware robot's devices do not match its model's joints.
+        AssemblyError: the course or an obstacle cannot be built.
+    """
+    from herdsman.config import ConfigError
+    from herdsman.controller.hal.errors import HalError
+    from herdsman.service.assembly import assemble
+
+    _locate_backends(config, emulate=emulate)
     team = assemble(config)
     if emulate:
         team = team.emulated()
+    if not build and not any(part.options for part in team.parts):
+        return team
     try:
         team.create_plant().shutdown()
     except HalError as err:
         raise ConfigError.single(
-            source, _options_culprit(config, team), "options", str(err)
+            config.source_path or Path("<team>"),
+            _options_culprit(config, team),
+            "options",
+            str(err),
         ) from err
     return team
 
 
 def _options_culprit(config: TeamConfig, team: Team) -> str:
     """The first group or robot whose own options the backend refuses, or ``""``."""
+    import dataclasses
+
+    from herdsman.controller.hal.errors import HalError
+    from herdsman.controller.hal.registry import create_plant
+
     tables = [(f"group {g.name!r}", g.backend, g.options) for g in config.groups]
     tables += [(f"robot {r.name!r}", r.backend, r.options) for r in config.robots]
     if len(team.parts) != 1:
@@ -342,9 +400,11 @@ def _options_culprit(config: TeamConfig, team: Team) -> str:
 
 def _team_path(team: Path | None) -> Path:
     """The file to load: the default team, a path, or the name of a shipped team."""
+    from herdsman.config import ConfigError, default_team_path, shipped_teams
+
     if team is None:
         return default_team_path()
-    shipped = list_shipped_teams()
+    shipped = shipped_teams()
     if not team.exists() and team.suffix == "":
         if str(team) in shipped:
             return shipped[str(team)]
@@ -359,10 +419,12 @@ def _team_path(team: Path | None) -> Path:
 
 
 def _command_check(args: argparse.Namespace) -> int:
+    from herdsman.config import load_team
+
     try:
         config = _with_ports(load_team(_team_path(args.team)), args.port)
-        _check_runnable(config, emulate=args.emulate)
-    except (ConfigError, AssemblyError, HalError) as err:
+        _check_runnable(config, emulate=args.emulate, build=False)
+    except _input_errors() as err:
         return _error(str(err))
     robots = config.resolved_robots()
     groups = len(config.groups) + len(config.robots)
@@ -375,8 +437,11 @@ def _command_check(args: argparse.Namespace) -> int:
 
 
 def _command_teams() -> int:
+    from herdsman.config import shipped_courses, shipped_teams
+    from herdsman.controller.hal.registry import available_backends
+
     print("shipped teams (herdsman run <name> or herdsman run <path>):")
-    for name, path in sorted(list_shipped_teams().items()):
+    for name, path in sorted(shipped_teams().items()):
         print(f"  {name:16s} {path}")
     print('shipped courses (course = { file = "<name>" }):')
     for name, path in sorted(shipped_courses().items()):
@@ -386,6 +451,8 @@ def _command_teams() -> int:
 
 
 def _default_folder(config: TeamConfig) -> Path:
+    from datetime import datetime
+
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{config.name}-{stamp}"
 
@@ -412,13 +479,25 @@ def _print_summary(outputs: RunOutputs) -> None:
 
 
 def _command_run(args: argparse.Namespace) -> int:
+    import signal
+    import traceback
+    from collections.abc import Callable
+    from types import FrameType
+
+    from herdsman.config import load_team
+    from herdsman.controller.hal.errors import HalError
+    from herdsman.controller.navigation import requested_threads, set_threads
+    from herdsman.controller.runtime.loop import ControlLoop
+    from herdsman.service.assembly import AssemblyError
+    from herdsman.service.run import run_team
+
     try:
         config = load_team(_team_path(args.team)).with_overrides(
             duration_s=args.duration, seed=args.seed
         )
         config = _with_ports(config, args.port)
         team = _check_runnable(config, emulate=args.emulate)
-    except (ConfigError, AssemblyError, HalError) as err:
+    except _input_errors() as err:
         return _error(str(err))
     try:
         set_threads(args.threads if args.threads is not None else requested_threads())
@@ -482,6 +561,8 @@ def _command_scan(args: argparse.Namespace) -> int:
         return _command_scan_modbus(args)
     if args.can is not None:
         return _command_scan_can(args)
+    from herdsman.controller.hal.errors import HalError
+
     # The drivers are imported only for this command, as backends are: `herdsman run` of a
     # simulated team never loads them.
     scan = importlib.import_module("herdsman.drivers.dynamixel.scan")
@@ -498,6 +579,8 @@ def _command_scan(args: argparse.Namespace) -> int:
 
 
 def _command_scan_modbus(args: argparse.Namespace) -> int:
+    from herdsman.controller.hal.errors import HalError
+
     scan = importlib.import_module("herdsman.drivers.modbus.scan")
     try:
         units = scan.scan_modbus(
@@ -520,6 +603,8 @@ def _command_scan_can(args: argparse.Namespace) -> int:
             "scan --can needs --interface (socketcan, pcan, …): it is never read from the "
             "environment"
         )
+    from herdsman.controller.hal.errors import HalError
+
     scan = importlib.import_module("herdsman.drivers.can_scan")
     try:
         nodes = scan.scan_can(
@@ -532,6 +617,14 @@ def _command_scan_can(args: argparse.Namespace) -> int:
 
 
 def _command_emulate(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    from types import FrameType
+
+    from herdsman.config import ConfigError, load_team
+    from herdsman.controller.hal.errors import HalError
+    from herdsman.service.assembly import assemble
+
     try:
         config = load_team(_team_path(args.team))
         if not config.buses:
@@ -542,7 +635,7 @@ def _command_emulate(args: argparse.Namespace) -> int:
                 "the team has no [[buses]]: there are no devices to emulate",
             )
         team = assemble(config)
-    except (ConfigError, AssemblyError, HalError) as err:
+    except _input_errors() as err:
         return _error(str(err))
     emulation = importlib.import_module("herdsman.sim_backend.emulated_hardware")
     stop = threading.Event()

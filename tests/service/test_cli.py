@@ -189,3 +189,80 @@ def test_one_thread_runs_the_team(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
         assert split_threads() == 1
     finally:
         set_threads(None)
+
+
+def test_the_help_names_the_variable_navigation_reads() -> None:
+    from herdsman.controller.navigation import THREADS_ENVIRONMENT_VARIABLE
+    from herdsman.service import cli
+
+    assert cli._THREADS_VARIABLE == THREADS_ENVIRONMENT_VARIABLE
+
+
+# Imported by a backend, a run's outputs or a bus: never by --help, teams or check.
+_HEAVY = (
+    "mujoco",
+    "matplotlib",
+    "foxglove",
+    "serial",
+    "can",
+    "pymodbus",
+    "herdsman.sim_backend.reduced_order",
+    "herdsman.sim_backend.articulated",
+    "herdsman.sim_backend.emulated_hardware",
+    "herdsman.service.run",
+)
+
+
+def _modules_after(*argv: str) -> set[str]:
+    """The modules a fresh interpreter holds after running ``herdsman ARGV``."""
+    script = (
+        "import contextlib, io, sys\n"
+        "from herdsman.service.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        f"    code = main({list(argv)!r})\n"
+        "print(' '.join(sorted(sys.modules)))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True
+    )
+    return set(done.stdout.split())
+
+
+def _heavy(modules: set[str]) -> list[str]:
+    return sorted(m for m in modules if m in _HEAVY or m.startswith(tuple(f"{h}." for h in _HEAVY)))
+
+
+def test_help_imports_neither_the_configuration_nor_the_controllers() -> None:
+    modules = _modules_after("--help")
+    assert not {"herdsman.config", "numba", "pydantic", "numpy"} & modules
+    assert _heavy(modules) == []
+
+
+@pytest.mark.parametrize("team", ["small", "default", "turtles_dynamixel"])
+def test_check_imports_no_backend_engine_bus_library_or_plotting(team: str) -> None:
+    assert _heavy(_modules_after("check", team)) == []
+
+
+def test_check_reports_a_backend_whose_module_is_not_installed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from herdsman.controller.hal.registry import register_backend, unregister_backend
+
+    team = tmp_path / "missing.toml"
+    team.write_text(
+        'name = "missing"\n'
+        'course = { file = "oval" }\n'
+        "[[groups]]\n"
+        'name = "scouts"\n'
+        'type = "diff_drive"\n'
+        "count = 2\n"
+        'backend = "warp-drive"\n'
+    )
+    register_backend("warp-drive", "herdsman_missing_module_for_test.plant:Plant")
+    try:
+        assert main(["check", str(team)]) == EXIT_BAD_INPUT
+    finally:
+        unregister_backend("warp-drive")
+    err = capsys.readouterr().err
+    assert "group 'scouts': key 'backend'" in err
+    assert "module 'herdsman_missing_module_for_test.plant' is missing" in err
