@@ -350,9 +350,14 @@ class EmulatedHardwarePlant(HardwarePlant):
             scheduled.append((float(fault["at_s"]), self.emulated_buses[device.bus], device.id))
         return scheduled
 
-    def _on_shutdown(self) -> None:
+    def shutdown(self) -> None:
+        """Release the drivers, then the emulated devices, from any state (idempotent).
+
+        The emulators exist from construction on, so they are closed even when the plant
+        was never configured (the lifecycle then skips the drivers' own release).
+        """
         try:
-            super()._on_shutdown()
+            super().shutdown()
         finally:
             self._close_emulators()
 

@@ -20,8 +20,10 @@ Protocol
   ID, to the broadcast ID, or lists it (sync and bulk instructions).
 
 Time is whatever the caller passes: simulated time under HIL, wall time when served.
-:meth:`ServoChain.advance` integrates every motor in fixed 1 ms sub-steps. The first time
-given (to :meth:`~ServoChain.advance` or :meth:`~ServoChain.respond`) starts the clock.
+:meth:`ServoChain.advance` integrates every motor in fixed 1 ms sub-steps, jumping over the
+sub-steps of a long quiet period in closed form where it can, so its cost does not grow with
+the time since the last instruction. The first time given (to :meth:`~ServoChain.advance`
+or :meth:`~ServoChain.respond`) starts the clock.
 
 :class:`ChainFaults` (``chain.faults``) injects, at run time and from a seeded generator:
 lost requests, lost or corrupted replies, extra reply delay, mute ids, overheating (the
@@ -230,11 +232,16 @@ class ServoChain:
         step_s: Integration sub-step of :meth:`advance`.
         idle_reset_s: A partial instruction older than this is discarded when new bytes come
             (as a servo's receive timeout would).
+        jump_after_steps: A gap of more sub-steps than this is jumped over in closed form
+            where the motors allow (:meth:`EmulatedServo.fast_forward`), so a reply after a
+            long quiet period costs no more than one after a short one; shorter gaps are
+            integrated sub-step by sub-step.
 
     Attributes:
         faults: The chain's :class:`ChainFaults`.
         parser: The parser fed by :meth:`respond` (its counters tell what was dropped).
         step_s: Integration sub-step.
+        jump_after_steps: See the arguments.
 
     Raises:
         ValueError: No servos, or two with the same ID.
@@ -248,6 +255,7 @@ class ServoChain:
         seed: int = 0,
         step_s: float = 0.001,
         idle_reset_s: float = 0.05,
+        jump_after_steps: int = 50,
     ) -> None:
         self._servos = tuple(servos)
         if not self._servos:
@@ -260,6 +268,7 @@ class ServoChain:
         self.return_delay_override_s = return_delay_override_s
         self.step_s = step_s
         self.idle_reset_s = idle_reset_s
+        self.jump_after_steps = jump_after_steps
         self.faults = ChainFaults(self, seed=seed)
         self.parser = PacketParser()
         self._time_s: float | None = None
@@ -348,7 +357,8 @@ class ServoChain:
         """Integrate every motor from the chain's time to ``until_s`` in sub-steps.
 
         The first call only starts the clock. Earlier times are ignored (time never runs
-        backwards).
+        backwards). Past :attr:`jump_after_steps` sub-steps, the whole ones are left to each
+        servo's :meth:`~EmulatedServo.fast_forward` (the servos do not interact).
         """
         if self._time_s is None:
             self._start_clock(until_s)
@@ -358,6 +368,11 @@ class ServoChain:
             return
         step = self.step_s
         servos = self._servos
+        whole = int((until_s - now) / step)
+        if whole > self.jump_after_steps:
+            for servo in servos:
+                servo.fast_forward(whole, step)
+            now += whole * step
         while until_s - now > 1e-12:
             dt = min(step, until_s - now)
             for servo in servos:
