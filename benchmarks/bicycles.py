@@ -25,7 +25,7 @@ wall seconds: the run least disturbed by other work on the machine), every run's
 ``real_time_factor_runs``, and for the best loop run where the wall time
 went (``share``: plant advance, read, write, locomotion, navigation), measured in this
 process against the same loop, so the ratios hold on a loaded machine even when the
-absolute figures do not. Target (issue #4): ≥ 20× real time at 1 kHz physics.
+absolute figures do not. Target: ≥ 20× real time at 1 kHz physics.
 
 Run: ``python benchmarks/bicycles.py [--seconds 10] [--repeats 3]``
 """

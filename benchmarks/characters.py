@@ -17,7 +17,7 @@ Prints one JSON object per line per measured case, with the machine:
 * ``bicycles_loop`` / ``bicycles_physics``: the same for the 6-bicyclist ``peloton`` team,
   when that team assembles.
 
-Targets (issue #4): 105 hoppers ≥ 3× real time, 6 bicyclists ≥ 20× real time, on 2 cores.
+Targets: 105 hoppers ≥ 3× real time, 6 bicyclists ≥ 20× real time, on 2 cores.
 Other processes on the machine slow both cases alike: compare the two, or runs made with
 the machine otherwise idle.
 
@@ -198,7 +198,7 @@ def main() -> None:
     if "hoppers" in args.cases:
         run_case("hoppers", "hopper_herd", args.seconds, target=3.0)
     if "bicycles" in args.cases:
-        # The bicycle part: the peloton team (6 riders); filled in by the bicycle work.
+        # The bicycle part: the peloton team (6 riders).
         run_case("bicycles", "peloton", args.seconds, target=20.0)
 
 

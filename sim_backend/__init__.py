@@ -9,12 +9,15 @@ Modules:
         reduced-order plant for large groups (differential drive and planar point masses
         with first-order motor lag and mobility limits). Every robot lives in one set of
         numpy arrays; there is no Python loop over robots in ``read``, ``write`` or
-        ``advance``.
-    contacts: footprint overlap detection over a sorted cell grid, O(N log N), used by the
-        reduced-order plant to report contact pairs and count contact events.
+        ``advance``. A package by domain: the plant, each model with its compiled passes,
+        the footprint contacts (a sorted cell grid, O(N log N)) and the options.
     articulated: :class:`~herdsman.sim_backend.articulated.ArticulatedPlant` (backend ``"mujoco"``),
         one MuJoCo model for the whole group, built from the characters in
-        :mod:`herdsman.sim_backend.characters` (bicycle and rider, 3D hopper, wheeled robot).
+        :mod:`herdsman.sim_backend.characters` (bicycle and rider, 3D hopper, wheeled robot);
+        its options and model layout in ``articulated_model``, the MJCF document in
+        ``articulated_mjcf``, its compiled passes in ``_articulated_kernels``.
+    faults: what both sim plants share about faults: each robot's health, fault injection
+        and the scheduled-fault option.
     devices: emulated devices that speak the real wire protocols (Dynamixel Protocol 2.0,
         CANopen CiA 402, ODrive CAN Simple, Modbus), backed by simulated motors.
     emulated_hardware: :class:`~herdsman.sim_backend.emulated_hardware.EmulatedHardwarePlant`

@@ -118,7 +118,7 @@ import mujoco
 import numpy as np
 
 from herdsman.controller.hal.errors import SpecError
-from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
+from herdsman.controller.hal.plant import LifecycleState, PlantSetup
 from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
@@ -142,7 +142,7 @@ from herdsman.sim_backend.articulated_model import (
     rpy_from_quaternion,
 )
 from herdsman.sim_backend.characters.base import Character, load_character
-from herdsman.sim_backend.faults import checked_fault_reason, checked_robot_index
+from herdsman.sim_backend.faults import FaultingPlant, checked_robot_index
 
 __all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
 
@@ -160,7 +160,7 @@ _CHECKED_OK: Final = 1
 _CHECKED_FELL: Final = 2
 
 
-class ArticulatedPlant(LifecyclePlant):
+class ArticulatedPlant(FaultingPlant):
     """A group of articulated characters simulated in one MuJoCo model.
 
     Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`; the module docstring gives
@@ -216,11 +216,6 @@ class ArticulatedPlant(LifecyclePlant):
         n = spec.n_robots
         self._time_s = 0.0
         self._steps = 0
-        self._health = np.full(n, Health.OK, dtype=np.int8)
-        self._fault_time_s = np.zeros(n)
-        self._reasons = [""] * n
-        self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
-        self._n_faulted = 0
         self._next_fault = 0
         self._fault_steps = np.zeros(0, dtype=np.int64)
         self._contact_pairs = _NO_PAIRS
@@ -662,7 +657,7 @@ class ArticulatedPlant(LifecyclePlant):
         data.qacc_warmstart[~np.isfinite(data.qacc_warmstart)] = 0.0
         self.unstable_repairs += int(robots.size)
         for robot in robots.tolist():
-            self._set_fault(int(robot), UNSTABLE_REASON)
+            self._set_fault(int(robot), UNSTABLE_REASON, self._fault_time_now_s())
 
     def _check_falls(self) -> None:
         _, data, layout = self._parts()
@@ -680,67 +675,26 @@ class ArticulatedPlant(LifecyclePlant):
         rpy = rpy_from_quaternion(quat)
         for robot, (roll, pitch, _) in zip(robots.tolist(), rpy.tolist(), strict=True):
             axis, angle = ("roll", roll) if abs(roll) >= abs(pitch) else ("pitch", pitch)
-            self._set_fault(robot, f"fell over ({axis} {angle:.2f} rad)")
+            self._set_fault(robot, f"fell over ({axis} {angle:.2f} rad)", self._fault_time_now_s())
 
     # ---- health -----------------------------------------------------------------------------
 
-    def _set_fault(self, robot_index: int, reason: str) -> None:
-        if self._health[robot_index] == Health.FAULT:
-            return  # the first reason and time are the informative ones
-        self._health[robot_index] = Health.FAULT
+    def _fault_time_now_s(self) -> float:
         # Inside advance() the physics step is ahead of the plant time; between calls the
         # plant time is (it may be up to one step past the last physics step).
-        self._fault_time_s[robot_index] = max(self._time_s, self._steps * self.physics_step_s)
-        self._reasons[robot_index] = reason
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted += 1
+        return max(self._time_s, self._steps * self.physics_step_s)
+
+    def _on_health_changed(self, robot_index: int) -> None:
+        # Actuators off (wheels braked) for a faulted robot, and until the next write for
+        # a re-armed one.
         self._disable_robots(np.array([robot_index], dtype=np.intp))
 
     def _fire_due_faults(self) -> None:
         faults = self._options.faults
         while self._next_fault < len(faults) and self._fault_steps[self._next_fault] <= self._steps:
-            self._set_fault(faults[self._next_fault].robot_index, faults[self._next_fault].reason)
+            fault = faults[self._next_fault]
+            self._set_fault(fault.robot_index, fault.reason, self._fault_time_now_s())
             self._next_fault += 1
-
-    def inject_fault(self, robot_index: int, reason: str) -> None:
-        """Make one robot fail now, as a broken motor driver would.
-
-        Its health becomes FAULT with ``reason`` and its ``last_good_time_s`` stays at the
-        current plant time; its actuators are switched off (wheels braked) and its commands
-        disabled in what ``write`` returns. A robot already faulted keeps its first reason.
-
-        Args:
-            robot_index: Index of the robot.
-            reason: Why it failed; shown in ``health_reason``.
-
-        Raises:
-            LifecycleError: the plant is not configured (or is shut down).
-            SpecError: no such robot, or an empty reason.
-        """
-        self._require("inject_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = checked_robot_index(self.spec, robot_index)
-        self._set_fault(index, checked_fault_reason(reason))
-
-    def clear_fault(self, robot_index: int) -> None:
-        """Re-arm a faulted robot: health OK again, from its measured state.
-
-        Its actuators stay off (wheels braked) until the next ``write``. A robot that fell
-        over and is still tilted faults again at the next physics step. Does nothing to a
-        robot that is not faulted.
-
-        Raises:
-            LifecycleError: the plant is not configured (or is shut down).
-            SpecError: no such robot.
-        """
-        self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = checked_robot_index(self.spec, robot_index)
-        if self._health[index] != Health.FAULT:
-            return
-        self._health[index] = Health.OK
-        self._reasons[index] = ""
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted -= 1
-        self._disable_robots(np.array([index], dtype=np.intp))
 
     def apply_impulse(self, robot_index: int, impulse_world_n_s: FloatArray) -> None:
         """Push a robot: an impulse through its centre of mass, applied now.

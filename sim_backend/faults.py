@@ -1,13 +1,15 @@
-"""Fault bookkeeping shared by the simulated plants: scheduled faults and checked arguments.
+"""Fault bookkeeping shared by the simulated plants: each robot's health, scheduled faults.
 
-Both sim plants (:mod:`herdsman.sim_backend.reduced_order`, :mod:`herdsman.sim_backend.articulated`)
-take the same ``faults`` option and implement the
+Both sim plants (:mod:`herdsman.sim_backend.reduced_order`,
+:mod:`herdsman.sim_backend.articulated`) keep each robot's health the same way, take the
+same ``faults`` option and offer the
 :class:`~herdsman.controller.hal.capabilities.FaultInjection` capability with the same
-argument checks; these are the one copy of both.
+checks: :class:`FaultingPlant` and :func:`parse_scheduled_faults` are the one copy of both.
 """
 
 from __future__ import annotations
 
+import abc
 import operator
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -15,9 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from herdsman.controller.hal.errors import SpecError
-from herdsman.controller.hal.types import PlantSpec
+from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState
+from herdsman.controller.hal.types import Health, PlantSpec
 
 __all__ = [
+    "FaultingPlant",
     "ScheduledFault",
     "checked_fault_reason",
     "checked_robot_index",
@@ -111,3 +115,90 @@ def checked_fault_reason(reason: object) -> str:
     if not isinstance(reason, str) or not reason:
         raise SpecError("a fault needs a non-empty reason")
     return reason
+
+
+class FaultingPlant(LifecyclePlant):
+    """A simulated plant's lifecycle plus each robot's health and fault injection.
+
+    Keeps, per robot, the health code, the plant time of the fault, and the reason (also as
+    a tuple, which ``read`` hands out as it is). A fault is recorded once: a robot already
+    faulted keeps its first reason and time, the informative ones. Subclasses stop and
+    re-arm a robot's actuators in :meth:`_on_health_changed` and tell the plant time a
+    fault injected now gets in :meth:`_fault_time_now_s`.
+
+    Args:
+        spec: The plant's spec.
+    """
+
+    def __init__(self, spec: PlantSpec) -> None:
+        super().__init__(spec)
+        n = spec.n_robots
+        self._health = np.full(n, Health.OK, dtype=np.int8)
+        self._fault_time_s = np.zeros(n)
+        self._reasons = [""] * n
+        self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
+        self._n_faulted = 0
+
+    def inject_fault(self, robot_index: int, reason: str) -> None:
+        """Make one robot fail now, as a broken motor driver would.
+
+        The robot's health becomes FAULT with ``reason``; its ``last_good_time_s`` stays at
+        the current plant time; its actuators get no drive (how they stop is the plant's:
+        see :meth:`_on_health_changed`) and its commands are disabled in what ``write``
+        returns. A robot that is already faulted keeps its first reason and time.
+
+        Args:
+            robot_index: Index of the robot.
+            reason: Why it failed; shown in ``health_reason``.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: no such robot, or an empty reason.
+        """
+        self._require("inject_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        index = checked_robot_index(self.spec, robot_index)
+        self._set_fault(index, checked_fault_reason(reason), self._fault_time_now_s())
+
+    def clear_fault(self, robot_index: int) -> None:
+        """Re-arm a faulted robot: health OK again, starting from its measured state.
+
+        Its joints hold zero goals (they are disabled) until the next ``write``, so the
+        robot never jumps to a target written before the fault. A robot whose cause is
+        still there (an articulated robot still lying on the ground) faults again at the
+        next physics step. Does nothing to a robot that is not faulted.
+
+        Args:
+            robot_index: Index of the robot.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: no such robot.
+        """
+        self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        index = checked_robot_index(self.spec, robot_index)
+        if self._health[index] != Health.FAULT:
+            return
+        self._health[index] = Health.OK
+        self._reasons[index] = ""
+        self._reasons_tuple = tuple(self._reasons)
+        self._n_faulted -= 1
+        self._on_health_changed(index)
+
+    def _set_fault(self, robot_index: int, reason: str, time_s: float) -> None:
+        """Record that a robot failed at plant time ``time_s`` (once), and stop it."""
+        if self._health[robot_index] == Health.FAULT:
+            return  # the first reason and time are the informative ones
+        self._health[robot_index] = Health.FAULT
+        self._fault_time_s[robot_index] = time_s
+        self._reasons[robot_index] = reason
+        self._reasons_tuple = tuple(self._reasons)
+        self._n_faulted += 1
+        self._on_health_changed(robot_index)
+
+    @abc.abstractmethod
+    def _fault_time_now_s(self) -> float:
+        """The plant time a fault injected now is recorded at (s)."""
+
+    @abc.abstractmethod
+    def _on_health_changed(self, robot_index: int) -> None:
+        """A robot faulted or was re-armed: disable its joints (zero goals, no drive)."""

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from herdsman.controller.hal.errors import SpecError
-from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
+from herdsman.controller.hal.plant import PlantSetup
 from herdsman.controller.hal.types import (
     CommandMode,
     Health,
@@ -16,11 +16,7 @@ from herdsman.controller.hal.types import (
     PlantState,
 )
 from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS
-from herdsman.sim_backend.faults import (
-    checked_fault_reason,
-    checked_robot_index,
-    parse_scheduled_faults,
-)
+from herdsman.sim_backend.faults import FaultingPlant, parse_scheduled_faults
 from herdsman.sim_backend.reduced_order.contacts import ContactTracker
 from herdsman.sim_backend.reduced_order.diff_drive import _DiffDriveGroup
 from herdsman.sim_backend.reduced_order.group import _ModelGroup, _PlantRecords, _StateArrays
@@ -34,7 +30,7 @@ from herdsman.sim_backend.reduced_order.options import (
 from herdsman.sim_backend.reduced_order.point_mass import _PointMassGroup
 
 
-class ReducedOrderPlant(LifecyclePlant):
+class ReducedOrderPlant(FaultingPlant):
     """A group of differential-drive robots and point masses, integrated as arrays.
 
     Backend ``"sim"`` of :func:`herdsman.controller.hal.create_plant`. The module docstring lists
@@ -108,11 +104,6 @@ class ReducedOrderPlant(LifecyclePlant):
         self._x_m = np.zeros(n)
         self._y_m = np.zeros(n)
         self._z_m = np.zeros(n)
-        self._health = np.full(n, Health.OK, dtype=np.int8)
-        self._fault_time_s = np.zeros(n)
-        self._reasons = [""] * n
-        self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
-        self._n_faulted = 0
         self._faulted_joints = np.zeros(0, dtype=np.intp)  # joints of FAULT robots
         self._contacts = self._make_contact_tracker(spec)
         self.contact_events = 0
@@ -241,18 +232,6 @@ class ReducedOrderPlant(LifecyclePlant):
 
     # ---- health -----------------------------------------------------------------------------
 
-    def _set_fault(self, robot_index: int, reason: str, time_s: float) -> None:
-        if self._health[robot_index] == Health.FAULT:
-            return  # the first reason and time are the informative ones
-        self._health[robot_index] = Health.FAULT
-        self._fault_time_s[robot_index] = time_s
-        self._reasons[robot_index] = reason
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted += 1
-        self._update_faulted_joints()
-        group = self._groups[self._group_of_robot[robot_index]]
-        group.disable(np.array([self._row_in_group[robot_index]]))
-
     def _update_faulted_joints(self) -> None:
         self._faulted_joints = np.flatnonzero(
             self._health[self.spec.joint_robot_index] == Health.FAULT
@@ -268,48 +247,12 @@ class ReducedOrderPlant(LifecyclePlant):
             self._set_fault(fault.robot_index, fault.reason, time_s)
             self._next_fault += 1
 
-    def inject_fault(self, robot_index: int, reason: str) -> None:
-        """Make one robot fail now, as a broken motor driver would.
+    def _fault_time_now_s(self) -> float:
+        return self._time_s
 
-        The robot's health becomes FAULT with ``reason``; its ``last_good_time_s`` stays at
-        the current plant time; its joints get no drive (they coast to a stop through the
-        motor lag) and its commands are disabled in what ``write`` returns. A robot that
-        is already faulted keeps its first reason and time.
-
-        Args:
-            robot_index: Index of the robot.
-            reason: Why it failed; shown in ``health_reason``.
-
-        Raises:
-            LifecycleError: the plant is not configured (or is shut down).
-            SpecError: no such robot, or an empty reason.
-        """
-        self._require("inject_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = checked_robot_index(self.spec, robot_index)
-        self._set_fault(index, checked_fault_reason(reason), self._time_s)
-
-    def clear_fault(self, robot_index: int) -> None:
-        """Re-arm a faulted robot: health OK again, starting from its measured state.
-
-        Its joints hold zero goals (they are disabled) until the next ``write``, so the
-        robot never jumps to a target written before the fault. Does nothing to a robot
-        that is not faulted.
-
-        Args:
-            robot_index: Index of the robot.
-
-        Raises:
-            LifecycleError: the plant is not configured (or is shut down).
-            SpecError: no such robot.
-        """
-        self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        index = checked_robot_index(self.spec, robot_index)
-        if self._health[index] != Health.FAULT:
-            return
-        self._health[index] = Health.OK
-        self._reasons[index] = ""
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted -= 1
+    def _on_health_changed(self, robot_index: int) -> None:
+        # Zero goals: a faulted robot coasts to a stop through the motor lag, a re-armed
+        # one holds still until the next write.
         self._update_faulted_joints()
-        group = self._groups[self._group_of_robot[index]]
-        group.disable(np.array([self._row_in_group[index]]))
+        group = self._groups[self._group_of_robot[robot_index]]
+        group.disable(np.array([self._row_in_group[robot_index]]))
