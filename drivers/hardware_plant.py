@@ -271,17 +271,24 @@ class HardwarePlant(LifecyclePlant):
             bus.activate(now_s)
 
     def _on_deactivate(self) -> None:
-        for bus in self._open:
-            bus.stop()
+        self._stop_buses("stop")
 
     def _on_shutdown(self) -> None:
         self._close_all()
 
     def _close_all(self) -> None:
+        self._stop_buses("stop")
         for bus in self._open:
-            bus.stop()
             bus.close()
         self._open = []
+
+    def _stop_buses(self, what: str) -> None:
+        """Stop every open bus, each on its own: one that raises is logged, the rest stop."""
+        for bus in self._open:
+            try:
+                bus.stop()
+            except Exception:  # a stop must never raise; the next bus still has to stop
+                _LOG.exception("%s of bus '%s' failed", what, bus.name)
 
     # -- cycle --------------------------------------------------------------------------
 
@@ -500,11 +507,7 @@ class HardwarePlant(LifecyclePlant):
         for robot in range(self.spec.n_robots):
             if self._health.fault(robot, reason, now_s):
                 self._estop_faulted.add(robot)
-        for bus in self._open:
-            try:
-                bus.stop()
-            except Exception:  # a stop must never raise; the next bus still has to stop
-                _LOG.exception("emergency stop of bus '%s' failed", bus.name)
+        self._stop_buses("emergency stop")
 
     def _on_release_emergency_stop(self) -> None:
         """Clear the faults the emergency stop set; ``activate`` then starts them again.

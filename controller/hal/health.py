@@ -112,7 +112,8 @@ class RobotHealth:
     @property
     def faulted(self) -> BoolArray:
         """(N,) which robots are in FAULT."""
-        return self.codes == _FAULT
+        faulted: BoolArray = self.codes == _FAULT
+        return faulted
 
     def is_faulted(self, index: int) -> bool:
         """Whether robot ``index`` is in FAULT."""

@@ -216,7 +216,7 @@ class CanOpenBus(BusBase):
         self._nodes: list[BaseNode402] = []
         self._info: list[DriveInfo] = []
         # Per-slot state as plain lists: the cycle touches every slot one by one (one frame
-        # each), and at 6-24 drives list indexing is several times cheaper than numpy's.
+        # each), and at 6-24 drives list indexing is cheaper than numpy's per-element access.
         self._fault = [""] * n
         self._stopped = [True] * n
         self._configured = [False] * n

@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from herdsman.config.hardware import BusConfig
+from herdsman.config.hardware import BusConfig, BusProtocol
 from herdsman.drivers.bus import port_lock
 from herdsman.drivers.errors import BusOpenError
 from herdsman.drivers.modbus.bus import ModbusTransactionError, check_read_response, make_client
@@ -76,7 +76,7 @@ def scan_modbus(
         raise ValueError(f"register address must be 0 to 0xFFFF, got {register}")
     config = BusConfig(
         name="scan",
-        protocol=protocol,  # type: ignore[arg-type]
+        protocol=BusProtocol(protocol),
         port=port,
         baud_rate=baud_rate,
         timeout_s=timeout_s,

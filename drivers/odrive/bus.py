@@ -203,7 +203,7 @@ class ODriveCanBus(BusBase):
         self._seen_s: list[dict[Command, float]] = [{} for _ in range(n)]
         self._latest: list[dict[Command, tuple[float, ...]]] = [{} for _ in range(n)]
         # Per-slot state as plain lists: the cycle visits the slots one by one (one frame
-        # each), and at 6-24 axes list indexing is several times cheaper than numpy's.
+        # each), and at 6-24 axes list indexing is cheaper than numpy's per-element access.
         self._fault = [""] * n
         self._armed = [False] * n
         self._stopped = [True] * n
