@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from herdsman.config import ConfigError, load_team
-from herdsman.config.hardware import HardwareLayout
+from herdsman.config import BusProtocol, ConfigError, load_team
+from herdsman.config.hardware import CAN_PROTOCOLS, DEVICE_ID_RANGES, BusConfig, HardwareLayout
 from herdsman.service.assembly import assemble
 
 BASE = """name = "wheels"
@@ -171,3 +171,30 @@ def test_a_wheel_device_outside_velocity_mode_is_refused_with_why(tmp_path: Path
         assemble(_load(tmp_path, text))  # type: ignore[arg-type]
     assert caught.value.key == "devices.wheel_right.mode"
     assert "commands joint velocities" in caught.value.message
+
+
+def test_bus_protocols_come_from_one_enum_and_plain_strings_still_work() -> None:
+    assert [protocol.value for protocol in BusProtocol] == [
+        "dynamixel",
+        "canopen",
+        "odrive_can",
+        "modbus_rtu",
+        "modbus_tcp",
+    ]
+    assert set(DEVICE_ID_RANGES) == set(BusProtocol)
+    assert {BusProtocol.CANOPEN, BusProtocol.ODRIVE_CAN} == CAN_PROTOCOLS
+    description = BusConfig.model_fields["protocol"].description or ""
+    assert all(f"'{protocol}'" in description for protocol in BusProtocol)
+    for protocol in BusProtocol:
+        interface = "virtual" if protocol in CAN_PROTOCOLS else None
+        bus = BusConfig(name="b", protocol=protocol.value, port="p", interface=interface)  # type: ignore[arg-type]
+        assert bus.protocol is protocol
+        assert bus.protocol == protocol.value
+        assert f"{bus.protocol}" == protocol.value
+        assert DEVICE_ID_RANGES[protocol.value] == DEVICE_ID_RANGES[protocol]  # type: ignore[index]
+
+
+def test_an_unknown_protocol_lists_every_protocol_of_the_enum(tmp_path: Path) -> None:
+    err = _error(tmp_path, BASE.replace('protocol = "dynamixel"', 'protocol = "rs485"'))
+    listed = ", ".join(f"'{protocol}'" for protocol in list(BusProtocol)[:-1])
+    assert err.message == f"must be {listed} or '{list(BusProtocol)[-1]}'; got 'rs485'"
