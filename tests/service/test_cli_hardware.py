@@ -59,11 +59,12 @@ def test_a_port_override_must_name_a_bus(capsys: pytest.CaptureFixture[str]) -> 
 
 
 def test_scan_finds_the_servos_of_an_emulated_chain(capsys: pytest.CaptureFixture[str]) -> None:
+    # The emulator is another process, which a busy machine may not schedule at once: a
+    # latency allowance far beyond a USB adapter's keeps every reply inside its timeout.
+    generous = ["--latency-ms", "250"]
     with EmulatorProcess(servos=[(1, "XL430-W250"), (7, "XM430-W350")], baud_rate=57_600) as emu:
         assert emu.url is not None
-        code = main(
-            ["scan", "--port", emu.url, "--baud", "1000000", "--baud", "57600", "--latency-ms", "1"]
-        )
+        code = main(["scan", "--port", emu.url, "--baud", "1000000", "--baud", "57600", *generous])
     out = capsys.readouterr().out
     assert code == EXIT_OK
     assert "2 servo(s)" in out

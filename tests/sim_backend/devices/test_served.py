@@ -20,7 +20,15 @@ def open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
 
 
-def test_pty_emulator_drives_through_the_sdks_own_port_handler() -> None:
+# The emulator runs in another process that a busy machine may not schedule for a while:
+# the SDK's own packet timeouts (two latency timers and 2 ms) get a generous allowance.
+GENEROUS_LATENCY_TIMER_MS = 250.0
+
+
+def test_pty_emulator_drives_through_the_sdks_own_port_handler(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(sdk.port_handler, "LATENCY_TIMER", GENEROUS_LATENCY_TIMER_MS)
     fds = open_fds()
     with EmulatorProcess(ids=[1, 2], model="XL430-W250", transport="pty") as emulator:
         assert emulator.url is not None
@@ -65,7 +73,7 @@ def test_tcp_emulator_through_serial_port_handler() -> None:
     ) as emulator:
         assert emulator.url is not None
         assert emulator.url.startswith("socket://127.0.0.1:")
-        with SerialPortHandler(emulator.url) as port:  # the SDK default 16 ms: a shared machine
+        with SerialPortHandler(emulator.url, latency_timer_ms=GENEROUS_LATENCY_TIMER_MS) as port:
             assert port.openPort()
             packet = sdk.PacketHandler(2.0)
             assert packet.ping(port, 1) == (1020, OK, 0)
