@@ -258,6 +258,18 @@ class GroupConfig(ConfigModel):
         """Name of robot ``index`` (0-based) of this group, e.g. ``"scouts-02"``."""
         return f"{self.name}-{index:0{expanded_name_width(self.count)}d}"
 
+    def robot_index(self, robot_name: str) -> int | None:
+        """The 0-based index of this group's robot called ``robot_name``, or ``None``.
+
+        The inverse of :meth:`robot_name`, found without expanding the group.
+        """
+        prefix, dash, suffix = robot_name.rpartition("-")
+        if not dash or prefix != self.name or not (suffix.isascii() and suffix.isdigit()):
+            return None
+        if len(suffix) != expanded_name_width(self.count) or int(suffix) >= self.count:
+            return None
+        return int(suffix)
+
 
 class RobotConfig(ConfigModel):
     """One robot on its own; its group is its own name."""

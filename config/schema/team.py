@@ -137,9 +137,9 @@ class TeamConfig(ConfigModel):
     def resolved_robots(self) -> list[ResolvedRobot]:
         """Every robot in file order: groups expanded in their order, then single robots.
 
-        Each robot's type has its group's or its own limit overrides applied. Computed on
-        each call, in time linear in the number of robots (100,000 robots take well under a
-        second).
+        Each robot's type has its group's or its own limit overrides applied; the robots of
+        a group share one type and one options mapping. Computed on each call, in time
+        linear in the number of robots.
         """
         resolved: list[ResolvedRobot] = []
         for group in self.groups:
@@ -295,16 +295,17 @@ def _robot_name_clash(
             f"'{name}' is the name of group '{name}'; a single robot is its own group, "
             "so its name must differ from every group's"
         )
-    prefix, dash, suffix = name.rpartition("-")
-    if not dash or prefix not in group_index or not (suffix.isascii() and suffix.isdigit()):
+    prefix = name.rpartition("-")[0]
+    if prefix not in group_index:
         return None
     group = team.groups[group_index[prefix]]
-    if len(suffix) == expanded_name_width(group.count) and int(suffix) < group.count:
-        return (
-            f"robot name '{name}' is also robot #{int(suffix) + 1} of group '{group.name}' "
-            f"(which expands to {group.robot_name(0)} … {group.robot_name(group.count - 1)})"
-        )
-    return None
+    member = group.robot_index(name)
+    if member is None:
+        return None
+    return (
+        f"robot name '{name}' is also robot #{member + 1} of group '{group.name}' "
+        f"(which expands to {group.robot_name(0)} … {group.robot_name(group.count - 1)})"
+    )
 
 
 def _hardware_problems(team: TeamConfig) -> list[tuple[Loc, str]]:
@@ -387,15 +388,8 @@ def _fault_problems(team: TeamConfig) -> list[tuple[Loc, str]]:
     for index, fault in enumerate(team.faults):
         if fault.robot in names:
             continue
-        prefix, _, suffix = fault.robot.rpartition("-")
-        group = groups.get(prefix)
-        if (
-            group is not None
-            and suffix.isascii()
-            and suffix.isdigit()
-            and len(suffix) == expanded_name_width(group.count)
-            and int(suffix) < group.count
-        ):
+        group = groups.get(fault.robot.rpartition("-")[0])
+        if group is not None and group.robot_index(fault.robot) is not None:
             continue
         problems.append(
             (
