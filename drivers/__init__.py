@@ -1,7 +1,9 @@
 """Hardware drivers and the hardware plant: the only code that speaks to real devices.
 
 * :mod:`herdsman.drivers.hardware_plant` — robots' joints mapped onto devices on buses (the
-  ``"hardware"`` backend); :mod:`herdsman.drivers.bus` — what it needs from one bus of devices.
+  ``"hardware"`` backend); :mod:`herdsman.drivers.bus` — what it needs from one bus of devices,
+  and the base class every bus driver shares; :mod:`herdsman.drivers.protocols` — which bus
+  driver and which scanner serve each protocol.
 * :mod:`herdsman.drivers.dynamixel` — Dynamixel Protocol 2.0 servo chains on dynamixel-sdk.
 * :mod:`herdsman.drivers.canopen` — CiA 402 drives over CANopen (python-can, canopen).
 * :mod:`herdsman.drivers.odrive` — ODrive axes over the CAN Simple protocol.
