@@ -1,21 +1,21 @@
-"""Navigation tick + reduced-order plant, 100 → 100,000 robots (issue #3's targets).
+"""Navigation tick + reduced-order plant, 100 → 100,000 robots, against the scaling targets.
 
 Prints one JSON object per line per measured case:
 
 * ``navigation.compile``: numba's compilation of the navigation kernels, measured in a
   child process with an empty cache (what a fresh clone pays once), and the first calls
   in this process (a cache load when the cache is warm);
-* ``navigation.neighbours``: the neighbour search alone (the herding term's visibility:
-  k nearest within a view radius), compiled cell list against the straightforward O(N²)
-  numpy reference run in this process (``ratio`` = reference time / compiled time, only
-  where the reference fits in time: N ≤ 10,000), whether both give the same answer
-  (``agree``, exact equality, also with a limited field of view; ``compiled_ms`` with the
-  library's choice of threads), and its ring search alone, serial and forced split over
-  the threads the library may use (``parallel_speedup``, ``search_threads``; see
-  ``controller.navigation._split``);
-  and ``tracker``: the neighbour tracker the herding term uses (candidate lists reused
-  between updates), over a moving scene at 100 Hz and at 10 Hz, against the fresh search
-  on the same positions, with its own agreement check (see :func:`bench_tracker`);
+* ``navigation.neighbours``: the neighbour search alone (the herding term's visibility: k
+  nearest within a view radius), compiled cell list against the straightforward O(N²) numpy
+  reference (``tests/navigation/references.py``) run in this process (``ratio`` = reference
+  time / compiled time, only where the reference fits in time: N ≤ 10,000), whether both
+  give the same answer (``agree``, exact equality, also with a limited field of view;
+  ``compiled_ms`` with the library's choice of threads), and its ring search alone, serial
+  and forced split over the threads the library may use (``parallel_speedup``,
+  ``search_threads``; see ``controller.navigation._split``); and ``tracker``: the neighbour
+  tracker the herding term uses (candidate lists reused between updates), over a moving
+  scene at 100 Hz and at 10 Hz, against the fresh search on the same positions, with its own
+  agreement check (see :func:`bench_tracker`);
 * ``navigation.tick``: ``NavigationController.update`` + ``LocomotionController.commands``
   + the sim plant's ``read``/``write``/``advance``, in three configurations:
   ``nav_every_tick`` (all at 100 Hz), ``nav_10hz`` (control and plant at 100 Hz,
@@ -30,7 +30,8 @@ Prints one JSON object per line per measured case:
   beside a process that keeps one core busy (``navigation.busy_core``): what the
   measured choice gives when the other core is taken;
 * ``navigation.scaling``: the fitted exponent of cost against N (least squares on log–log)
-  over all measured N and over the two largest, per configuration, with issue #3's targets.
+  over all measured N and over the two largest, per configuration, with the targets
+  (``TARGETS``).
 
 The scene is that of ``benchmarks/reduced_order.py``: robots 2 m apart in lanes on a
 circular course long enough to hold them. When ``controller.navigation.herding`` exists,
@@ -66,14 +67,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
 from reduced_order import _scene, build_scene
 
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import _neighbour_kernels
 from herdsman.controller.navigation._split import set_threads, split_choices, split_threads
 from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
     find_neighbours,
-    find_neighbours_reference,
 )
+from tests.navigation.references import find_neighbours_reference
 
 CONTROL_HZ = 100.0
 SLOW_HZ = 10.0
@@ -224,8 +225,8 @@ def bench_neighbours(
     x = np.ascontiguousarray(position[:, 0])
     y = np.ascontiguousarray(position[:, 1])
     active = np.ones(n, dtype=np.bool_)
-    cell = _kernels.choose_cell_size(x, y, float(k), radius)
-    order, fx, fy, key, start, n_y = _kernels.build_cell_list(x, y, cell)
+    cell = _neighbour_kernels.choose_cell_size(x, y, float(k), radius)
+    order, fx, fy, key, start, n_y = _neighbour_kernels.build_cell_list(x, y, cell)
     sx, sy = x[order], y[order]
     out_index = np.full((n, k), -1, dtype=np.intp)
     out_distance = np.full((n, k), np.inf)
@@ -234,12 +235,12 @@ def bench_neighbours(
     arguments += (out_index, out_distance)
 
     def serial() -> None:
-        _kernels.search_cells(0, n, order, *arguments)
+        _neighbour_kernels.search_cells(0, n, order, *arguments)
 
     threads = max(split_threads(), 2)
 
     def threaded() -> None:
-        _kernels.search_cells_split(threads, n, order, *arguments)
+        _neighbour_kernels.search_cells_split(threads, n, order, *arguments)
 
     threaded()
     serial_s = float(np.median(_timed(serial, seconds=seconds / 2)))

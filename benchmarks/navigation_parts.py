@@ -7,10 +7,11 @@ a warm-up, first with the library's default choice of threads, then on one threa
 and the mean wall time per tick of every navigation kernel called from Python (its split
 form listed separately), with how many calls per tick.
 
-The kernels are timed by wrappers put in place of the ``controller.navigation._kernels``
-attributes after the warm-up, and only where the kernel and its split form are compiled
-already (a kernel compiled later would bind the wrapper): each costs about a microsecond
-per call, so ``cycle_ms`` here is a little above the benchmark's.
+The kernels are timed by wrappers put in place of the attributes of the navigation kernel
+modules (``controller.navigation._*_kernels``) after the warm-up, and only where the kernel
+and its split form are compiled already (a kernel compiled later would bind the wrapper):
+each costs about a microsecond per call, so ``cycle_ms`` here is a little above the
+benchmark's.
 
 Run: ``python benchmarks/navigation_parts.py [--robots 10000] [--ticks 400] [--threads 1]``
 """
@@ -33,17 +34,35 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from machine import describe_machine
 from reduced_order import build_scene
 
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import (
+    _candidate_kernels,
+    _herding_kernels,
+    _neighbour_kernels,
+    _obstacle_kernels,
+    _path_following_kernels,
+    _path_kernels,
+    _steering_kernels,
+)
 from herdsman.controller.navigation._split import set_threads, split_threads
 from herdsman.controller.navigation.herding import HerdingParameters, herding_terms
 
 PERIOD_S = 0.01
 WARM_UP_TICKS = 60
 PARTS = ("read", "navigation", "locomotion", "write", "advance")
+KERNEL_MODULES = (
+    _neighbour_kernels,
+    _candidate_kernels,
+    _path_kernels,
+    _path_following_kernels,
+    _herding_kernels,
+    _steering_kernels,
+    _obstacle_kernels,
+)
 
 
-def _called_from_python() -> list[str]:
-    """The kernels the navigation modules call by attribute (and their split forms)."""
+def _called_from_python() -> dict[str, Any]:
+    """The kernels the navigation modules call by attribute (and their split forms), by name,
+    each with the module it is an attribute of."""
     names = [
         "usable_readings",
         "advance_hints",
@@ -53,11 +72,12 @@ def _called_from_python() -> list[str]:
         "candidates_by_robot",
         "tile_neighbours",
     ]
-    for name in dir(_kernels):
-        if name.endswith("_split") and name != "split_probe":
-            base = name.removesuffix("_split")
-            names += [base, name] if hasattr(_kernels, base) else [name]
-    return names
+    for module in KERNEL_MODULES:
+        for name in dir(module):
+            if name.endswith("_split"):
+                base = name.removesuffix("_split")
+                names += [base, name] if hasattr(module, base) else [name]
+    return {name: module for module in KERNEL_MODULES for name in names if hasattr(module, name)}
 
 
 def _safe_to_wrap(kernels: dict[str, Any]) -> list[str]:
@@ -99,7 +119,8 @@ def run(n: int, ticks: int, threads: int | None, wrap: bool) -> dict[str, Any]:
     spent: dict[str, float] = collections.defaultdict(float)
     calls: collections.Counter[str] = collections.Counter()
     parts = dict.fromkeys(PARTS, 0.0)
-    originals = {name: getattr(_kernels, name) for name in _called_from_python()}
+    modules = _called_from_python()
+    originals = {name: getattr(module, name) for name, module in modules.items()}
     with plant:
         time_s = plant.read().time_s
 
@@ -127,14 +148,14 @@ def run(n: int, ticks: int, threads: int | None, wrap: bool) -> dict[str, Any]:
         try:
             if wrap:
                 for name in _safe_to_wrap(originals):
-                    setattr(_kernels, name, _wrapped(originals[name], name, spent, calls))
+                    setattr(modules[name], name, _wrapped(originals[name], name, spent, calls))
             start = time.perf_counter()
             for _ in range(ticks):
                 tick(record=True)
             cycle_s = (time.perf_counter() - start) / ticks
         finally:
             for name, function in originals.items():
-                setattr(_kernels, name, function)
+                setattr(modules[name], name, function)
     kernels = {
         name: {"ms": round(spent[name] / ticks * 1e3, 4), "calls_per_tick": calls[name] / ticks}
         for name in sorted(spent, key=spent.__getitem__, reverse=True)

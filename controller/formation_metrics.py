@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import BoolArray, FloatArray, Health, IntArray, PlantSpec
-from herdsman.controller.navigation.desired import wrap_angle
 from herdsman.controller.navigation.neighbours import find_neighbours
 from herdsman.controller.runtime.loop import CycleRecord
 
@@ -97,7 +97,7 @@ class FormationMetrics:
         position = state.position_xy_m
         nearest = self._nearest_same_group_m(position, ok)
         has_neighbour = np.isfinite(nearest)
-        heading_error = np.abs(wrap_angle(record.desired.heading_rad - state.yaw_rad))
+        heading_error = np.abs(wrap_angles(record.desired.heading_rad - state.yaw_rad))
         speed_error = np.abs(state.speed_m_s - record.desired.speed_m_s)
         yaw_rate = state.angular_velocity_world_rad_s[:, 2]
         self._track_oscillation(np.where(ok, yaw_rate, np.nan))

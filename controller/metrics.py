@@ -30,7 +30,7 @@ from typing import Any, Final, Protocol
 import numpy as np
 
 from herdsman.controller.hal.types import FloatArray, Health, IntArray, PlantSpec
-from herdsman.controller.navigation.obstacles import Obstacles
+from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.navigation.path import PathProjection
 from herdsman.controller.runtime.loop import CycleRecord
 

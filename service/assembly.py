@@ -22,14 +22,13 @@ from herdsman.controller.hal.types import FloatArray, IntArray, MobilityLimits, 
 from herdsman.controller.locomotion import LocomotionController
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
 from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
-from herdsman.controller.navigation.obstacles import (
-    AvoidanceParameters,
+from herdsman.controller.navigation.obstacle_shapes import (
     Circle,
     MovingObstacle,
     Obstacles,
-    ObstacleTerm,
     Polygon,
 )
+from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.navigation.terms import NavigationTerm
 from herdsman.controller.robot_models import build_spec, joints_for

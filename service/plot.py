@@ -18,7 +18,7 @@ from herdsman.controller.character_metrics import CharacterMetrics
 from herdsman.controller.formation_metrics import FormationSeries
 from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 from herdsman.controller.metrics import GroupTimeSeries
-from herdsman.controller.navigation.obstacles import Obstacles
+from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.runtime.loop import CycleRecord
 from herdsman.controller.runtime.status import CycleStatusLog

@@ -123,7 +123,7 @@ class LocomotionController:
                 f"velocities of {desired.n_robots}"
             )
         if self._every_joint_written:
-            # np.empty: the J zeros would all be overwritten (≈ 3 µs at 20,000 joints).
+            # np.empty: the J zeros would all be overwritten.
             n_joints = self._spec.n_joints
             commands = JointCommands(np.empty(n_joints, dtype=np.int8), np.empty(n_joints))
         else:

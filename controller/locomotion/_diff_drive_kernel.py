@@ -2,7 +2,7 @@
 
 Nothing here is public. :class:`~herdsman.controller.locomotion.diff_drive.DiffDriveLocomotion`
 validates shapes, builds the tables and calls :func:`write_velocity_kernel` and
-:func:`wheel_speeds_kernel`; its ``wheel_speeds_reference`` keeps the whole-array numpy
+:func:`wheel_speeds_kernel`; ``tests/locomotion/references.py`` keeps the whole-array numpy
 formulation these are tested against (``tests/locomotion/test_diff_drive_kernel.py``).
 
 Same bits as numpy
@@ -16,18 +16,18 @@ code's for that robot alone, to the last bit. What may differ:
 
 * on a group: ``wrap_angle`` picks its formula from the largest angle of the whole array,
   so in numpy one robot's large angle can change the last bits of other robots' heading
-  errors; here (:func:`~herdsman.controller.locomotion._scalar.wrap`) each robot's own angle picks
-  it, and a robot's commands depend on its own inputs only.
+  errors; here (:func:`~herdsman.controller.compiled.wrap_angle`) each robot's own angle
+  picks it, and a robot's commands depend on its own inputs only.
 * ``math.cos`` is libm's cosine; ``np.cos`` may use a vectorised one that differs from it
-  by an ulp on some CPUs (on the development machine they agree on every input tried).
+  by an ulp on some CPUs (on others they agree on every input tried).
 
 Cost
 ----
 
-The whole law as one loop over the robots is slow for compiled code (measured about
-12 ns per robot): one robot's chain of dependent operations (three wraps, clips, a
-cosine, a division) is long and the cosine call keeps the processor from overlapping many
-robots. So a call runs four loops, each its own compiled function, over scratch rows:
+The whole law as one loop over the robots is slow for compiled code: one robot's chain of
+dependent operations (three wraps, clips, a cosine, a division) is long and the cosine
+call keeps the processor from overlapping many robots. So a call runs four loops, each its
+own compiled function, over scratch rows:
 
 1. inputs → heading error and clipped speed (branchy: sanitising and wrapping);
 2. the cosine factor (one libm call per moving robot; about half of the total);
@@ -36,23 +36,21 @@ robots. So a call runs four loops, each its own compiled function, over scratch 
    are joints ``2r + first`` and ``2r + first + 1`` (a group of differential drives
    alone), which makes the stores regular enough to vectorise too.
 
-At 10,000 robots that is about 7.5 ns per robot, a quarter of the numpy formulation's
-cost. Index tables are unsigned, which spares every gathered index numba's negative-index
-wrap-around (measured: a quarter of step 1).
+That costs a fraction of the numpy formulation. Index tables are unsigned, which spares
+every gathered index numba's negative-index wrap-around (a large part of step 1's cost).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any, Final, TypeVar, cast
+from typing import Any, Final, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
+from herdsman.controller.compiled import compiled, wrap_angle
 from herdsman.controller.hal.types import CommandMode, FloatArray, Int8Array
-from herdsman.controller.locomotion._scalar import compiled, wrap
 
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
@@ -82,18 +80,7 @@ _NO_FORWARD_ERROR_RAD: Final = 1.5708
 _S_ERROR, _S_SPEED, _S_ALONG = range(3)
 
 
-def _inlined(function: _Function) -> _Function:
-    """:func:`~herdsman.controller.locomotion._scalar.compiled`, inlined into its callers."""
-    options: dict[str, Any] = {
-        "cache": True,
-        "nogil": True,
-        "error_model": "numpy",
-        "inline": "always",
-    }
-    return cast(_Function, njit(**options)(function))
-
-
-@_inlined
+@compiled(inline=True)
 def _clip(value: float, low: float, high: float) -> float:
     """``np.clip`` of one finite value: a bound on a tie, as numpy (so ``-0.0`` → ``0.0``).
 
@@ -104,13 +91,13 @@ def _clip(value: float, low: float, high: float) -> float:
     return bounded if bounded < high else high
 
 
-@_inlined
+@compiled(inline=True)
 def _maximum(first: float, second: float) -> float:
     """``np.maximum`` of two values: NaN if either is, ``second`` on a tie, as numpy."""
     return first if first > second or math.isnan(first) else second
 
 
-@_inlined
+@compiled(inline=True)
 def heading_error_and_speed(
     yaw_rad: float, heading_rad: float, speed_m_s: float, max_speed_m_s: float
 ) -> tuple[float, float]:
@@ -123,19 +110,17 @@ def heading_error_and_speed(
         # angle below π in magnitude as it is, so this is the formula below without the
         # two calls that would change nothing (and mostly without the third).
         difference_rad = heading_rad - yaw_rad
-        error_rad = difference_rad if abs(difference_rad) < math.pi else wrap(difference_rad)
+        error_rad = difference_rad if abs(difference_rad) < math.pi else wrap_angle(difference_rad)
     else:
-        if not (
-            math.isfinite(yaw_rad) and math.isfinite(heading_rad) and math.isfinite(speed_m_s)
-        ):
+        if not (math.isfinite(yaw_rad) and math.isfinite(heading_rad) and math.isfinite(speed_m_s)):
             # Zero heading error and zero speed: zero wheel speeds, by the formulas below.
             yaw_rad, heading_rad, speed_m_s = 0.0, 0.0, 0.0
         # Wrapped before subtracting: the difference of two huge finite angles may overflow.
-        error_rad = wrap(wrap(heading_rad) - wrap(yaw_rad))
+        error_rad = wrap_angle(wrap_angle(heading_rad) - wrap_angle(yaw_rad))
     return error_rad, _clip(speed_m_s, 0.0, max_speed_m_s)
 
 
-@_inlined
+@compiled(inline=True)
 def forward_factor(error_rad: float, limited_speed_m_s: float) -> float:
     """``max(cos e, 0)``, or 0 where the forward speed is 0 whatever the factor.
 
@@ -147,7 +132,7 @@ def forward_factor(error_rad: float, limited_speed_m_s: float) -> float:
     return 0.0
 
 
-@_inlined
+@compiled(inline=True)
 def wheel_pair(
     heading_gain_per_s: float,
     error_rad: float,
@@ -270,8 +255,8 @@ def _wheel_speeds_into_pairs(
     """Steps 3 and 4 at once where robot r's wheels are joints ``first + 2r`` and ``+ 1``.
 
     That is the layout of a group of differential drives alone; the stores then form a
-    regular pattern that LLVM vectorises along with step 3 (measured: about a sixth of
-    the whole call saved at 10,000 robots).
+    regular pattern that LLVM vectorises along with step 3, a good part of the whole call
+    saved.
     """
     count = error_rad.shape[0]
     pair_mode = mode[first_joint : first_joint + 2 * count]
@@ -309,8 +294,8 @@ def write_velocity_kernel(
     table's wheel rows are then not read); −1 that they are not. No bounds are checked:
     the caller makes sure the index table fits these shapes.
     """
-    # Scratch for the whole group rather than in blocks: measured faster at 10,000
-    # robots, and (a reused heap block, no page faults) no slower at 100,000.
+    # Scratch for the whole group rather than in blocks: faster for groups of thousands,
+    # and (a reused heap block, no page faults) no slower for far larger ones.
     scratch = np.empty((3, index.shape[1]))
     error_rad, limited_speed_m_s, along = scratch[_S_ERROR], scratch[_S_SPEED], scratch[_S_ALONG]
     _gathered_errors(

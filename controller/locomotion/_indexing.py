@@ -1,10 +1,11 @@
-"""Index arrays as slices where they can be: gathers and scatters by slice are views."""
+"""Index helpers of the locomotion controllers: a model's joints, index arrays as slices."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from herdsman.controller.hal.types import IntArray
+from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.types import IntArray, PlantSpec
 
 
 def compact_index(indices: IntArray) -> slice | IntArray:
@@ -29,3 +30,17 @@ def compact_index(indices: IntArray) -> slice | IntArray:
     if step <= 0 or not np.array_equal(np.diff(indices), np.full(indices.size - 1, step)):
         return indices
     return slice(start, start + step * (indices.size - 1) + 1, step)
+
+
+def model_joints(spec: PlantSpec, robots: IntArray, joint_name: str, model: str) -> IntArray:
+    """Flat index of joint ``joint_name`` of each of ``robots`` (all of model ``model``).
+
+    Raises:
+        SpecError: a robot lacks the joint.
+    """
+    joints = spec.joint_indices(joint_name)[robots]
+    missing = robots[joints < 0]
+    if missing.size:
+        name = spec.robots[int(missing[0])].name
+        raise SpecError(f"robot {name!r} is a {model} robot without a {joint_name!r} joint")
+    return joints

@@ -34,7 +34,7 @@ Heading and balance: steer torque
 
 A bicycle turns by leaning, and leans by steering (it steers "into the fall"):
 
-1. yaw-rate demand ``ψ̇_d = clip(k_ψ · wrap(ψ_d − ψ), ±max_turn_rate)`` (the robot's limit;
+1. yaw-rate demand ``ψ̇_d = clip(k_ψ · wrap_angle(ψ_d − ψ), ±max_turn_rate)`` (the robot's limit;
    a proportional loop lags a steadily turning course by ψ̇/k_ψ, so k_ψ = 1.5/s keeps a
    rider within about a metre of its lane through the course's bends at 6 m/s);
 2. roll for that turn in steady state ``φ_d = clip(−atan(v ψ̇_d / g), ±φ_max)`` (a left turn,
@@ -69,9 +69,9 @@ Cost
 ----
 
 The laws run as one compiled pass over the bicycles per tick (numba, the PD law of
-:func:`herdsman.controller.joint.pd_efforts` inlined): a few µs per tick for the peloton's 6
-riders, where the same laws as whole-array numpy operations took about 120 µs, a sixth of
-the whole loop at 1 kHz physics (``benchmarks/bicycles.py``).
+:func:`herdsman.controller.joint.pd_efforts` inlined): for a handful of riders the same laws
+as whole-array numpy operations cost many times as much, a noticeable part of the whole
+loop at 1 kHz physics (``benchmarks/bicycles.py`` measures it).
 ``tests/locomotion/test_bicycle_kernel.py`` keeps that numpy formulation and checks that
 both agree.
 """
@@ -85,6 +85,7 @@ from typing import Final
 
 import numpy as np
 
+from herdsman.controller.compiled import compiled, wrap_angle
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import (
     CommandMode,
@@ -95,7 +96,8 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from herdsman.controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
+from herdsman.controller.locomotion._indexing import model_joints
+from herdsman.controller.locomotion._scalar import clip, pd_effort
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
 
@@ -312,7 +314,7 @@ def _bicycle_kernel(
 
         # Heading → yaw rate → roll for the turn → steer angle that balances it.
         control_speed = speed if speed >= min_speed else min_speed
-        heading_error = wrap(wrap(heading_d) - wrap(yaw))
+        heading_error = wrap_angle(wrap_angle(heading_d) - wrap_angle(yaw))
         turn_rate = parameters[_P_TURN_RATE, r]
         yaw_rate_d = clip(heading_gain * heading_error, -turn_rate, turn_rate)
         roll_d = clip(-math.atan(control_speed * yaw_rate_d / GRAVITY_M_S2), -max_roll, max_roll)

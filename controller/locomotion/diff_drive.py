@@ -2,7 +2,7 @@
 
 For every differential-drive robot at once:
 
-* heading error ``e = wrap(heading_d − yaw)``;
+* heading error ``e = wrap(heading_d − yaw)`` (into [−π, π));
 * yaw rate ``ω = clip(heading_gain · e, ±max_turn_rate)`` (a proportional heading loop);
 * forward speed ``v = clip(speed_d, 0, max_speed) · max(cos e, 0)``: the part of the desired
   velocity along the robot's heading, so a robot facing away turns on the spot instead of
@@ -21,15 +21,15 @@ Cost
 in one compiled call (numba, :mod:`herdsman.controller.locomotion._diff_drive_kernel`, which says
 how it is split into loops and why): ``write`` reads each robot's yaw, desired heading and
 speed straight from the group's arrays and stores its two VELOCITY commands in place, with
-no numpy gathers, scatters or temporaries. At 10,000 robots that is about a quarter of
-the cost of the whole-array numpy formulation (measured 0.075 ms against 0.29 ms), which
-:meth:`DiffDriveLocomotion.wheel_speeds_reference` and
-:meth:`DiffDriveLocomotion.write_reference` keep and ``tests/locomotion`` compares against.
+no numpy gathers, scatters or temporaries: a fraction of the cost of the whole-array
+numpy formulation, which ``tests/locomotion/references.py`` keeps and the tests compare
+against.
 
 The results are the numpy formulation's to the last bit for each robot taken alone. Taken
-as a group they may differ in the last bits of a heading error: ``wrap_angle`` picks its
-formula from the largest angle of the whole array, the compiled pass from each robot's own
-angles, so a robot's commands depend on its own inputs only.
+as a group they may differ in the last bits of a heading error: the array wrap
+(:func:`~herdsman.controller.compiled.wrap_angles`) picks its formula from the largest
+angle of the whole array, the compiled pass (:func:`~herdsman.controller.compiled.wrap_angle`)
+from each robot's own angles, so a robot's commands depend on its own inputs only.
 """
 
 from __future__ import annotations
@@ -42,7 +42,6 @@ import numpy.typing as npt
 
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import (
-    CommandMode,
     FloatArray,
     IntArray,
     JointCommands,
@@ -50,18 +49,9 @@ from herdsman.controller.hal.types import (
     PlantState,
 )
 from herdsman.controller.locomotion import _diff_drive_kernel as kernel
-from herdsman.controller.locomotion._indexing import compact_index
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.locomotion._indexing import model_joints
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT
-
-
-def _joint_indices(spec: PlantSpec, robots: IntArray, joint_name: str) -> IntArray:
-    joints = spec.joint_indices(joint_name)[robots]
-    missing = robots[joints < 0]
-    if missing.size:
-        name = spec.robots[int(missing[0])].name
-        raise SpecError(f"robot {name!r} is a {DIFF_DRIVE} robot without a {joint_name!r} joint")
-    return joints
 
 
 def _first_pair_joint(left: IntArray, right: IntArray) -> int:
@@ -123,8 +113,8 @@ class DiffDriveLocomotion:
             )
         robots = spec.robots_with_model(DIFF_DRIVE)
         self._robots = robots
-        left = _joint_indices(spec, robots, WHEEL_LEFT)
-        right = _joint_indices(spec, robots, WHEEL_RIGHT)
+        left = model_joints(spec, robots, WHEEL_LEFT, DIFF_DRIVE)
+        right = model_joints(spec, robots, WHEEL_RIGHT, DIFF_DRIVE)
         wheel_radius_m = np.array([spec.robots[i].wheel_radius_m for i in robots], float)
         track_width_m = np.array([spec.robots[i].track_width_m for i in robots], float)
         for values, what in (
@@ -164,10 +154,6 @@ class DiffDriveLocomotion:
         self._attitude_shape = (spec.n_robots, 3)
         self._robot_shape = (spec.n_robots,)
         self._joint_shape = (spec.n_joints,)
-        # The reference write's gathers and scatters, as slices where they can be.
-        self._robot_slice = compact_index(robots)
-        self._left = compact_index(left)
-        self._right = compact_index(right)
         _warm_kernels()
 
     @property
@@ -195,7 +181,7 @@ class DiffDriveLocomotion:
 
         Returns:
             ``(left, right)``, each (R,) in rad/s, finite and within the joint limits;
-            each robot's are :meth:`wheel_speeds_reference`'s for that robot alone.
+            each robot's are those of the whole-array formulation for that robot alone.
 
         Raises:
             ValueError: an input that does not broadcast to (R,).
@@ -210,45 +196,6 @@ class DiffDriveLocomotion:
             self._heading_gain_per_s, yaw, heading, speed, self._parameters, left, right
         )
         return left, right
-
-    def wheel_speeds_reference(
-        self, yaw_rad: FloatArray, heading_rad: FloatArray, speed_m_s: FloatArray
-    ) -> tuple[FloatArray, FloatArray]:
-        """:meth:`wheel_speeds` as whole-array numpy operations (the first implementation).
-
-        Several times slower; kept as the formulation the compiled pass is tested and
-        measured against. See the module docstring for how the two may differ.
-
-        Args:
-            yaw_rad: (R,) current yaw of each of the R robots, in rad.
-            heading_rad: (R,) desired heading, in rad.
-            speed_m_s: (R,) desired speed, in m/s.
-
-        Returns:
-            ``(left, right)``, each (R,) in rad/s, finite and within the joint limits.
-        """
-        finite = np.isfinite(yaw_rad) & np.isfinite(heading_rad) & np.isfinite(speed_m_s)
-        if not finite.all():
-            # Zero heading error and zero speed: zero wheel speeds, by the formulas below.
-            yaw_rad = np.where(finite, yaw_rad, 0.0)
-            heading_rad = np.where(finite, heading_rad, 0.0)
-            speed_m_s = np.where(finite, speed_m_s, 0.0)
-        # Wrapped before subtracting: the difference of two huge finite angles may overflow.
-        error = wrap_angle(wrap_angle(heading_rad) - wrap_angle(yaw_rad))
-        turn = np.clip(
-            self._heading_gain_per_s * error, -self._max_turn_rate_rad_s, self._max_turn_rate_rad_s
-        )
-        forward = np.clip(speed_m_s, 0.0, self._max_speed_m_s) * np.maximum(np.cos(error), 0.0)
-        rim = turn * self._half_track_m
-        left = (forward - rim) * self._inverse_wheel_radius_per_m
-        right = (forward + rim) * self._inverse_wheel_radius_per_m
-        # The larger fraction of its limit either wheel asks for; above 1, both are scaled.
-        over = np.maximum(
-            np.abs(left) * self._inverse_left_limit_s_rad,
-            np.abs(right) * self._inverse_right_limit_s_rad,
-        )
-        scale = 1.0 / np.maximum(over, 1.0)
-        return left * scale, right * scale
 
     def write(self, state: PlantState, desired: DesiredVelocity, commands: JointCommands) -> None:
         """Write VELOCITY commands for this controller's wheels into ``commands``.
@@ -287,25 +234,3 @@ class DiffDriveLocomotion:
             mode,
             value,
         )
-
-    def write_reference(
-        self, state: PlantState, desired: DesiredVelocity, commands: JointCommands
-    ) -> None:
-        """:meth:`write` through :meth:`wheel_speeds_reference` (gathers and scatters).
-
-        Several times slower; kept as the formulation the compiled pass is tested and
-        measured against.
-
-        Args:
-            state: State of the whole group (each robot's yaw is read).
-            desired: Desired velocity of every robot of the spec.
-            commands: Commands of the whole plant, (J,), modified in place.
-        """
-        robots = self._robot_slice
-        left, right = self.wheel_speeds_reference(
-            state.yaw_rad[robots], desired.heading_rad[robots], desired.speed_m_s[robots]
-        )
-        commands.mode[self._left] = CommandMode.VELOCITY
-        commands.mode[self._right] = CommandMode.VELOCITY
-        commands.value[self._left] = left
-        commands.value[self._right] = right

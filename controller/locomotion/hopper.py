@@ -26,7 +26,7 @@ Raibert's three-part controller (M. H. Raibert, *Legged Robots That Balance*, MI
    the leg where it is, and the targets' velocity is the leg's, so the PD acts as
    ``τ = k θ + b ω`` on the body's tilt θ and rate ω.
 4. **Heading — the reaction wheel.** The body turns toward ψ* with ``τ_body = k_ψ
-   wrap(ψ* − ψ) − b_ψ ψ̇``, made by the wheel's reaction (the wheel gets ``−τ_body``),
+   wrap_angle(ψ* − ψ) − b_ψ ψ̇``, made by the wheel's reaction (the wheel gets ``−τ_body``),
    whatever the phase; a light damping of the wheel's own speed keeps it from winding up.
 
 Phases come from the leg's compression, as on Raibert's machines: stance while the leg is
@@ -42,10 +42,9 @@ current yaw; a hip joint whose state is not finite gets zero effort, as from
 :func:`herdsman.controller.joint.pd_efforts`.
 
 The four parts run as one compiled pass over the hoppers (numba), the law of
-:func:`herdsman.controller.joint.pd_efforts` inlined for the hips: about 15 µs per tick for 105
-hoppers on the 2-core development machine, where the same laws as whole-array numpy
-operations took about 200 µs (``tests/locomotion/hopper_reference.py`` keeps that
-formulation; ``tests/locomotion/test_hopper_kernel.py`` checks both agree along hopping
+:func:`herdsman.controller.joint.pd_efforts` inlined for the hips: a fraction of the cost of
+the same laws as whole-array numpy operations (``tests/locomotion/hopper_reference.py``
+keeps that formulation; ``tests/locomotion/test_hopper_kernel.py`` checks both agree along hopping
 runs).
 """
 
@@ -58,6 +57,7 @@ from typing import Final
 
 import numpy as np
 
+from herdsman.controller.compiled import compiled, wrap_angle
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import (
     BoolArray,
@@ -69,7 +69,8 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from herdsman.controller.locomotion._scalar import clip, compiled, model_joints, pd_effort, wrap
+from herdsman.controller.locomotion._indexing import model_joints
+from herdsman.controller.locomotion._scalar import clip, pd_effort
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
 
@@ -442,7 +443,7 @@ def _hopper_kernel(
             thrust = _maximum(wanted, 0.0) if leg_rate > 0.0 else _maximum(-wanted, 0.0)
 
         # 4. Heading through the reaction wheel.
-        yaw_error = wrap(wrap(heading) - (yaw if math.isfinite(yaw) else heading))
+        yaw_error = wrap_angle(wrap_angle(heading) - (yaw if math.isfinite(yaw) else heading))
         body_torque = yaw_k * yaw_error - yaw_b * wz
         wheel = -body_torque - wheel_b * wheel_rate
         if not math.isfinite(wheel):

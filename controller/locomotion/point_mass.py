@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import (
     CommandMode,
     FloatArray,
@@ -19,7 +18,7 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.locomotion._indexing import compact_index, model_joints
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
 
@@ -37,16 +36,7 @@ class PointMassLocomotion:
     def __init__(self, spec: PlantSpec) -> None:
         robots = spec.robots_with_model(POINT_MASS)
         self._robots = robots
-        joints = []
-        for joint_name in (DRIVE_X, DRIVE_Y):
-            indices = spec.joint_indices(joint_name)[robots]
-            missing = robots[indices < 0]
-            if missing.size:
-                name = spec.robots[int(missing[0])].name
-                raise SpecError(
-                    f"robot {name!r} is a {POINT_MASS} robot without a {joint_name!r} joint"
-                )
-            joints.append(indices)
+        joints = [model_joints(spec, robots, name, POINT_MASS) for name in (DRIVE_X, DRIVE_Y)]
         self._drive_x = compact_index(joints[0])
         self._drive_y = compact_index(joints[1])
         self._robot_slice = compact_index(robots)

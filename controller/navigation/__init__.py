@@ -28,7 +28,7 @@ from herdsman.controller.navigation.controller import (
     NavigationController,
     NavigationParameters,
 )
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import (
     HerdingParameters,
     HerdingTerm,
@@ -36,14 +36,13 @@ from herdsman.controller.navigation.herding import (
     herding_terms,
 )
 from herdsman.controller.navigation.limits import clamp_to_mobility
-from herdsman.controller.navigation.obstacles import (
-    AvoidanceParameters,
+from herdsman.controller.navigation.obstacle_shapes import (
     Circle,
     MovingObstacle,
     Obstacles,
-    ObstacleTerm,
     Polygon,
 )
+from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
 from herdsman.controller.navigation.path import CatmullRomPath, PathProjection
 from herdsman.controller.navigation.path_following import PathFollowing, PathTarget
 from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
@@ -75,5 +74,4 @@ __all__ = [
     "requested_threads",
     "set_threads",
     "split_threads",
-    "wrap_angle",
 ]

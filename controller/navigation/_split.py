@@ -1,9 +1,9 @@
 """Row kernels over both cores: when to split a pass over robots, and by how much.
 
-The navigation kernels (:mod:`herdsman.controller.navigation._kernels`) are loops over robots in
-which a robot's results depend only on the inputs, never on another robot's results. A
-kernel ``K(lo, hi, *args)`` that computes rows ``[lo, hi)`` can therefore run in chunks on
-several threads and give the same outputs, to the last bit, as one pass over all rows.
+The navigation kernels (``_split_kernels`` says which) are loops over robots in which a
+robot's results depend only on the inputs, never on another robot's results. A kernel
+``K(lo, hi, *args)`` that computes rows ``[lo, hi)`` can therefore run in chunks on several
+threads and give the same outputs, to the last bit, as one pass over all rows.
 Each such kernel has a companion ``K_split(chunks, n, *args)``, compiled with numba's
 ``parallel=True``, which runs its chunks with ``prange``. :func:`run_rows` picks between
 the two per call.
@@ -15,13 +15,12 @@ When a call is split
   service with an API thread may do; without a safe layer every call stays serial.
 * Not in a child forked from a process that split calls: the GNU OpenMP runtime does not
   survive ``fork`` (a child that used it would hang), so a forked child stays serial.
-* Not below :data:`MIN_ROWS_TO_SPLIT` rows: a parallel region costs about 10 µs to start
-  and end on the development machine, more than a small pass saves.
-* Not when measuring says serial is faster. Splitting gains 1.8–1.9× per pass on a
-  2-core machine while the other core is idle, but when another process holds that core
-  the pass waits for a thread that is not running: measured on the development machine
-  with one busy-looping process beside it, a 0.65 ms pass split in two took 0.35 ms at
-  the median, 1.1–1.5 ms on average and 4.5–8 ms at the 95th percentile. So each kernel
+* Not below :data:`MIN_ROWS_TO_SPLIT` rows: starting and ending a parallel region costs
+  more than a small pass saves.
+* Not when measuring says serial is faster. Splitting nearly halves a pass on a 2-core
+  machine while the other core is idle, but when another process holds that core the pass
+  waits for a thread that is not running, and a split pass is then often slower on
+  average, and far slower in its tail, than a serial one. So each kernel
   keeps a running mean of its time per row in both modes, runs in the faster one, and
   now and then tries the other once to follow a change of load (every
   :data:`PROBE_EVERY` calls after a switch, up to :data:`MAX_PROBE_EVERY` while the
@@ -213,13 +212,13 @@ def _numba() -> Any:
 def _safe_layer_loads() -> bool:
     """Start numba's thread pool on a thread-safe layer, if one is installed."""
     numba = _numba()
-    from herdsman.controller.navigation import _kernels
+    from herdsman.controller.navigation import _split_kernels
 
     configured = numba.config.THREADING_LAYER
     if configured == "default" and "NUMBA_THREADING_LAYER" not in os.environ:
         numba.config.THREADING_LAYER = "threadsafe"
     try:
-        _kernels.split_probe(2)
+        _split_kernels.split_probe(2)
     except ValueError:  # no layer of the kind asked for could be loaded
         numba.config.THREADING_LAYER = configured
         return False

@@ -54,7 +54,7 @@ import numpy.typing as npt
 
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
-from herdsman.controller.navigation import _kernels, _trig
+from herdsman.controller.navigation import _steering_kernels, _trig
 from herdsman.controller.navigation._split import run_rows
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
@@ -128,7 +128,7 @@ def wanted_heading(
     Returns ``(wanted_rad, cos_error)``, (N,) each: the heading of ``d`` (else of the path
     direction), in rad, and the cosine of its difference from the current yaw.
 
-    For ``_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
+    For ``_steering_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
     ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a compiled
     pass calls, and within an ulp of it) and
     :func:`~herdsman.controller.navigation._trig.sin_cos_into`
@@ -320,7 +320,7 @@ class NavigationController:
             active_array = np.asarray(active, dtype=np.bool_)
             if active_array.shape != (n,):
                 raise SpecError(f"active has shape {active_array.shape}, expected ({n},)")
-        all_usable = _kernels.usable_readings(
+        all_usable = _steering_kernels.usable_readings(
             position,
             velocity,
             yaw,
@@ -338,7 +338,7 @@ class NavigationController:
         target = self._following.compute(position, velocity, self._hint_s_m)
         projection = target.projection
         hint = np.empty(n)
-        if _kernels.advance_hints(
+        if _steering_kernels.advance_hints(
             projection.s_m,
             target.along_track_speed_m_s,
             period_s,
@@ -374,7 +374,7 @@ class NavigationController:
         )
         sums = self._vote_sums(context)
         # Steps 2 (after the votes) to 4 of the module docstring, and the substitution for
-        # robots not enabled, in one compiled pass (``_kernels.steer_and_clamp``): the
+        # robots not enabled, in one compiled pass (``_steering_kernels.steer_and_clamp``): the
         # numpy operations of ``clamp_to_mobility`` and friends, one robot at a time. Arrays
         # go in as they are (numba takes any strides): no contiguous copies.
         heading = np.empty(n)
@@ -382,8 +382,8 @@ class NavigationController:
         dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
         wanted, wanted_cos_error = wanted_heading(target.direction_xy, sums, yaw)
         run_rows(
-            _kernels.steer_and_clamp,
-            _kernels.steer_and_clamp_split,
+            _steering_kernels.steer_and_clamp,
+            _steering_kernels.steer_and_clamp_split,
             n,
             target.direction_xy,
             dx,
@@ -478,7 +478,7 @@ class NavigationController:
                         f"{type(term).__name__} asked for speeds of shape {speed.shape}, "
                         f"expected ({n},)"
                     )
-            _kernels.accumulate_vote(
+            _steering_kernels.accumulate_vote(
                 direction,
                 weight,
                 gate,

@@ -13,38 +13,6 @@ from herdsman.controller.hal.types import FloatArray
 MIN_VECTOR_NORM: Final = 1e-9
 """Vectors shorter than this (in their unit) have no direction: they keep a fallback heading."""
 
-_TWO_PI: Final = 2.0 * np.pi
-# Below this magnitude, wrapping by floor loses less than 1e-6 rad.
-_FAST_WRAP_LIMIT_RAD: Final = 1e9
-
-
-def wrap_angle(angle_rad: npt.ArrayLike) -> FloatArray:
-    """Angles wrapped into [−π, π).
-
-    Args:
-        angle_rad: Angles in rad, any shape.
-
-    Returns:
-        Same shape, in [−π, π); NaN stays NaN and ±inf becomes NaN. Angles already in
-        (−π, π) come back as they are (possibly the input array itself).
-    """
-    angle = np.asarray(angle_rad, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        largest = float(np.max(np.abs(angle), initial=0.0))
-    if largest < np.pi:
-        return angle
-    if not largest < _FAST_WRAP_LIMIT_RAD:
-        # Exact (fmod-based) and slower: only for huge or non-finite angles.
-        with np.errstate(invalid="ignore"):
-            exact: FloatArray = np.mod(angle + np.pi, _TWO_PI) - np.pi
-            return np.where(exact >= np.pi, -np.pi, exact)
-    # floor instead of np.mod: three times faster, and exact enough for these angles;
-    # the two corrections keep rounding from leaving the interval.
-    wrapped: FloatArray = angle - _TWO_PI * np.floor((angle + np.pi) * (1.0 / _TWO_PI))
-    wrapped -= _TWO_PI * (wrapped >= np.pi)
-    wrapped += _TWO_PI * (wrapped < -np.pi)
-    return wrapped
-
 
 @dataclass(frozen=True)
 class DesiredVelocity:

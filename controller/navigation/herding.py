@@ -10,7 +10,7 @@ neighbour search per update:
 
 Everything is computed for the whole group at once over the ``k = n_neighbours`` nearest
 visible neighbours of each robot, by compiled loops over robots
-(:mod:`herdsman.controller.navigation._kernels`); no Python loop over robots.
+(``_herding_kernels``); no Python loop over robots.
 
 Visibility
 ----------
@@ -121,20 +121,18 @@ compiled pass over each robot's row of
 k neighbours that does all the per-(robot, neighbour) work of both terms — the hidden test
 (O(k²) per robot, on the row's offsets read once), the compaction, eq. 3 with its weights,
 ė's weighted mean velocity and velocity matching's plain mean — and one O(N) pass for
-eq. 4–5, the speed and the vote weights. Measured on the 2-core development machine at
-100,000 robots and k = 6 (uniform random scene, robot indices unrelated to position): the
-pass ≈ 18 ms (the numpy code it replaced: ≈ 28 ms for the hidden test, ≈ 38 ms for eq. 3,
-more for velocity matching and compaction), eq. 4–5 and the votes ≈ 2 ms, beside the
-search (≈ 40–60 ms). The numpy code is kept as the reference in
-``tests/navigation/test_herding_kernels.py``, which the kernels match to 1e-9.
+eq. 4–5, the speed and the vote weights: the numpy code it replaced spent its time on
+memory traffic over (N, k) temporaries, several times the pass's. The numpy code is kept
+as the reference in ``tests/navigation/test_herding_kernels.py``, which the kernels match
+to 1e-9.
 
-That pass now runs on blocks of 64 robots, slot by slot, so that its square roots,
-divisions and hidden tests become SIMD loops without branches (the per-robot form,
-kept as ``_kernels.herd_neighbourhood_rows``, spent its time on mispredicted branches in
-front of dependent divisions): 1.4 → 0.6 ms at 10,000 robots, with the same results to the
-bit. Inside a :class:`~herdsman.controller.navigation.controller.NavigationController` whose
-terms start with the herding term (and its velocity-matching term), the votes of both and
-the path term's are summed in one more pass (:meth:`HerdingTerm.vote_sums`) instead of
+That pass runs on blocks of 64 robots, slot by slot, so that its square roots, divisions
+and hidden tests become SIMD loops without branches (the per-robot form, kept as
+``_herding_kernels.herd_neighbourhood_rows``, spends its time on mispredicted branches in
+front of dependent divisions), with the same results to the bit. Inside a
+:class:`~herdsman.controller.navigation.controller.NavigationController` whose terms start
+with the herding term (and its velocity-matching term), the votes of both and the path
+term's are summed in one more pass (:meth:`HerdingTerm.vote_sums`) instead of
 building each vote and adding it; ``tests/navigation/test_fused_navigation.py`` checks
 both against the step-by-step code, to the bit.
 """
@@ -150,7 +148,7 @@ import numpy as np
 import numpy.typing as npt
 
 from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
-from herdsman.controller.navigation import _kernels, _trig
+from herdsman.controller.navigation import _herding_kernels, _trig
 from herdsman.controller.navigation._split import run_rows
 from herdsman.controller.navigation.neighbours import Neighbourhood, NeighbourTracker
 from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
@@ -309,7 +307,7 @@ class _HerdState:
             n, k = self.visible.shape
             index = np.empty((n, k), dtype=np.intp)
             distance = np.empty((n, k))
-            _kernels.compact_visible(
+            _herding_kernels.compact_visible(
                 self.found.index, self.found.distance_m, self.visible, index, distance
             )
             self._compacted = Neighbourhood(index, distance)
@@ -361,7 +359,9 @@ def hidden_neighbours(position_xy_m: npt.ArrayLike, neighbour_index: npt.ArrayLi
         )
     _check_indices(index, n)
     hidden: BoolArray = np.zeros(index.shape, dtype=np.bool_)
-    _kernels.hidden_mask(np.ascontiguousarray(position), np.ascontiguousarray(index), hidden)
+    _herding_kernels.hidden_mask(
+        np.ascontiguousarray(position), np.ascontiguousarray(index), hidden
+    )
     return hidden
 
 
@@ -420,7 +420,7 @@ def herd_positions(
     targets = np.empty((n, k, 2))
     weight = np.empty((n, k))
     has = np.empty(n, dtype=np.bool_)
-    _kernels.herd_positions(
+    _herding_kernels.herd_positions(
         np.ascontiguousarray(position),
         np.ascontiguousarray(index),
         spacing_m,
@@ -503,8 +503,8 @@ def _float_xy(values: npt.ArrayLike) -> FloatArray:
     """(N, 2) float64 ``values`` as the kernels take them: any strides, no copy.
 
     A plant's ``position_xy_m`` is a strided view of its (N, 3) array. The kernels index
-    it as it is (measured: the herding pass as fast on the view as on a copy), so the two
-    copies per update that made it contiguous are gone.
+    it as it is (the herding pass is as fast on the view as on a copy), so no update copies
+    it to make it contiguous.
     """
     array: FloatArray = np.asarray(values, dtype=np.float64)
     return array
@@ -546,7 +546,7 @@ def _vote_weights(
     """
     n = vector_xy.shape[0]
     out = np.empty(n)
-    _kernels.vote_weights(
+    _herding_kernels.vote_weights(
         vector_xy,
         reference_speed_m_s,
         has_neighbours,
@@ -678,7 +678,7 @@ class HerdingTerm:
         reference = _per_robot(context.path_target.speed_m_s, n)
         direction = np.empty((n, 2))
         speed = np.empty(n)
-        _kernels.herding_votes(
+        _herding_kernels.herding_votes(
             self._velocity_xy_m_s(context),
             state.error_xy_m,
             state.error_rate_xy_m_s,
@@ -708,7 +708,7 @@ class HerdingTerm:
 
         What :class:`~herdsman.controller.navigation.controller.NavigationController` would sum from
         path following, :meth:`compute` and ``matching.compute`` (in that order), without
-        the intermediate votes (:func:`herdsman.controller.navigation._kernels.herding_vote_sums`):
+        the intermediate votes (``_herding_kernels.herding_vote_sums``):
         the same operations, so the same sums to the bit. The controller uses it when its
         terms start with this term (and its velocity-matching term).
 
@@ -734,8 +734,8 @@ class HerdingTerm:
         n = state.has_neighbours.shape[0]
         sums = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))
         run_rows(
-            _kernels.herding_vote_sums,
-            _kernels.herding_vote_sums_split,
+            _herding_kernels.herding_vote_sums,
+            _herding_kernels.herding_vote_sums_split,
             n,
             target.direction_xy,
             target.edge_urgency,
@@ -767,7 +767,7 @@ class HerdingTerm:
         """Search, hidden-neighbour filter, eq. 3 and neighbour velocities, once per context.
 
         Everything after the search is one compiled pass over each robot's neighbour row
-        (:func:`herdsman.controller.navigation._kernels.herd_neighbourhood`); both terms read it.
+        (``_herding_kernels.herd_neighbourhood``); both terms read it.
         """
         if context is self._context and self._shared is not None:
             return self._shared
@@ -792,8 +792,8 @@ class HerdingTerm:
         has = np.empty(n, dtype=np.bool_)
         spacing_m = self._parameters.spacing_m
         run_rows(
-            _kernels.herd_neighbourhood,
-            _kernels.herd_neighbourhood_split,
+            _herding_kernels.herd_neighbourhood,
+            _herding_kernels.herd_neighbourhood_split,
             n,
             position,
             velocity,

@@ -15,8 +15,9 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import FloatArray
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 
 
 def _per_robot(values: npt.ArrayLike, n: int, name: str) -> FloatArray:
@@ -104,12 +105,12 @@ def clamp_to_mobility(
     current_heading = _per_robot(current_heading_rad, n, "current_heading_rad")
     current_known = np.isfinite(current_heading)
     # Wrap before subtracting: the difference of two huge finite angles may overflow.
-    reference = wrap_angle(np.where(current_known, current_heading, 0.0))
+    reference = wrap_angles(np.where(current_known, current_heading, 0.0))
     wanted = np.where(
-        heading_finite, wrap_angle(np.where(heading_finite, desired.heading_rad, 0.0)), reference
+        heading_finite, wrap_angles(np.where(heading_finite, desired.heading_rad, 0.0)), reference
     )
     reference = np.where(current_known, reference, wanted)
-    change = wrap_angle(wanted - reference)
+    change = wrap_angles(wanted - reference)
     change = np.minimum(np.maximum(change, -max_heading_change), max_heading_change)
-    heading = wrap_angle(reference + change)
+    heading = wrap_angles(reference + change)
     return DesiredVelocity(heading, speed)

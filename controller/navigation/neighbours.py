@@ -7,7 +7,7 @@ by distance, ties by index, so the result is deterministic.
 
 Method
 ------
-:func:`find_neighbours` runs a compiled cell list (:mod:`herdsman.controller.navigation._kernels`,
+:func:`find_neighbours` runs a compiled cell list (``_neighbour_kernels``,
 numba): robots are counting-sorted into square cells, O(N), and each robot searches rings
 of cells around its own, nearest first, until no unsearched cell can hold a closer visible
 robot than the k it has. Cells are sized from the density the robots see, about the
@@ -16,25 +16,21 @@ times k candidates whatever the view radius; a group spread over a large area ke
 its occupied cells, so memory stays O(N). A crowd of coincident robots costs O(k) per
 robot; a crowd packed far tighter than an eighth of the view radius without coinciding
 (all in one cell) costs what it would over every pair of that crowd.
-:func:`find_neighbours_reference` is the same visibility computed the straightforward
-way, every pair, O(N²): the tests and the benchmark compare the two, and they agree
-exactly (same arithmetic, same tie-break).
+The same visibility computed the straightforward way, every pair, O(N²), is kept in
+``tests/navigation/references.py``: the tests and ``benchmarks/navigation.py`` compare the
+two, and they agree exactly (same arithmetic, same tie-break).
 
-Measured with ``benchmarks/navigation.py`` on the development machine (2-core 2.6 GHz
-Xeon; robots 2 m apart in lanes, k = 6, view radius 5 m, one thread): 4 ms for 10,000
-robots (the O(N²) reference: 0.8–1.0 s, ~200× slower) and 38 ms for 100,000, cost
-growing as N^1.0; about as fast as the k-d tree search it replaces (scipy's cKDTree,
-compiled C++) on such scenes, and unlike it exact with a limited field of view (the tree
-was asked for 3(k + 1) candidates and the cone applied after) and deterministic on ties.
-The search stays on one thread: see :mod:`herdsman.controller.navigation._kernels`.
+The cost grows linearly with N. The search is about as fast as a k-d tree search (scipy's
+cKDTree, compiled C++) on lanes of robots, and unlike it exact with a limited field of
+view (a tree is asked for a multiple of k candidates and the cone applied after) and
+deterministic on ties.
 
 :class:`NeighbourTracker` gives the same answers for a group that moves a little between
 calls, from candidate lists (a Verlet list) kept between calls and rebuilt only when the
-robots may have moved too far relative to each other; the herding term uses it. Measured
-in the benchmark's scene at 10,000 robots navigated at 100 Hz: ≈ 0.5–0.7 ms per call
-instead of ≈ 4 ms; at 100,000 robots navigated at 10 Hz (0.12 m per call, robots closing
-on the centre line) about as costly as the fresh search on average (a rebuild costs ≈ 3
-fresh searches and lists last ≈ 5 calls), so it pays where updates are frequent.
+robots may have moved too far relative to each other; the herding term uses it. It pays
+where updates are frequent relative to how fast robots move relative to each other (lists
+then last many calls); where they would not last long enough to pay for their builds, it
+falls back to the fresh search.
 """
 
 from __future__ import annotations
@@ -46,7 +42,7 @@ from typing import Final
 import numpy as np
 
 from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
-from herdsman.controller.navigation import _background, _kernels
+from herdsman.controller.navigation import _background, _candidate_kernels, _neighbour_kernels
 from herdsman.controller.navigation._split import (
     MIN_ROWS_TO_SPLIT,
     helper_threads_allowed,
@@ -56,8 +52,6 @@ from herdsman.controller.navigation._split import (
 _FULL_VIEW_RAD: Final = 2.0 * math.pi
 # A field of view this close to 2π is the full circle (no cone test).
 _FULL_VIEW_TOLERANCE_RAD: Final = 1e-12
-# Pairs per chunk of the O(N²) reference (a few 8 MB temporaries).
-_REFERENCE_PAIRS_PER_CHUNK: Final = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -220,21 +214,21 @@ def find_neighbours(
 def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
     """:func:`find_neighbours` into prefilled ``result``: a cell list, then its ring search.
 
-    The search (:func:`~herdsman.controller.navigation._kernels.search_cells`) may be split over
+    The search (``_neighbour_kernels.search_cells``) may be split over
     threads.
     """
     n = query.n_robots
     if n < 2:
         return result
-    cell_m = _kernels.choose_cell_size(
+    cell_m = _neighbour_kernels.choose_cell_size(
         query.x, query.y, query.k / query.view_fraction, query.view_radius_m
     )
-    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
+    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _neighbour_kernels.build_cell_list(
         query.x, query.y, cell_m
     )
     run_rows(
-        _kernels.search_cells,
-        _kernels.search_cells_split,
+        _neighbour_kernels.search_cells,
+        _neighbour_kernels.search_cells_split,
         n,
         order,
         fraction_x,
@@ -257,64 +251,6 @@ def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
     return result
 
 
-def find_neighbours_reference(
-    position_xy_m: FloatArray,
-    *,
-    k: int,
-    view_radius_m: float,
-    heading_rad: FloatArray | None = None,
-    fov_rad: float = 2.0 * math.pi,
-    active: BoolArray | None = None,
-) -> Neighbourhood:
-    """:func:`find_neighbours` computed over every pair of robots, O(N²), in numpy.
-
-    The straightforward formulation of the same visibility, for tests and benchmarks:
-    every pair's distance and cone test, in chunks of rows so that memory stays bounded,
-    then each row's visible robots sorted by (distance, index). Results are identical to
-    :func:`find_neighbours` (the same arithmetic in the same order).
-
-    Args:
-        position_xy_m: (N, 2) finite positions, in metres.
-        k: Most neighbours per robot (≥ 1).
-        view_radius_m: Largest distance at which a robot sees another (> 0), in metres.
-        heading_rad: (N,) finite headings, in rad; needed when ``fov_rad`` < 2π.
-        fov_rad: Full angle of the forward field of view, in (0, 2π], in rad.
-        active: (N,) robots that look; inactive robots see nobody but are seen.
-
-    Returns:
-        The neighbourhood, as :func:`find_neighbours`.
-
-    Raises:
-        ValueError: as :func:`find_neighbours`.
-    """
-    query = _validated(position_xy_m, k, view_radius_m, heading_rad, fov_rad, active)
-    result = query.empty()
-    n = query.n_robots
-    x, y = query.x, query.y
-    rows_per_chunk = max(1, _REFERENCE_PAIRS_PER_CHUNK // max(n, 1))
-    for first in range(0, n, rows_per_chunk):
-        rows = np.arange(first, min(n, first + rows_per_chunk))
-        dx = x[None, :] - x[rows, None]
-        dy = y[None, :] - y[rows, None]
-        with np.errstate(over="ignore"):  # robots ~1e154 m apart: inf, i.e. not visible
-            distance = np.sqrt(dx * dx + dy * dy)
-        visible = distance <= query.view_radius_m
-        visible[np.arange(rows.size), rows] = False  # never itself
-        visible &= query.active[rows, None]
-        if query.limited_view:
-            along = dx * query.forward_x[rows, None] + dy * query.forward_y[rows, None]
-            visible &= along >= query.cos_half_fov * distance - 1e-12
-        row, column = np.nonzero(visible)
-        seen_m = distance[row, column]
-        order = np.lexsort((column, seen_m, row))  # by row, then distance, then index
-        row, column, seen_m = row[order], column[order], seen_m[order]
-        rank = np.arange(row.size) - np.searchsorted(row, row, side="left")
-        kept = rank < query.k
-        result.index[rows[row[kept]], rank[kept]] = column[kept]
-        result.distance_m[rows[row[kept]], rank[kept]] = seen_m[kept]
-    return result
-
-
 # Candidate-list storage: first allocation, and the most kept, per robot (see
 # NeighbourTracker). A group too crowded for that is searched afresh every update.
 _CANDIDATES_PER_ROBOT: Final = 24
@@ -334,10 +270,8 @@ _SKIN_RANGE_FRACTION: Final = (0.05, 0.25)
 _INITIAL_SKIN_FRACTION: Final = 0.1
 # With builds in the background, the next lists are started once the relative-motion
 # bound has used this fraction of the current lists' skin: they are then ready (a build
-# takes a few calls' time) before the current ones run out. Measured in the benchmark's
-# 10,000-robot tick, three scenes interleaved: 0.75 gave the lowest mean tick (3.29–3.38
-# ms, against 3.44–3.67 at 0.5 and 3.79 at 0.3: fewer builds competing for the cores);
-# at 0.9 the build often came late and the caller waited (95th percentile 11 ms).
+# takes a few calls' time) before the current ones run out. Earlier starts mean more
+# builds competing for the cores; later ones (0.9) often came late and the caller waited.
 _BACKGROUND_START_FRACTION: Final = 0.75
 
 
@@ -364,19 +298,19 @@ class NeighbourTracker:
 
     At a build, every robot gets the list of robots that could become one of its k nearest
     visible neighbours before the robots have moved a *skin* ``s`` relative to each other
-    (:func:`herdsman.controller.navigation._kernels.collect_candidates`): with a full field of view
+    (``_candidate_kernels.collect_candidates``): with a full field of view
     those within ``min(R, d_k + s) + s`` (``R`` the view radius, ``d_k`` the robot's k-th
     nearest distance within R), else within ``R + s``, sorted by distance. Each later call
     bounds how far any two robots that matter may have moved relative to each other: the
     smaller of twice the largest displacement, and a bound from a tiling of the plane
     (each tile's robots compared with one of them, tiles with their neighbours:
-    :func:`~herdsman.controller.navigation._kernels.query_candidates`), which stays small where
+    ``_candidate_kernels.query_candidates``), which stays small where
     robots move together. While that bound is at most ``s``, each robot scans only its
     list, nearest first, and stops at the first candidate that, however the two moved, is
     now farther than its k-th best. The tests on every candidate are those of the full
     search, on the same coordinates, so the answer is the same to the last bit (the tests
-    compare it with :func:`find_neighbours_reference` over moving scenes). Otherwise the
-    lists are rebuilt (one cell-list ring search, 1.3–2 times a full search). The lists
+    compare it with the O(N²) reference over moving scenes). Otherwise the
+    lists are rebuilt (one cell-list ring search, somewhat more than a full search). The lists
     depend only on positions: headings, the ``active`` mask, even which robot sits in
     which row may change between calls.
 
@@ -390,25 +324,19 @@ class NeighbourTracker:
     ``_MAX_CANDIDATES_PER_ROBOT`` per robot (many robots nearly coincident) is searched
     afresh for the next ``_FRESH_UPDATES_AFTER_OVERFLOW`` calls.
 
-    Measured with ``benchmarks/navigation.py`` (its scene: robots 2 m apart in lanes, k = 6,
-    R = 5 m, moving at 1.2 m/s plus a fixed random 0.2 m/s each; 2-core VM with another
-    process busy): per call at 100 Hz, 1.6 ms against 9.0 ms for :func:`find_neighbours`
-    at 10,000 robots and 13.8 ms against 42 ms at 100,000 (one build every ≈ 16–60
-    calls); inside the benchmark's navigation tick (10,000 robots at 100 Hz) ≈ 0.6 ms per
-    call against ≈ 4 ms (builds on the caller's thread; with builds in the background,
-    below, the scan alone: ≈ 0.5 ms on one thread). At 10 Hz the lists would last only
-    ≈ 5 calls there, so the tracker falls back to fresh searches and costs what they cost
-    (ratio 0.8–1.0).
+    ``benchmarks/navigation.py`` measures the tracker against :func:`find_neighbours` on
+    lanes of moving robots: at a 100 Hz call rate lists last many calls and a call costs a
+    fraction of a fresh search; at 10 Hz they would last only a few calls, so the tracker
+    falls back to fresh searches and costs what they cost.
 
     Builds in the background: for a large group (``MIN_ROWS_TO_SPLIT`` robots or more) on
     a machine with a second core, once the bound has used three quarters of the skin,
     the next lists are built on a helper thread (:mod:`herdsman.controller.navigation._background`)
     from a copy of that call's positions, while the current lists go on answering; the
     next call after the build takes them, and a call whose lists ran out first waits for
-    them. A rebuild was ≈ 10 ms at 10,000 robots, one update in ≈ 30, on the caller's
-    thread: a 100 Hz loop missed its period at every rebuild (the benchmark's 95th
-    percentile of a tick went from ≈ 6.4 to ≈ 3.4 ms). Building from a snapshot before a
-    list's end means about 1.3 times as many builds, all on the helper thread. Lists
+    them. A rebuild on the caller's thread costs several calls' time at once, enough for a
+    100 Hz loop to miss its period at every rebuild; building from a snapshot before a
+    list's end means somewhat more builds, all on the helper thread. Lists
     built from earlier positions are still exact: each call bounds the motion since
     *their* build. Off with one thread (:func:`~herdsman.controller.navigation._split.set_threads`
     ``(1)``, ``HERDSMAN_THREADS=1``).
@@ -518,7 +446,7 @@ class NeighbourTracker:
             and lists.n_robots == n
             and not self._adapt_skin(float(self._moved[1]) / (lists.updates + 1))
         ):
-            # Lists would not last long enough to pay for their build (≈ 3 fresh
+            # Lists would not last long enough to pay for their build (a few fresh
             # searches): search afresh for a while, then measure again.
             self._lists = None
             self._fresh_updates_left = _FRESH_UPDATES_WHEN_SHORT_LIVED
@@ -646,9 +574,9 @@ class NeighbourTracker:
         on the helper thread, which is to take one core only).
         """
         n = x.size
-        cell_m = _kernels.choose_cell_size(x, y, k_effective, radius_m)
-        order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
-            x, y, cell_m
+        cell_m = _neighbour_kernels.choose_cell_size(x, y, k_effective, radius_m)
+        order, fraction_x, fraction_y, cell_key, cell_start, n_y = (
+            _neighbour_kernels.build_cell_list(x, y, cell_m)
         )
         sorted_x = x[order]
         sorted_y = y[order]
@@ -684,11 +612,13 @@ class NeighbourTracker:
             candidate = self._candidate
             distance = self._candidate_distance
             if not split:
-                total = _kernels.collect_candidates_range(0, n, *arguments, candidate, distance)
+                total = _candidate_kernels.collect_candidates_range(
+                    0, n, *arguments, candidate, distance
+                )
             else:
                 total = run_rows(
-                    _kernels.collect_candidates_range,
-                    _kernels.collect_candidates_split,
+                    _candidate_kernels.collect_candidates_range,
+                    _candidate_kernels.collect_candidates_split,
                     n,
                     *arguments,
                     candidate,
@@ -701,7 +631,7 @@ class NeighbourTracker:
             self._capacity_per_robot = min(2 * self._capacity_per_robot, _MAX_CANDIDATES_PER_ROBOT)
         by_robot_start = np.empty(n + 1, dtype=np.intp)
         storage.room_for(total, n)
-        _kernels.candidates_by_robot(
+        _candidate_kernels.candidates_by_robot(
             order,
             start,
             candidate,
@@ -714,14 +644,14 @@ class NeighbourTracker:
         # be among its neighbours while nobody moved more than (T − R) / 2, stood in the
         # 3 × 3 tiles around i's at the build.
         tile_m = 2.0 * (radius_m + 2.0 * skin_m + slack_m)
-        tile_order, _, _, tile_key, tile_start, tile_rows = _kernels.build_cell_list(
+        tile_order, _, _, tile_key, tile_start, tile_rows = _neighbour_kernels.build_cell_list(
             x, y, max(tile_m, cell_m)
         )
         n_tiles = tile_key.size
         tile = np.empty(n, dtype=np.intp)
         tile[tile_order] = np.repeat(np.arange(n_tiles), np.diff(tile_start))
         adjacent = np.empty((n_tiles, 9), dtype=np.intp)
-        _kernels.tile_neighbours(tile_key, tile_rows, adjacent)
+        _candidate_kernels.tile_neighbours(tile_key, tile_rows, adjacent)
         return _CandidateLists(
             build_x=x.copy(),  # x may be a view of the caller's array, updated in place
             build_y=y.copy(),
@@ -774,7 +704,7 @@ class _CandidateLists:
 
     def query(self, query: _Query, moved: FloatArray, result: Neighbourhood) -> bool:
         """Fill ``result`` from the lists; False (``moved`` set) if they may be stale."""
-        if not _kernels.query_candidates(
+        if not _candidate_kernels.query_candidates(
             query.x,
             query.y,
             self.build_x,
@@ -791,8 +721,8 @@ class _CandidateLists:
             return False
         n = self.n_robots
         run_rows(
-            _kernels.scan_candidates,
-            _kernels.scan_candidates_split,
+            _candidate_kernels.scan_candidates,
+            _candidate_kernels.scan_candidates_split,
             n,
             query.x,
             query.y,

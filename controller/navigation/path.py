@@ -49,18 +49,15 @@ Speed
 The queries navigation makes every tick (:meth:`~CatmullRomPath.project` with hints,
 :meth:`~CatmullRomPath.point_at`, :meth:`~CatmullRomPath.tangent_at`,
 :meth:`~CatmullRomPath.wrap_s`) run as compiled per-robot loops
-(:mod:`herdsman.controller.navigation._kernels`) over a table holding each segment's quantities in
+(``_path_kernels``) over a table holding each segment's quantities in
 one row, with the same arithmetic as the vectorised numpy formulation they replace (its
 results are reproduced to the bit; ``tests/navigation/test_path_kernels.py`` keeps that
-formulation as the reference). Measured on the development machine (2 cores) for 100,000
-robots on a closed course: a hinted projection 11.5 → 3.5 ms, ``point_at`` 2.5 → 1.1 ms,
-``tangent_at`` 2.8 → 1.4 ms.
+formulation as the reference); each query costs a fraction of its numpy formulation.
 
 A hinted projection is two compiled passes, the hints' segments and the walks from them,
 and they check the inputs as they go (finite points, which hints are missing, whether any
-point is beyond the edge): the numpy passes that did this took a quarter of the projection
-at 10,000 robots (0.33 → 0.25 ms there). The two passes stay separate: fused, they measured
-slower.
+point is beyond the edge), so no numpy pass over the points precedes them. The two passes
+stay separate: fused, they are slower (see ``_path_kernels.hint_segments``).
 """
 
 from __future__ import annotations
@@ -73,8 +70,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import FloatArray, IntArray
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import _path_kernels
 from herdsman.controller.navigation._split import run_rows
 
 KNOT_ALPHA: Final = 0.5
@@ -184,10 +182,6 @@ def _segment_coefficients(points: FloatArray, *, closed: bool) -> FloatArray:
     return np.stack([p1, slope_start, c2, c3], axis=1)
 
 
-def _wrap_angle(angle_rad: FloatArray) -> FloatArray:
-    return np.mod(angle_rad + np.pi, 2.0 * np.pi) - np.pi
-
-
 class CatmullRomPath:
     """A course's centre line and edges, arc-length parametrised.
 
@@ -261,7 +255,8 @@ class CatmullRomPath:
             fine_param = np.append(fine_segment + fine_u, float(n_segments))
             fine_velocity = self._evaluate(fine_param, order=1)[:, :2]
             fine_heading = np.arctan2(fine_velocity[:, 1], fine_velocity[:, 0])
-            fine_turn_rad = np.abs(_wrap_angle(np.diff(fine_heading)))
+            # The exact wrap, also below π: the sampling was made with it.
+            fine_turn_rad = np.abs(wrap_angles(np.diff(fine_heading), exact=True))
             coarse = np.maximum.reduceat(fine_turn_rad, fine_start) > _MAX_TURN_PER_SAMPLE_RAD / 2
             if not coarse.any():
                 break
@@ -351,26 +346,26 @@ class CatmullRomPath:
 
     def _build_kernel_tables(self) -> None:
         # The compiled queries read one row per sample with every quantity of its segment
-        # (see controller.navigation._kernels); the segment columns of the last row, which
+        # (the ``_path_kernels`` columns); the segment columns of the last row, which
         # starts no segment, are padding.
         n_samples = self._vertex_x.size
-        table = np.zeros((n_samples, _kernels.N_COLUMNS))
+        table = np.zeros((n_samples, _path_kernels.N_COLUMNS))
         for column, values in (
-            (_kernels.VERTEX_X, self._vertex_x),
-            (_kernels.VERTEX_Y, self._vertex_y),
-            (_kernels.VERTEX_Z, self._vertex_z),
-            (_kernels.TANGENT_X, self._tangent_x),
-            (_kernels.TANGENT_Y, self._tangent_y),
-            (_kernels.SAMPLE_S, self._sample_s_m),
-            (_kernels.SEGMENT_X, self._segment_x),
-            (_kernels.SEGMENT_Y, self._segment_y),
-            (_kernels.SEGMENT_Z, self._segment_z),
-            (_kernels.SEGMENT_LENGTH, self._segment_length_m),
-            (_kernels.INVERSE_LENGTH_SQ, self._inverse_length_sq),
-            (_kernels.DIRECTION_X, self._direction_x),
-            (_kernels.DIRECTION_Y, self._direction_y),
-            (_kernels.SEGMENT_START_S, self._segment_start_s_m),
-            (_kernels.SEGMENT_END_S, self._segment_end_s_m),
+            (_path_kernels.VERTEX_X, self._vertex_x),
+            (_path_kernels.VERTEX_Y, self._vertex_y),
+            (_path_kernels.VERTEX_Z, self._vertex_z),
+            (_path_kernels.TANGENT_X, self._tangent_x),
+            (_path_kernels.TANGENT_Y, self._tangent_y),
+            (_path_kernels.SAMPLE_S, self._sample_s_m),
+            (_path_kernels.SEGMENT_X, self._segment_x),
+            (_path_kernels.SEGMENT_Y, self._segment_y),
+            (_path_kernels.SEGMENT_Z, self._segment_z),
+            (_path_kernels.SEGMENT_LENGTH, self._segment_length_m),
+            (_path_kernels.INVERSE_LENGTH_SQ, self._inverse_length_sq),
+            (_path_kernels.DIRECTION_X, self._direction_x),
+            (_path_kernels.DIRECTION_Y, self._direction_y),
+            (_path_kernels.SEGMENT_START_S, self._segment_start_s_m),
+            (_path_kernels.SEGMENT_END_S, self._segment_end_s_m),
         ):
             table[: values.size, column] = values
         table.setflags(write=False)
@@ -378,7 +373,7 @@ class CatmullRomPath:
         self._before_segment = np.ascontiguousarray(self._neighbour_segment[0], dtype=np.int64)
         self._after_segment = np.ascontiguousarray(self._neighbour_segment[2], dtype=np.int64)
         self._bucket_segment_i64 = np.ascontiguousarray(self._bucket_segment, dtype=np.int64)
-        self._wrap_mode = _kernels.WRAP_CLOSED if self._closed else _kernels.WRAP_OPEN
+        self._wrap_mode = _path_kernels.WRAP_CLOSED if self._closed else _path_kernels.WRAP_OPEN
 
     def _evaluate(self, param: FloatArray, *, order: int) -> FloatArray:
         """(n, 3) position (order 0) or derivative d/du (1) or d²/du² (2) at global params."""
@@ -445,7 +440,7 @@ class CatmullRomPath:
 
     @property
     def wrap_mode(self) -> int:
-        """How the compiled queries bring arc lengths onto this path (``_kernels.WRAP_*``)."""
+        """How the compiled queries bring arc lengths onto this path (``_path_kernels.WRAP_*``)."""
         return int(self._wrap_mode)
 
     @property
@@ -453,7 +448,7 @@ class CatmullRomPath:
         """What the compiled arc-length queries read about this path.
 
         ``(table, bucket_per_m, bucket_segment, buckets_exact)``, as
-        :mod:`herdsman.controller.navigation._kernels` takes them.
+        ``_path_kernels`` takes them.
         """
         return self._table, self._bucket_per_m, self._bucket_segment_i64, self._buckets_exact
 
@@ -478,7 +473,7 @@ class CatmullRomPath:
         # exactly the length.
         flat = np.ascontiguousarray(s.reshape(-1))
         wrapped = np.empty_like(flat)
-        if _kernels.wrap_closed(flat, length, wrapped):
+        if _path_kernels.wrap_closed(flat, length, wrapped):
             return wrapped[0] if s.ndim == 0 else wrapped.reshape(s.shape)
         # Huge or non-finite arc lengths: exact fmod, NaN stays NaN.
         with np.errstate(invalid="ignore"):
@@ -488,10 +483,10 @@ class CatmullRomPath:
 
     def _on_path(
         self,
-        kernel: _kernels.ArcLengthKernel,
+        kernel: _path_kernels.ArcLengthKernel,
         s_m: npt.ArrayLike,
         *outputs: npt.NDArray[np.float64] | npt.NDArray[np.int64],
-        split: _kernels.ArcLengthKernel | None = None,
+        split: _path_kernels.ArcLengthKernel | None = None,
     ) -> None:
         """Run a compiled arc-length query, wrapping exactly where the fast wrap cannot.
 
@@ -519,7 +514,7 @@ class CatmullRomPath:
         s = np.ascontiguousarray(self.wrap_s(s))
         if not np.isfinite(s).all():
             raise ValueError("arc lengths s_m must be finite")
-        query(_kernels.WRAP_NONE)
+        query(_path_kernels.WRAP_NONE)
 
     def _locate(self, s_m: npt.ArrayLike) -> tuple[IntArray, FloatArray, tuple[int, ...]]:
         """Polyline segment and fraction along it of (wrapped) arc lengths, flattened.
@@ -533,7 +528,9 @@ class CatmullRomPath:
         size = math.prod(shape)
         segment = np.empty(size, dtype=np.int64)
         fraction = np.empty(size)
-        self._on_path(_kernels.locate, s_m, segment, fraction, split=_kernels.locate_split)
+        self._on_path(
+            _path_kernels.locate, s_m, segment, fraction, split=_path_kernels.locate_split
+        )
         return segment.astype(np.intp, copy=False), fraction, shape
 
     def point_at(self, s_m: npt.ArrayLike) -> FloatArray:
@@ -553,7 +550,7 @@ class CatmullRomPath:
         """
         shape = np.shape(s_m)
         out = np.empty((math.prod(shape), 3))
-        self._on_path(_kernels.point_at, s_m, out)
+        self._on_path(_path_kernels.point_at, s_m, out)
         return out.reshape(*shape, 3)
 
     def tangent_at(self, s_m: npt.ArrayLike) -> FloatArray:
@@ -574,7 +571,7 @@ class CatmullRomPath:
         """
         shape = np.shape(s_m)
         out = np.empty((math.prod(shape), 2))
-        self._on_path(_kernels.tangent_at, s_m, out)
+        self._on_path(_path_kernels.tangent_at, s_m, out)
         return out.reshape(*shape, 2)
 
     def heading_at(self, s_m: npt.ArrayLike) -> FloatArray:
@@ -768,7 +765,7 @@ class CatmullRomPath:
         """The hinted search of :meth:`project`, and the largest distance it left.
 
         Two compiled passes: the segment of every hint
-        (:func:`herdsman.controller.navigation._kernels.hint_segments`; none where a hint is not
+        (``_path_kernels.hint_segments``; none where a hint is not
         finite), then the walks from them (:meth:`_feet`), which check the points. A point
         without a hint gets an infinite distance, so the global search replaces it.
 
@@ -787,8 +784,8 @@ class CatmullRomPath:
         n = hint.size
         start = np.empty(n, dtype=np.int64)
         if not run_rows(
-            _kernels.hint_segments,
-            _kernels.hint_segments_split,
+            _path_kernels.hint_segments,
+            _path_kernels.hint_segments_split,
             n,
             hint,
             self._wrap_mode,
@@ -801,7 +798,7 @@ class CatmullRomPath:
         ):
             # A hint the fast wrap cannot bring onto the path: every finite hint is wrapped
             # exactly, as _locate does for a query.
-            start.fill(_kernels.NO_START)
+            start.fill(_path_kernels.NO_START)
             hinted = np.flatnonzero(np.isfinite(hint))
             start[hinted], _, _ = self._locate(hint[hinted])
         return self._feet(points, start, window_m)
@@ -828,11 +825,11 @@ class CatmullRomPath:
         The lateral offset is the signed length of the perpendicular offset; beyond an open
         path's end, only the part across the path.
 
-        Compiled (:func:`herdsman.controller.navigation._kernels.project`): one pass per point.
+        Compiled (``_path_kernels.project``): one pass per point.
 
         Args:
             points: (n, 2) points, in metres (any strides: the kernel reads them in place).
-            start: (n,) segment each walk starts from (``_kernels.NO_START``: none, the
+            start: (n,) segment each walk starts from (``_path_kernels.NO_START``: none, the
                 point's distance is then infinite).
             window_m: Largest arc length to walk.
 
@@ -847,8 +844,8 @@ class CatmullRomPath:
         feet = _Feet.empty(n)
         farthest_m = float(
             run_rows(
-                _kernels.project,
-                _kernels.project_split,
+                _path_kernels.project,
+                _path_kernels.project_split,
                 n,
                 points,
                 np.ascontiguousarray(start, dtype=np.int64),
@@ -865,7 +862,7 @@ class CatmullRomPath:
                 feet.distance_m,
             )
         )
-        if farthest_m == _kernels.PROJECTION_FALLBACK:
+        if farthest_m == _path_kernels.PROJECTION_FALLBACK:
             raise ValueError("points_xy must be finite")
         return feet, farthest_m
 

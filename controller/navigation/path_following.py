@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from herdsman.controller.hal.types import BoolArray, FloatArray
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import _path_following_kernels
 from herdsman.controller.navigation._split import run_rows
 from herdsman.controller.navigation.path import CatmullRomPath, PathProjection
 
@@ -132,8 +132,9 @@ class PathFollowing:
         self._keep_lane = keep_lane
         # A kept lane lies where the edge urge is still zero.
         self._lane_limit_m = path.half_width_m - self._edge_margin_m
-        # What ``_kernels.follow_path`` reads besides the robots' arrays, gathered once (the
-        # path does not change): a tick then passes them on without looking each one up.
+        # What ``_path_following_kernels.follow_path`` reads besides the robots' arrays,
+        # gathered once (the path does not change): a tick then passes them on without
+        # looking each one up.
         self._follow_constants = (
             path.half_width_m,
             self._edge_margin_m,
@@ -232,12 +233,13 @@ class PathFollowing:
         urgency = np.empty(n)
         outside = np.empty(n, dtype=np.bool_)
         target = np.empty((n, 2))
-        # Everything after the projection in one compiled pass (``_kernels.follow_path``),
-        # the numpy steps below one robot at a time; those run only where the fast wrap of
-        # an arc length gives up (huge or non-finite arc lengths).
+        # Everything after the projection in one compiled pass
+        # (``_path_following_kernels.follow_path``), the numpy steps below one robot at a
+        # time; those run only where the fast wrap of an arc length gives up (huge or
+        # non-finite arc lengths).
         done = run_rows(
-            _kernels.follow_path,
-            _kernels.follow_path_split,
+            _path_following_kernels.follow_path,
+            _path_following_kernels.follow_path_split,
             n,
             position,
             velocity,
@@ -260,11 +262,11 @@ class PathFollowing:
             urgency = self.edge_urgency(projection.lateral_m)
             outside = np.abs(projection.lateral_m) > path.half_width_m
             target = self._targets(s, projection.lateral_m, urgency)
-            # The rest, per robot in one compiled pass (``_kernels.follow_targets``):
+            # The rest, per robot in one compiled pass (``_path_following_kernels.follow_targets``):
             # direction to the target (the tangent for robots standing on it, e.g. at the
             # end of an open path), braking profile, speed, and the velocity along and
             # across the path.
-            _kernels.follow_targets(
+            _path_following_kernels.follow_targets(
                 0,
                 n,
                 target,

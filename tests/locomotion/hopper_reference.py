@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
@@ -22,14 +23,13 @@ from herdsman.controller.hal.types import (
     PlantState,
 )
 from herdsman.controller.joint import JointGains, pd_efforts
-from herdsman.controller.locomotion._indexing import compact_index
-from herdsman.controller.locomotion._scalar import model_joints
+from herdsman.controller.locomotion._indexing import compact_index, model_joints
 from herdsman.controller.locomotion.hopper import (
     HopperGains,
     hip_angles_for,
     rotation_from_rpy,
 )
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
 
 
@@ -205,9 +205,7 @@ class HopperLocomotionReference:
             np.concatenate((flight_roll, flight_pitch)),
         )
         target = np.clip(target, self._hip_min_rad, self._hip_max_rad)
-        target_rate = np.where(
-            stance2, hip_velocity + np.concatenate((rate_roll, rate_pitch)), 0.0
-        )
+        target_rate = np.where(stance2, hip_velocity + np.concatenate((rate_roll, rate_pitch)), 0.0)
         hip_stance = pd_efforts(
             self._stance_gains,
             target_position=target,
@@ -234,7 +232,7 @@ class HopperLocomotionReference:
         thrust = np.where(stance & np.isfinite(leg_m) & np.isfinite(leg_rate), thrust, 0.0)
 
         # 4. Heading through the reaction wheel.
-        yaw_error = wrap_angle(wrap_angle(heading) - np.where(np.isfinite(yaw), yaw, heading))
+        yaw_error = wrap_angles(wrap_angles(heading) - np.where(np.isfinite(yaw), yaw, heading))
         body_torque = (
             g.yaw_stiffness_n_m_rad * yaw_error - g.yaw_damping_n_m_s_rad * omega_world[:, 2]
         )
@@ -266,9 +264,7 @@ class HopperLocomotionReference:
             plausible = (measured > 0.3 * self.stance_time_s[liftoff]) & (
                 measured < 3.0 * self.stance_time_s[liftoff]
             )
-            self.stance_time_s[liftoff] = np.where(
-                plausible, measured, self.stance_time_s[liftoff]
-            )
+            self.stance_time_s[liftoff] = np.where(plausible, measured, self.stance_time_s[liftoff])
             self._liftoff_z_m[liftoff] = height_m[liftoff]
         self.in_stance = (self.in_stance | touchdown) & ~liftoff
         apex = ~self.in_stance & (self._last_vz_m_s > 0.0) & (vertical_m_s <= 0.0)

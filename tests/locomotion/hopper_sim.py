@@ -53,9 +53,7 @@ class HopperRun:
     yaws: list[np.ndarray] = field(default_factory=list)
     apexes: list[tuple[float, np.ndarray]] = field(default_factory=list)
 
-    def run(
-        self, duration_s: float, desired: Callable[[float], DesiredVelocity]
-    ) -> None:
+    def run(self, duration_s: float, desired: Callable[[float], DesiredVelocity]) -> None:
         start_s = self.plant.read().time_s
         spec = self.plant.spec
         for k in range(1, round(duration_s / CONTROL_PERIOD_S) + 1):

@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import (
     BoolArray,
     CommandMode,
@@ -30,7 +31,7 @@ from herdsman.controller.locomotion.bicycle import (
     BicycleLocomotion,
     pedal_forces,
 )
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
 from tests.locomotion.test_bicycle_locomotion import spec_of
 
@@ -130,7 +131,7 @@ class NumpyBicycle:
             right_limit_n=self.right_limit,
         )
         control_speed = np.maximum(speed, g.min_control_speed_m_s)
-        heading_error = wrap_angle(wrap_angle(heading_d) - wrap_angle(yaw))
+        heading_error = wrap_angles(wrap_angles(heading_d) - wrap_angles(yaw))
         yaw_rate_d = np.clip(g.heading_gain_per_s * heading_error, -self.turn_rate, self.turn_rate)
         roll_d = np.clip(
             -np.arctan(control_speed * yaw_rate_d / GRAVITY_M_S2), -g.max_roll_rad, g.max_roll_rad

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.plant import PlantSetup
 from herdsman.controller.hal.types import (
     FloatArray,
@@ -22,7 +23,7 @@ from herdsman.controller.hal.types import (
     RobotSpec,
 )
 from herdsman.controller.locomotion.bicycle import BicycleLocomotion
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
 from herdsman.sim_backend.articulated import ArticulatedPlant
 
@@ -101,7 +102,7 @@ def test_rides_60_s_and_through_a_90_degree_turn_without_falling() -> None:
     before, after = result.time_s < TURN_AT_S, result.time_s > TURN_AT_S + 20.0
     # Straight: heading held; after the turn: on the new heading, upright again.
     assert np.abs(result.yaw_rad[before]).max() < 0.1
-    assert np.abs(wrap_angle(result.yaw_rad[after] - math.pi / 2)).max() < 0.1
+    assert np.abs(wrap_angles(result.yaw_rad[after] - math.pi / 2)).max() < 0.1
     assert np.abs(result.roll_rad[after]).max() < 0.05
     # Speed within 10 % of nominal once settled (the start and the turn itself excluded).
     settled = ((result.time_s > 10.0) & before) | after

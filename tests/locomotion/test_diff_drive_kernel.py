@@ -1,10 +1,10 @@
 """The compiled differential-drive pass against its whole-array numpy formulation.
 
 :meth:`DiffDriveLocomotion.wheel_speeds` and :meth:`DiffDriveLocomotion.write` run the
-law as compiled loops; :meth:`DiffDriveLocomotion.wheel_speeds_reference` and
-:meth:`DiffDriveLocomotion.write_reference` are the numpy code they replace. The compiled
-pass does the same floating-point operations per robot, so it must agree with numpy applied
-to each robot alone to the last bit (signed zeros included), whatever the inputs: NaN,
+law as compiled loops; ``wheel_speeds_reference`` and ``write_reference``
+(``tests/locomotion/references.py``) are the numpy code they replace. The compiled pass
+does the same floating-point operations per robot, so it must agree with numpy applied to
+each robot alone to the last bit (signed zeros included), whatever the inputs: NaN,
 ±inf, huge angles, angles on ±π, negative and excessive speeds, saturated wheels.
 
 Two things may differ, and the tests allow for exactly these:
@@ -29,6 +29,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import (
     BoolArray,
@@ -41,9 +42,10 @@ from herdsman.controller.hal.types import (
     RobotSpec,
 )
 from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import DIFF_DRIVE, WHEEL_LEFT, WHEEL_RIGHT, joints_for
 from tests.contract.specs import diff_drive_robot, limits, point_mass_robot
+from tests.locomotion.references import wheel_speeds_reference, write_reference
 from tests.navigation.states import state_for
 
 GAIN_PER_S = 2.0
@@ -129,12 +131,12 @@ def _per_robot_reference(
     cos_agrees = np.empty(n, dtype=np.bool_)
     for k in range(n):
         same = [np.full(n, values[k]) for values in (yaw, heading, speed)]
-        all_left, all_right = locomotion.wheel_speeds_reference(*same)
+        all_left, all_right = wheel_speeds_reference(locomotion, *same)
         left[k], right[k] = all_left[k], all_right[k]
         y, h, s = (float(values[k]) for values in (yaw, heading, speed))
         if not (math.isfinite(y) and math.isfinite(h) and math.isfinite(s)):
             y = h = 0.0
-        error = wrap_angle(wrap_angle(np.full(n, h)) - wrap_angle(np.full(n, y)))
+        error = wrap_angles(wrap_angles(np.full(n, h)) - wrap_angles(np.full(n, y)))
         cos_agrees[k] = float(np.cos(error)[k]) == math.cos(float(error[k]))
     return left, right, cos_agrees
 
@@ -270,7 +272,7 @@ def test_write_agrees_with_the_numpy_write_on_whole_groups(
     desired = DesiredVelocity(all_heading, all_speed)
     compiled, reference = JointCommands.disabled(spec), JointCommands.disabled(spec)
     locomotion.write(state, desired, compiled)
-    locomotion.write_reference(state, desired, reference)
+    write_reference(locomotion, state, desired, reference)
     np.testing.assert_array_equal(compiled.mode, reference.mode)
     np.testing.assert_allclose(
         compiled.value, reference.value, rtol=0.0, atol=GROUP_TOLERANCE_RAD_S
@@ -291,9 +293,9 @@ def test_a_large_random_group_is_numpys_to_the_last_bit(layout: str) -> None:
     desired = DesiredVelocity(heading, rng.uniform(-0.5, 3.5, n))
     compiled, reference = JointCommands.disabled(spec), JointCommands.disabled(spec)
     locomotion.write(state, desired, compiled)
-    locomotion.write_reference(state, desired, reference)
+    write_reference(locomotion, state, desired, reference)
     robots = locomotion.robot_indices
-    error = wrap_angle(wrap_angle(heading[robots]) - wrap_angle(state.yaw_rad[robots]))
+    error = wrap_angles(wrap_angles(heading[robots]) - wrap_angles(state.yaw_rad[robots]))
     if np.array_equal(np.cos(error), [math.cos(e) for e in error]):
         np.testing.assert_array_equal(_bits(compiled.value), _bits(reference.value))
     np.testing.assert_allclose(compiled.value, reference.value, rtol=0.0, atol=1e-12)
@@ -338,9 +340,7 @@ def test_wheel_speeds_broadcast_and_accept_any_layout_of_inputs() -> None:
     table = rng.uniform(-3.0, 3.0, (N_ROBOTS, 3))
     strided = table[:, 1]  # a view with a stride of three floats
     left, right = locomotion.wheel_speeds(strided, np.zeros(N_ROBOTS), np.full(N_ROBOTS, 1.0))
-    same_left, same_right = locomotion.wheel_speeds(
-        strided.copy(), np.array(0.0), np.array([1.0])
-    )
+    same_left, same_right = locomotion.wheel_speeds(strided.copy(), np.array(0.0), np.array([1.0]))
     np.testing.assert_array_equal(left, same_left)
     np.testing.assert_array_equal(right, same_right)
     with pytest.raises(ValueError, match="broadcast"):
@@ -352,8 +352,9 @@ def test_write_refuses_arrays_of_another_group() -> None:
     locomotion = DiffDriveLocomotion(spec, heading_gain_per_s=GAIN_PER_S)
     n, m = spec.n_robots, other.n_robots
     state, other_state = state_for(spec, np.zeros((n, 2))), state_for(other, np.zeros((m, 2)))
-    desired, other_desired = DesiredVelocity.stopped(np.zeros(n)), DesiredVelocity.stopped(
-        np.zeros(m)
+    desired, other_desired = (
+        DesiredVelocity.stopped(np.zeros(n)),
+        DesiredVelocity.stopped(np.zeros(m)),
     )
     commands, other_commands = JointCommands.disabled(spec), JointCommands.disabled(other)
     for arguments in (
@@ -368,9 +369,7 @@ def test_write_refuses_arrays_of_another_group() -> None:
 
 
 def test_a_spec_without_differential_drives_writes_nothing() -> None:
-    spec = PlantSpec.build(
-        [point_mass_robot("pm-0")], joints_for(point_mass_robot("pm-0"), 0)
-    )
+    spec = PlantSpec.build([point_mass_robot("pm-0")], joints_for(point_mass_robot("pm-0"), 0))
     locomotion = DiffDriveLocomotion(spec, heading_gain_per_s=GAIN_PER_S)
     assert locomotion.robot_indices.size == 0
     commands = JointCommands.disabled(spec)

@@ -120,4 +120,3 @@ def test_gains_are_checked() -> None:
         HopperGains(hop_height_m=-0.1)
     with pytest.raises(ValueError, match="liftoff"):
         HopperGains(touchdown_compression_m=0.001, liftoff_compression_m=0.002)
-

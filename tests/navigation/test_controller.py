@@ -8,10 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import FloatArray, Health
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.navigation.terms import NavigationContext, TermOutput
 from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS
@@ -105,7 +106,7 @@ def test_moving_the_whole_scene_turns_headings_with_it_and_keeps_speeds(
     moved = _two_updates(moved_path, scene.transformed(angle_rad, shift_m))
     for before, after in zip(original, moved, strict=True):
         np.testing.assert_allclose(after.speed_m_s, before.speed_m_s, atol=1e-6)
-        turned = wrap_angle(after.heading_rad - before.heading_rad - angle_rad)
+        turned = wrap_angles(after.heading_rad - before.heading_rad - angle_rad)
         np.testing.assert_allclose(turned, 0.0, atol=1e-6)
 
 
@@ -459,7 +460,7 @@ def test_a_group_driven_by_its_desired_velocities_stays_on_the_course() -> None:
         if step * PERIOD_S > 20.0:
             assert (np.abs(projection.lateral_m) < path.half_width_m).all()
         turn = np.clip(
-            wrap_angle(desired.heading_rad - yaw),
+            wrap_angles(desired.heading_rad - yaw),
             -limits["max_turn_rate_rad_s"] * PERIOD_S,
             limits["max_turn_rate_rad_s"] * PERIOD_S,
         )

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from herdsman.controller.hal.types import Health
+from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.navigation.obstacles import (
     FAULTED_RADIUS_FACTOR,
     AvoidanceParameters,
-    Obstacles,
     ObstacleTerm,
 )
 from herdsman.controller.navigation.path import CatmullRomPath

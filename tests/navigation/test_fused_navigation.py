@@ -1,17 +1,18 @@
 """The fused navigation passes against the step-by-step code they short-cut, to the bit.
 
 The navigation update takes fused compiled passes where it can: the blocked herding pass
-(``_kernels.herd_neighbourhood``), the vote sums of path following, herding and velocity
-matching in one pass (``HerdingTerm.vote_sums`` → ``_kernels.herding_vote_sums``), path
-following after the projection (``_kernels.follow_path``), the reading checks
-(``_kernels.usable_readings``) and the projection hints (``_kernels.advance_hints``). The
-step-by-step code is still there: the per-robot herding kernel
-(``_kernels.herd_neighbourhood_rows``), the controller's loop over each term's vote, the
-numpy steps of path following and of the hints (taken when a fast wrap gives up). Here
-both run on the same scenes and must give *equal* arrays: herding on and off, several
-herds, a limited field of view, obstacles voting after herding, faulted and unreadable
-robots, mixed limits, kept lanes, open and closed paths, robots beyond the edges, and
-coincident and crowded robots (which send a herding block to the per-robot code).
+(``_herding_kernels.herd_neighbourhood``), the vote sums of path following, herding and
+velocity matching in one pass (``HerdingTerm.vote_sums`` →
+``_herding_kernels.herding_vote_sums``), path following after the projection
+(``_path_following_kernels.follow_path``), the reading checks
+(``_steering_kernels.usable_readings``) and the projection hints
+(``_steering_kernels.advance_hints``). The step-by-step code is still there: the per-robot
+herding kernel (``_herding_kernels.herd_neighbourhood_rows``), the controller's loop over
+each term's vote, the numpy steps of path following and of the hints (taken when a fast wrap
+gives up). Here both run on the same scenes and must give *equal* arrays: herding on and
+off, several herds, a limited field of view, obstacles voting after herding, faulted and
+unreadable robots, mixed limits, kept lanes, open and closed paths, robots beyond the edges,
+and coincident and crowded robots (which send a herding block to the per-robot code).
 """
 
 from __future__ import annotations
@@ -27,7 +28,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from herdsman.controller.hal.types import FloatArray
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import (
+    _herding_kernels,
+    _path_following_kernels,
+    _steering_kernels,
+)
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import (
@@ -37,12 +42,8 @@ from herdsman.controller.navigation.herding import (
     VelocityMatchingTerm,
     herding_terms,
 )
-from herdsman.controller.navigation.obstacles import (
-    AvoidanceParameters,
-    Circle,
-    Obstacles,
-    ObstacleTerm,
-)
+from herdsman.controller.navigation.obstacle_shapes import Circle, Obstacles
+from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.navigation.path_following import PathFollowing
 from herdsman.controller.navigation.terms import NavigationContext, NavigationTerm, TermOutput
@@ -74,15 +75,13 @@ def _step_by_step() -> Iterator[None]:
         return False
 
     with (
-        mock.patch.object(_kernels, "follow_path", refuse),
-        mock.patch.object(_kernels, "advance_hints", refuse),
+        mock.patch.object(_path_following_kernels, "follow_path", refuse),
+        mock.patch.object(_steering_kernels, "advance_hints", refuse),
     ):
         yield
 
 
-def _herd_arguments(
-    rng: np.random.Generator, n: int, k: int, *, crowded: bool
-) -> tuple[Any, ...]:
+def _herd_arguments(rng: np.random.Generator, n: int, k: int, *, crowded: bool) -> tuple[Any, ...]:
     """Inputs of the herding kernels: a neighbour search's rows, padded anywhere."""
     spread = 1.0 if crowded else 8.0 * np.sqrt(n)
     position = rng.uniform(0.0, spread, (n, 2))
@@ -135,9 +134,9 @@ def test_the_blocked_herding_pass_equals_the_per_robot_one(
 ) -> None:
     arguments = _herd_arguments(np.random.default_rng(seed), n, k, crowded=crowded)
     expected = _herd_outputs(n, k)
-    _kernels.herd_neighbourhood_rows(0, n, *arguments, *expected)
+    _herding_kernels.herd_neighbourhood_rows(0, n, *arguments, *expected)
     got = _herd_outputs(n, k)
-    _kernels.herd_neighbourhood(0, n, *arguments, *got)
+    _herding_kernels.herd_neighbourhood(0, n, *arguments, *got)
     for a, b in zip(got, expected, strict=True):
         np.testing.assert_array_equal(a, b)
 
@@ -162,9 +161,7 @@ def _limits(n: int, rng: np.random.Generator) -> dict[str, FloatArray]:
     return limits
 
 
-def _terms(
-    case: str, n: int, rng: np.random.Generator, opaque: bool
-) -> Sequence[NavigationTerm]:
+def _terms(case: str, n: int, rng: np.random.Generator, opaque: bool) -> Sequence[NavigationTerm]:
     if case == "none":
         return ()
     parameters = HerdingParameters(
@@ -253,9 +250,7 @@ def test_the_fused_update_equals_the_step_by_step_one(case: str, closed: bool, s
         assert got_target is not None
         assert expected_target is not None
         for name in ("target_xy_m", "direction_xy", "speed_m_s", "edge_urgency", "outside"):
-            np.testing.assert_array_equal(
-                getattr(got_target, name), getattr(expected_target, name)
-            )
+            np.testing.assert_array_equal(getattr(got_target, name), getattr(expected_target, name))
         yaw = np.where(np.isfinite(yaw), yaw, 0.0) + rng.normal(0.0, 0.05, n)
         position += velocity * period_s + rng.normal(0.0, 0.02, (n, 2))
 
@@ -265,7 +260,7 @@ def test_the_controller_fuses_herding_and_its_velocity_matching() -> None:
     assert isinstance(herding, HerdingTerm)
     assert isinstance(matching, VelocityMatchingTerm)
     calls: list[str] = []
-    original: Callable[..., Any] = _kernels.herding_vote_sums
+    original: Callable[..., Any] = _herding_kernels.herding_vote_sums
 
     def spy(*arguments: Any) -> None:
         calls.append("fused")
@@ -279,7 +274,7 @@ def test_the_controller_fuses_herding_and_its_velocity_matching() -> None:
         parameters=NavigationParameters(nominal_speed_m_s=1.0, lookahead_s=2.0, edge_margin_m=1.0),
         terms=(herding, matching),
     )
-    with mock.patch.object(_kernels, "herding_vote_sums", spy):
+    with mock.patch.object(_herding_kernels, "herding_vote_sums", spy):
         controller.update(make_state([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]]), period_s=0.1)
     assert calls == ["fused"]
     assert herding.last_herd_position_xy_m is not None
@@ -306,9 +301,7 @@ def test_velocity_matching_of_another_herding_term_is_refused() -> None:
 
 @pytest.mark.parametrize("keep_lane", [False, True])
 @pytest.mark.parametrize("path", [CLOSED, OPEN])
-def test_fused_path_following_equals_its_numpy_steps(
-    keep_lane: bool, path: CatmullRomPath
-) -> None:
+def test_fused_path_following_equals_its_numpy_steps(keep_lane: bool, path: CatmullRomPath) -> None:
     rng = np.random.default_rng(7)
     following = PathFollowing(
         path,
@@ -354,10 +347,12 @@ def test_usable_readings_match_the_numpy_test() -> None:
     expected &= np.isfinite(yaw)
     usable = np.empty(n, dtype=np.bool_)
     enabled = np.empty(n, dtype=np.bool_)
-    every = _kernels.usable_readings(position, velocity, yaw, active, 1e9, 1e6, usable, enabled)
+    every = _steering_kernels.usable_readings(
+        position, velocity, yaw, active, 1e9, 1e6, usable, enabled
+    )
     np.testing.assert_array_equal(usable, expected)
     np.testing.assert_array_equal(enabled, expected & active)
     assert every == bool(expected.all())
     # ``active`` may be the usable array itself (every robot navigated).
-    _kernels.usable_readings(position, velocity, yaw, usable, 1e9, 1e6, usable, enabled)
+    _steering_kernels.usable_readings(position, velocity, yaw, usable, 1e9, 1e6, usable, enabled)
     np.testing.assert_array_equal(enabled, expected)

@@ -14,9 +14,10 @@ from hypothesis import strategies as st
 import herdsman.controller.navigation.herding as herding_module
 from herdsman.config import team_from_dict
 from herdsman.config.schema import HerdingConfig
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import FloatArray, IntArray
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import (
     WEIGHT_DISTANCE_FLOOR_FRACTION,
     HerdingParameters,
@@ -560,7 +561,7 @@ def test_moving_the_whole_scene_turns_headings_with_it_and_keeps_speeds(
     moved = _updates(moved_path, scene.transformed(angle_rad, shift_m), limits)
     for before, after in zip(original, moved, strict=True):
         np.testing.assert_allclose(after.speed_m_s, before.speed_m_s, atol=1e-6)
-        turned = wrap_angle(after.heading_rad - before.heading_rad - angle_rad)
+        turned = wrap_angles(after.heading_rad - before.heading_rad - angle_rad)
         np.testing.assert_allclose(turned, 0.0, atol=1e-6)
 
 
@@ -576,7 +577,7 @@ def test_permuting_robots_permutes_the_outputs(scene: Scene, rng: object) -> Non
     permuted = _updates(_LOOP, scene.permuted(order), {k: v[order] for k, v in limits.items()})
     for before, after in zip(original, permuted, strict=True):
         np.testing.assert_allclose(after.speed_m_s, before.speed_m_s[order], atol=1e-9)
-        turned = wrap_angle(after.heading_rad - before.heading_rad[order])
+        turned = wrap_angles(after.heading_rad - before.heading_rad[order])
         np.testing.assert_allclose(turned, 0.0, atol=1e-9)
 
 
@@ -616,7 +617,7 @@ def test_outputs_are_finite_and_within_the_limits_for_any_finite_input(
         assert np.isfinite(desired.speed_m_s).all()
         assert (desired.speed_m_s >= 0.0).all()
         assert (desired.speed_m_s <= limits["max_speed_m_s"]).all()
-        turn = np.abs(wrap_angle(desired.heading_rad - wrap_angle(scene.yaw_rad)))
+        turn = np.abs(wrap_angles(desired.heading_rad - wrap_angles(scene.yaw_rad)))
         assert (turn <= limits["max_turn_rate_rad_s"] * period_s + 1e-9).all()
         herd = herding.last_herd_position_xy_m
         assert herd is not None

@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import _herding_kernels
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
 from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
 from herdsman.controller.navigation.herding import (
@@ -338,7 +338,7 @@ def test_herding_and_velocity_matching_votes_match_the_numpy_reference(
 
 
 def test_the_kernels_coincidence_threshold_is_the_navigation_one() -> None:
-    assert _kernels._COINCIDENT_M == MIN_VECTOR_NORM
+    assert _herding_kernels._COINCIDENT_M == MIN_VECTOR_NORM
 
 
 def test_the_shared_pass_runs_once_per_context() -> None:

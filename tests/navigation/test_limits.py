@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from herdsman.controller.navigation.desired import DesiredVelocity, wrap_angle
+from herdsman.controller.compiled import wrap_angles
+from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.limits import clamp_to_mobility
 
 PERIOD_S = 0.1
@@ -70,7 +71,7 @@ def test_heading_change_is_limited_the_short_way(
     desired_rad: float, current_rad: float, expected_rad: float
 ) -> None:
     heading, _ = _clamp(desired_rad, 1.0, current_heading_rad=current_rad)
-    assert wrap_angle(heading - expected_rad) == pytest.approx(0.0, abs=1e-12)
+    assert wrap_angles(heading - expected_rad) == pytest.approx(0.0, abs=1e-12)
     assert -math.pi <= heading < math.pi
 
 
@@ -187,7 +188,7 @@ def test_changes_stay_within_one_period_of_the_limits(scene: dict[str, object]) 
     current_speed = np.asarray(scene["current_speed_m_s"])
     max_speed = np.asarray(scene["max_speed_m_s"])
     max_change = np.asarray(scene["max_accel_m_s2"]) * period_s
-    turn = np.abs(wrap_angle(out.heading_rad - current_heading))
+    turn = np.abs(wrap_angles(out.heading_rad - current_heading))
     max_turn = np.asarray(scene["max_turn_rate_rad_s"]) * period_s
     assert (turn <= max_turn + 1e-9).all()
     # Where the acceleration window and [0, max_speed] overlap, the speed is in both.

@@ -2,10 +2,10 @@
 
 ``_reference_vote_sums`` and ``_reference_steer`` are the numpy code of
 ``NavigationController._combine`` and of the end of ``NavigationController.update`` as it
-was before it was compiled into ``_kernels.accumulate_vote`` and
-``_kernels.steer_and_clamp`` (kept verbatim, but for the split at the votes);
+was before it was compiled into ``_steering_kernels.accumulate_vote`` and
+``_steering_kernels.steer_and_clamp`` (kept verbatim, but for the split at the votes);
 :func:`~herdsman.controller.navigation.limits.clamp_to_mobility` and
-:func:`~herdsman.controller.navigation.desired.wrap_angle` are unchanged and serve as their own
+:func:`~herdsman.controller.compiled.wrap_angles` are unchanged and serve as their own
 reference. The compiled code must agree to 1e-9 (angles compared modulo 2π) on random
 inputs: robots exactly on their targets (path direction = tangent), zero and non-finite
 votes, votes cancelling the path term, headings on ±π, zero and infinite limits,
@@ -22,10 +22,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import BoolArray, FloatArray
-from herdsman.controller.navigation import _kernels
+from herdsman.controller.navigation import _path_following_kernels, _steering_kernels
 from herdsman.controller.navigation.controller import wanted_heading
-from herdsman.controller.navigation.desired import MIN_VECTOR_NORM, DesiredVelocity, wrap_angle
+from herdsman.controller.navigation.desired import MIN_VECTOR_NORM, DesiredVelocity
 from herdsman.controller.navigation.limits import clamp_to_mobility
 
 TOLERANCE = 1e-9
@@ -96,7 +97,7 @@ def _reference_steer(
         request = np.where(np.isfinite(request), request, nominal)
         speed_request = np.minimum(request, speed_limit)
     speed_now = np.sqrt(velocity[:, 0] ** 2 + velocity[:, 1] ** 2)
-    error = wrap_angle(heading_wanted - yaw)
+    error = wrap_angles(heading_wanted - yaw)
     speed_request = speed_request * np.maximum(np.cos(error), 0.0)
     clamped = clamp_to_mobility(
         DesiredVelocity(heading_wanted, speed_request),
@@ -110,7 +111,7 @@ def _reference_steer(
     if bool(enabled.all()):
         return clamped
     return DesiredVelocity(
-        np.where(enabled, clamped.heading_rad, wrap_angle(yaw)),
+        np.where(enabled, clamped.heading_rad, wrap_angles(yaw)),
         np.where(enabled, clamped.speed_m_s, 0.0),
     )
 
@@ -129,7 +130,7 @@ def _compiled_vote_sums(
     speed_weight = np.ones(n)
     for vote in votes:
         speed = vote.weight if vote.speed_m_s is None else vote.speed_m_s
-        _kernels.accumulate_vote(
+        _steering_kernels.accumulate_vote(
             np.ascontiguousarray(vote.direction_xy),
             np.ascontiguousarray(vote.weight),
             gate,
@@ -160,7 +161,7 @@ def _compiled_steer(
     heading = np.empty(n)
     speed = np.empty(n)
     dx, dy, speed_sum, speed_weight = sums if sums is not None else (yaw,) * 4
-    _kernels.steer_and_clamp(
+    _steering_kernels.steer_and_clamp(
         0,
         n,
         path_direction,
@@ -287,7 +288,7 @@ def _assert_same_velocity(got: DesiredVelocity, expected: DesiredVelocity) -> No
     np.testing.assert_allclose(got.speed_m_s, expected.speed_m_s, rtol=TOLERANCE, atol=TOLERANCE)
     # Headings modulo 2π: −π and π (just below it) are the same direction.
     np.testing.assert_allclose(
-        wrap_angle(got.heading_rad - expected.heading_rad), 0.0, atol=TOLERANCE
+        wrap_angles(got.heading_rad - expected.heading_rad), 0.0, atol=TOLERANCE
     )
 
 
@@ -437,7 +438,7 @@ def test_compiled_path_following_matches_numpy(seed: int, n: int, closed: bool) 
         target, position, tangent, velocity, s, decel, closed, length_m, nominal
     )
     got = tuple(np.empty_like(array) for array in expected)
-    _kernels.follow_targets(
+    _path_following_kernels.follow_targets(
         0, n, target, position, tangent, velocity, s, decel, closed, length_m, nominal, *got
     )
     for a, b in zip(got, expected, strict=True):

@@ -16,8 +16,8 @@ from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
     find_neighbours,
-    find_neighbours_reference,
 )
+from tests.navigation.references import find_neighbours_reference
 
 
 def _assert_same(got: Neighbourhood, want: Neighbourhood) -> None:

@@ -15,8 +15,8 @@ from herdsman.controller.hal.types import BoolArray, FloatArray
 from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     find_neighbours,
-    find_neighbours_reference,
 )
+from tests.navigation.references import find_neighbours_reference
 
 SEARCHES = [find_neighbours, find_neighbours_reference]
 SEARCH_IDS = ["compiled", "reference"]

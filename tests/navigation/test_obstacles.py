@@ -16,17 +16,16 @@ from hypothesis import strategies as st
 from herdsman.controller.hal.types import FloatArray, IntArray
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
 from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm
-from herdsman.controller.navigation.obstacles import (
-    AvoidanceParameters,
+from herdsman.controller.navigation.obstacle_shapes import (
     Circle,
     MovingObstacle,
     Obstacles,
-    ObstacleTerm,
     Polygon,
     StaticObstacles,
     circle_surface,
     polygon_surface,
 )
+from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.navigation.path_following import PathFollowing
 from herdsman.controller.navigation.terms import NavigationContext, TermOutput

@@ -9,7 +9,12 @@ from herdsman.controller.hal import JointCommands
 from herdsman.controller.hal.types import PlantSpec
 from herdsman.controller.metrics import PENETRATION_CHECK_PERIOD_S, GroupMetrics
 from herdsman.controller.navigation.desired import DesiredVelocity
-from herdsman.controller.navigation.obstacles import Circle, MovingObstacle, Obstacles, Polygon
+from herdsman.controller.navigation.obstacle_shapes import (
+    Circle,
+    MovingObstacle,
+    Obstacles,
+    Polygon,
+)
 from herdsman.controller.navigation.path import PathProjection
 from herdsman.controller.robot_models import build_spec
 from herdsman.controller.runtime import CycleRecord

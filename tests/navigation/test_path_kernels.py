@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from herdsman.controller.hal.types import FloatArray, IntArray
-from herdsman.controller.navigation import _kernels, _split
+from herdsman.controller.navigation import _path_kernels, _split
 from herdsman.controller.navigation.path import (
     DEFAULT_HINT_WINDOW_M,
     CatmullRomPath,
@@ -500,15 +500,15 @@ def test_split_projection_passes_give_the_serial_bits(path: CatmullRomPath) -> N
             path._after_segment,
         )
         start = np.empty(n, dtype=np.int64)
-        assert _kernels.hint_segments(0, n, hint, *arc_tables, start)
-        assert (start[::13] == _kernels.NO_START).all()
+        assert _path_kernels.hint_segments(0, n, hint, *arc_tables, start)
+        assert (start[::13] == _path_kernels.NO_START).all()
         serial = _feet_outputs(n)
-        farthest_m = _kernels.project(0, n, points, start, *walk_tables, *serial)
+        farthest_m = _path_kernels.project(0, n, points, start, *walk_tables, *serial)
         assert farthest_m == np.inf
-        hinted = np.flatnonzero(start != _kernels.NO_START)
+        hinted = np.flatnonzero(start != _path_kernels.NO_START)
         hinted_points, hinted_start = points[hinted], start[hinted]
         hinted_feet = _feet_outputs(hinted.size)
-        hinted_farthest_m = _kernels.project(
+        hinted_farthest_m = _path_kernels.project(
             0, hinted.size, hinted_points, hinted_start, *walk_tables, *hinted_feet
         )
         assert 0.0 < hinted_farthest_m == hinted_feet[-1].max() < np.inf
@@ -516,29 +516,29 @@ def test_split_projection_passes_give_the_serial_bits(path: CatmullRomPath) -> N
         not_finite[n - 5, 0] = np.nan
         for chunks in (2, 3, 5):
             split_start = np.empty(n, dtype=np.int64)
-            assert _kernels.hint_segments_split(chunks, n, hint, *arc_tables, split_start)
+            assert _path_kernels.hint_segments_split(chunks, n, hint, *arc_tables, split_start)
             np.testing.assert_array_equal(split_start, start)
             split = _feet_outputs(n)
-            assert _kernels.project_split(chunks, n, points, start, *walk_tables, *split) == (
+            assert _path_kernels.project_split(chunks, n, points, start, *walk_tables, *split) == (
                 farthest_m
             )
             for got, expected in zip(split, serial, strict=True):
                 assert got.tobytes() == expected.tobytes()
             # Without the unhinted points the largest distance is finite, and the same.
             assert (
-                _kernels.project_split(
+                _path_kernels.project_split(
                     chunks, hinted.size, hinted_points, hinted_start, *walk_tables, *hinted_feet
                 )
                 == hinted_farthest_m
             )
             # A point that is not finite: both give up.
             assert (
-                _kernels.project_split(chunks, n, not_finite, start, *walk_tables, *split)
-                == _kernels.PROJECTION_FALLBACK
+                _path_kernels.project_split(chunks, n, not_finite, start, *walk_tables, *split)
+                == _path_kernels.PROJECTION_FALLBACK
             )
         assert (
-            _kernels.project(0, n, not_finite, start, *walk_tables, *serial)
-            == _kernels.PROJECTION_FALLBACK
+            _path_kernels.project(0, n, not_finite, start, *walk_tables, *serial)
+            == _path_kernels.PROJECTION_FALLBACK
         )
     finally:
         _split.set_threads(None)

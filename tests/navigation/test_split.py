@@ -19,7 +19,14 @@ from hypothesis import strategies as st
 
 from benchmarks.reduced_order import build_scene
 from herdsman.controller.hal.types import PlantState
-from herdsman.controller.navigation import _background, _kernels, _split
+from herdsman.controller.navigation import (
+    _background,
+    _candidate_kernels,
+    _herding_kernels,
+    _neighbour_kernels,
+    _split,
+    _split_kernels,
+)
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import HerdingParameters, herding_terms
 from herdsman.controller.navigation.neighbours import NeighbourTracker, find_neighbours
@@ -94,7 +101,7 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
     align=st.sampled_from([1, 2, 64]),
 )
 def test_chunks_cover_every_row_once_cut_at_the_alignment(n: int, chunks: int, align: int) -> None:
-    bounds = [_kernels._chunk_rows.py_func(c, chunks, n, align) for c in range(chunks)]
+    bounds = [_split_kernels.chunk_rows.py_func(c, chunks, n, align) for c in range(chunks)]
     covered = np.concatenate([np.arange(lo, hi) for lo, hi in bounds])
     np.testing.assert_array_equal(covered, np.arange(n))
     assert all(lo % align == 0 or lo == n for lo, _ in bounds)
@@ -107,10 +114,10 @@ def test_the_blocked_herding_pass_splits_on_block_boundaries(crowded: bool) -> N
     # Crowded: coincident robots, whose blocks take the per-robot code.
     arguments = _herd_arguments(np.random.default_rng(3), n, k, crowded=crowded)
     serial = _herd_outputs(n, k)
-    _kernels.herd_neighbourhood(0, n, *arguments, *serial)
+    _herding_kernels.herd_neighbourhood(0, n, *arguments, *serial)
     for chunks in (2, 3, 5):
         split = _herd_outputs(n, k)
-        _kernels.herd_neighbourhood_split(chunks, n, *arguments, *split)
+        _herding_kernels.herd_neighbourhood_split(chunks, n, *arguments, *split)
         for got, expected in zip(split, serial, strict=True):
             np.testing.assert_array_equal(got, expected)
 
@@ -295,8 +302,8 @@ def test_split_candidate_lists_equal_the_serial_ones(crowded: bool) -> None:
     if crowded:  # one dense corner: its chunk's share overflows, so the pass runs serially
         position[: n // 10] = rng.uniform(0.0, 3.0, (n // 10, 2))
     x, y = np.ascontiguousarray(position[:, 0]), np.ascontiguousarray(position[:, 1])
-    cell_m = _kernels.choose_cell_size(x, y, 6.0, 5.0)
-    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _kernels.build_cell_list(
+    cell_m = _neighbour_kernels.choose_cell_size(x, y, 6.0, 5.0)
+    order, fraction_x, fraction_y, cell_key, cell_start, n_y = _neighbour_kernels.build_cell_list(
         x, y, cell_m
     )
     inputs = (order, fraction_x, fraction_y, cell_key, cell_start, n_y, x[order], y[order])
@@ -311,11 +318,11 @@ def test_split_candidate_lists_equal_the_serial_ones(crowded: bool) -> None:
         )
 
     serial = outputs()
-    total = _kernels.collect_candidates_range(0, n, *inputs, *serial)
+    total = _candidate_kernels.collect_candidates_range(0, n, *inputs, *serial)
     assert total > 0
     for chunks in (2, 3, 7):
         split = outputs()
-        assert _kernels.collect_candidates_split(chunks, n, *inputs, *split) == total
+        assert _candidate_kernels.collect_candidates_split(chunks, n, *inputs, *split) == total
         np.testing.assert_array_equal(split[0], serial[0])
         np.testing.assert_array_equal(split[1][:total], serial[1][:total])
         np.testing.assert_array_equal(split[2][:total], serial[2][:total])
