@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.health import RobotHealth
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState
-from herdsman.controller.hal.types import Health, PlantSpec
+from herdsman.controller.hal.types import PlantSpec
 
 __all__ = [
     "FaultingPlant",
@@ -120,11 +121,11 @@ def checked_fault_reason(reason: object) -> str:
 class FaultingPlant(LifecyclePlant):
     """A simulated plant's lifecycle plus each robot's health and fault injection.
 
-    Keeps, per robot, the health code, the plant time of the fault, and the reason (also as
-    a tuple, which ``read`` hands out as it is). A fault is recorded once: a robot already
-    faulted keeps its first reason and time, the informative ones. Subclasses stop and
-    re-arm a robot's actuators in :meth:`_on_health_changed` and tell the plant time a
-    fault injected now gets in :meth:`_fault_time_now_s`.
+    Each robot's health code, fault time and reason are kept by the one bookkeeping
+    component every plant uses (:class:`~herdsman.controller.hal.health.RobotHealth`): a
+    fault is recorded once, and a robot already faulted keeps its first reason and time.
+    Subclasses stop and re-arm a robot's actuators in :meth:`_on_health_changed` and tell
+    the plant time a fault injected now gets in :meth:`_fault_time_now_s`.
 
     Args:
         spec: The plant's spec.
@@ -132,12 +133,19 @@ class FaultingPlant(LifecyclePlant):
 
     def __init__(self, spec: PlantSpec) -> None:
         super().__init__(spec)
-        n = spec.n_robots
-        self._health = np.full(n, Health.OK, dtype=np.int8)
-        self._fault_time_s = np.zeros(n)
-        self._reasons = [""] * n
-        self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
-        self._n_faulted = 0
+        # A simulated robot's state is exact up to its fault: that is its last good time.
+        self._robot_health = RobotHealth(spec.n_robots, last_good_at_fault=True)
+        # The same arrays, by the names the compiled passes are given them.
+        self._health = self._robot_health.codes
+        self._fault_time_s = self._robot_health.fault_time_s
+
+    @property
+    def _reasons_tuple(self) -> tuple[str, ...]:
+        return self._robot_health.reasons
+
+    @property
+    def _n_faulted(self) -> int:
+        return self._robot_health.n_faulted
 
     def inject_fault(self, robot_index: int, reason: str) -> None:
         """Make one robot fail now, as a broken motor driver would.
@@ -176,24 +184,14 @@ class FaultingPlant(LifecyclePlant):
         """
         self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
         index = checked_robot_index(self.spec, robot_index)
-        if self._health[index] != Health.FAULT:
-            return
-        self._health[index] = Health.OK
-        self._reasons[index] = ""
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted -= 1
-        self._on_health_changed(index)
+        if self._robot_health.clear(index, self._fault_time_now_s()):
+            self._on_health_changed(index)
 
     def _set_fault(self, robot_index: int, reason: str, time_s: float) -> None:
         """Record that a robot failed at plant time ``time_s`` (once), and stop it."""
-        if self._health[robot_index] == Health.FAULT:
-            return  # the first reason and time are the informative ones
-        self._health[robot_index] = Health.FAULT
-        self._fault_time_s[robot_index] = time_s
-        self._reasons[robot_index] = reason
-        self._reasons_tuple = tuple(self._reasons)
-        self._n_faulted += 1
-        self._on_health_changed(robot_index)
+        # A faulted robot keeps its first reason and time, the informative ones.
+        if self._robot_health.fault(robot_index, reason, time_s):
+            self._on_health_changed(robot_index)
 
     @abc.abstractmethod
     def _fault_time_now_s(self) -> float:
