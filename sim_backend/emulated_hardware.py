@@ -8,8 +8,9 @@ and its bus drivers to them. The emulated motors' physics keeps the time, so a H
 through the real driver stack can go faster than real time, and the devices' watchdogs
 count that time.
 
-Each bus protocol has an emulated bus (:class:`EmulatedBus`), found by name in
-:data:`EMULATED_BUSES` and imported lazily:
+Each bus protocol has an emulated bus (:class:`EmulatedBus`), found in
+:data:`EMULATED_BUSES` (keyed by :class:`~herdsman.config.hardware.BusProtocol`, which also
+says whether and how it can be served to another process) and imported lazily:
 
 * ``dynamixel``: a chain of emulated servos (:mod:`herdsman.sim_backend.devices.dynamixel`) behind
   an in-process serial object (:class:`DynamixelEmulatedBus`);
@@ -42,11 +43,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Protocol
+from typing import Any, Final, Literal, Protocol
 
 import numpy as np
 
-from herdsman.config.hardware import HARDWARE_BACKEND, BusConfig, DeviceConfig, HardwareLayout
+from herdsman.config.hardware import (
+    HARDWARE_BACKEND,
+    BusConfig,
+    BusProtocol,
+    DeviceConfig,
+    HardwareLayout,
+)
 from herdsman.controller.hal.composite import split_spec
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import PlantSetup
@@ -65,6 +72,7 @@ __all__ = [
     "EmulatedBus",
     "EmulatedDevice",
     "EmulatedHardwarePlant",
+    "EmulatedProtocol",
     "EmulatedTime",
     "ServedDevices",
     "serve_team_devices",
@@ -120,22 +128,52 @@ class EmulatedBus(Protocol):
         ...
 
 
-EMULATED_BUSES: Final[Mapping[str, str]] = {
-    "dynamixel": "herdsman.sim_backend.emulated_hardware:DynamixelEmulatedBus",
-    "canopen": "herdsman.sim_backend.devices.canopen.emulated:CanOpenEmulatedBus",
-    "odrive_can": "herdsman.sim_backend.devices.odrive.emulated:ODriveEmulatedBus",
-    "modbus_rtu": "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
-    "modbus_tcp": "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus",
+@dataclass(frozen=True)
+class EmulatedProtocol:
+    """How the devices of one bus protocol are emulated.
+
+    Attributes:
+        bus: ``module:Class`` of its :class:`EmulatedBus`, imported when first needed.
+        served: How :func:`serve_team_devices` serves it to another process: ``"chain"``, a
+            Dynamixel chain behind a TCP port or a pseudo-terminal; ``"server"``, the
+            emulated bus's own server at its ``bus_config.port``; ``None``, it cannot leave
+            this process.
+    """
+
+    bus: str
+    served: Literal["chain", "server"] | None
+
+
+EMULATED_BUSES: Final[Mapping[BusProtocol, EmulatedProtocol]] = {
+    BusProtocol.DYNAMIXEL: EmulatedProtocol(
+        "herdsman.sim_backend.emulated_hardware:DynamixelEmulatedBus", served="chain"
+    ),
+    # python-can's virtual bus does not leave the process.
+    BusProtocol.CANOPEN: EmulatedProtocol(
+        "herdsman.sim_backend.devices.canopen.emulated:CanOpenEmulatedBus", served=None
+    ),
+    BusProtocol.ODRIVE_CAN: EmulatedProtocol(
+        "herdsman.sim_backend.devices.odrive.emulated:ODriveEmulatedBus", served=None
+    ),
+    BusProtocol.MODBUS_RTU: EmulatedProtocol(
+        "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus", served="server"
+    ),
+    BusProtocol.MODBUS_TCP: EmulatedProtocol(
+        "herdsman.sim_backend.devices.modbus.emulated:ModbusEmulatedBus", served="server"
+    ),
 }
-"""Bus protocol → ``module:Class`` of its :class:`EmulatedBus`."""
+"""Bus protocol → how its devices are emulated (every protocol a team file allows)."""
+
+
+def _emulated_protocol(protocol: str) -> EmulatedProtocol:
+    try:
+        return EMULATED_BUSES[BusProtocol(protocol)]
+    except (KeyError, ValueError):
+        raise SpecError(f"protocol {protocol!r} cannot be emulated") from None
 
 
 def _load_emulated_bus(protocol: str) -> Callable[..., EmulatedBus]:
-    try:
-        target = EMULATED_BUSES[protocol]
-    except KeyError:
-        raise SpecError(f"protocol {protocol!r} cannot be emulated") from None
-    module_name, _, attribute = target.partition(":")
+    module_name, _, attribute = _emulated_protocol(protocol).bus.partition(":")
     cls: Callable[..., EmulatedBus] = getattr(importlib.import_module(module_name), attribute)
     return cls
 
@@ -415,7 +453,7 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
     per_bus = _devices_by_bus(split_spec(spec, np.array(robots, dtype=np.intp)), layout)
     for name in per_bus:
         protocol = layout.bus(name).protocol
-        if protocol not in ("dynamixel", "modbus_tcp", "modbus_rtu"):
+        if _emulated_protocol(protocol).served is None:
             raise SpecError(
                 f"bus {name!r}: '{protocol}' devices cannot be served to another process "
                 "(python-can's virtual bus stays in one process); run the team with "
@@ -430,7 +468,7 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
     drives: dict[str, EmulatedBus] = {}
     for name, devices in per_bus.items():
         bus = layout.bus(name)
-        if bus.protocol == "dynamixel":
+        if _emulated_protocol(bus.protocol).served == "chain":
             chains[name] = DynamixelEmulatedBus(bus, devices, clock=wall_clock).chain
         else:
             drives[name] = _load_emulated_bus(bus.protocol)(
