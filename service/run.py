@@ -24,8 +24,6 @@ from typing import Any
 from herdsman.config import TeamConfig
 from herdsman.controller.character_metrics import CharacterMetrics
 from herdsman.controller.formation_metrics import FormationMetrics
-from herdsman.controller.hal.safety import filter_commands
-from herdsman.controller.hal.types import Health, JointCommands
 from herdsman.controller.metrics import GroupMetrics
 from herdsman.controller.runtime.loop import ControlLoop, CycleObserver, LoopResult
 from herdsman.controller.runtime.status import CycleStatusLog
@@ -138,21 +136,15 @@ def run_team(
     ):
         plant.configure()
         plant.activate()
-        # One update of a throwaway controller compiles (or loads from cache) every numba
-        # kernel navigation uses, and one pass of the safety filter over disabled commands
-        # compiles it, so compilation is not charged to the run's first cycles.
+        # Updates of a throwaway controller compile (or load from cache) the numba kernels
+        # this team's navigation uses, so compilation is not charged to the run's first
+        # cycles; activate() has loaded the safety filter's. Twice: the neighbour tracker
+        # builds its lists on the first update and scans them (another kernel) from the
+        # second on.
         state = plant.read()
         warm = team.navigation()
-        # Twice: the neighbour tracker builds its lists on the first update and scans them
-        # (another kernel) from the second on.
         for _ in range(2):
             warm.update(state, period_s=team.rates.navigation_period_s)
-        filter_commands(
-            team.spec,
-            JointCommands.disabled(team.spec),
-            measured_position=state.joint_position,
-            robot_enabled=state.health != Health.FAULT,
-        )
         observers: list[CycleObserver] = [metrics, formation, trajectories, telemetry]
         if characters.active:
             observers.append(characters)
