@@ -605,7 +605,8 @@ def _write_returns_the_filtered_commands(session: _Session) -> None:
     _expect(sent.mode.shape == sent.value.shape == (spec.n_joints,), "sent commands' shape")
     _expect(bool(np.all(np.isfinite(sent.value))), "NaN or inf reached the actuators")
     _expect(
-        np.array_equal(requested.mode, kept.mode) and np.array_equal(requested.value, kept.value),
+        np.array_equal(requested.mode, kept.mode)
+        and np.array_equal(requested.value, kept.value, equal_nan=True),
         "write() modified the caller's commands",
     )
     _expect(sent.value[0] == 0.0, "a NaN velocity was not turned into a stop")
@@ -729,8 +730,10 @@ def _emergency_stop_brings_every_robot_to_rest_until_released(session: _Session)
     plant = session.active()
     drive = _forward(plant)
     _run(plant, drive, 1.0, session.period_s)
-    # a robot breaking at the moment the stop button is pressed
+    # a robot breaking just before the stop button is pressed (a few cycles: long enough
+    # for a real plant to notice through its bus)
     session.break_robot(plant, plant.spec.n_robots - 1)
+    _run(plant, drive, 5 * session.period_s, session.period_s)
     plant.emergency_stop("checker: stop button")
     stopped_at = plant.read()
     plant.advance(stopped_at.time_s + session.tolerances.settle_s)
@@ -743,13 +746,13 @@ def _emergency_stop_brings_every_robot_to_rest_until_released(session: _Session)
     _expect(bool(np.all(plant.read().speed_m_s < _AT_REST_M_S)), "robots moved while latched")
     plant.release_emergency_stop()
     _expect(plant.emergency_stop_reason is None, "release_emergency_stop() left the latch")
-    plant.activate()
+    # The robot that broke stays faulted until it is re-armed on its own.
     if isinstance(plant, FaultInjection):
-        for robot in range(plant.spec.n_robots):
-            plant.clear_fault(robot)
+        plant.clear_fault(plant.spec.n_robots - 1)
+    plant.activate()
     end, _ = _run(plant, drive, session.tolerances.settle_s, session.period_s)
-    moving = end.speed_m_s[: plant.spec.n_robots - 1] > 0.5
-    _expect(bool(np.all(moving)), "after release and activate the robots do not drive again")
+    moving = end.speed_m_s > 0.5
+    _expect(bool(np.all(moving)), "after release, re-arm and activate the robots do not drive")
 
 
 # ---- running them ---------------------------------------------------------------------------
