@@ -22,9 +22,16 @@ from __future__ import annotations
 import cmath
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["PositionLoop", "affine_velocity_jump", "position_loop", "ramp_velocity_jump"]
+__all__ = [
+    "PositionLoop",
+    "affine_velocity_jump",
+    "position_loop",
+    "prefix_length",
+    "ramp_velocity_jump",
+]
 
 
 def affine_velocity_jump(
@@ -142,3 +149,19 @@ def position_loop(
         vectors=(v1, v2),
         inverse=inverse,
     )
+
+
+def prefix_length(n_steps: int, holds_before: Callable[[int], bool]) -> int:
+    """How many of the sub-steps ``0 … n_steps − 1`` start in a regime, by bisection.
+
+    ``holds_before(k)`` must be true for a prefix, then false: a regime that, once left, is
+    never re-entered.
+    """
+    low, high = 0, n_steps
+    while low < high:
+        middle = (low + high) // 2
+        if holds_before(middle):
+            low = middle + 1
+        else:
+            high = middle
+    return low

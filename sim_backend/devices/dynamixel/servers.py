@@ -46,9 +46,7 @@ _TERMIOS_SPEEDS: Final = {
 class _Server:
     """What both servers share: the chain, the wall clock, reply timing and stopping."""
 
-    def __init__(
-        self, chain: ServoChain, *, wire_time: bool, clock: Callable[[], float]
-    ) -> None:
+    def __init__(self, chain: ServoChain, *, wire_time: bool, clock: Callable[[], float]) -> None:
         self.chain = chain
         self.wire_time = wire_time
         self.clock = clock

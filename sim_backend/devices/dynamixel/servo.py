@@ -60,7 +60,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final
 
@@ -78,6 +78,7 @@ from herdsman.drivers.dynamixel.protocol import ALERT_BIT, ErrorCode
 from herdsman.sim_backend.devices.dynamixel.catch_up import (
     affine_velocity_jump,
     position_loop,
+    prefix_length,
     ramp_velocity_jump,
 )
 
@@ -148,8 +149,11 @@ class MotorParameters:
     reboot_s: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("velocity_time_constant_s", "position_time_constant_s",
-                     "mechanical_time_constant_s"):
+        for name in (
+            "velocity_time_constant_s",
+            "position_time_constant_s",
+            "mechanical_time_constant_s",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
         if self.inertia_kg_m2 is not None and not self.inertia_kg_m2 > 0.0:
@@ -768,7 +772,7 @@ class EmulatedServo:
             ahead = (target_rad_s - speed) * math.copysign(1.0, rate)
             return (1.0 - decay) * ahead > step / _SAFETY
 
-        done = _prefix_length(n_steps, ramping_before)
+        done = prefix_length(n_steps, ramping_before)
         if done:
             self._move(*ramp_velocity_jump(omega, rate, done, dt_s))
         return done
@@ -834,7 +838,7 @@ class EmulatedServo:
             return value * clamp > duty_max * duty_max / _SAFETY
 
         # ω moves monotonically, so the duty leaves its regime once at most.
-        done = n_steps if not back_emf else _prefix_length(n_steps, same_regime_before)
+        done = n_steps if not back_emf else prefix_length(n_steps, same_regime_before)
         if done:
             self._move(*motion(done))
         return done
@@ -892,7 +896,7 @@ class EmulatedServo:
             travelled = affine_velocity_jump(omega, target, decay, k, dt_s)[1]
             return (y + travelled) * math.copysign(1.0, y) / tau_p > v_max / _SAFETY
 
-        low = _prefix_length(n_steps, saturated_before)
+        low = prefix_length(n_steps, saturated_before)
         self._move(*affine_velocity_jump(omega, target, decay, low, dt_s))
         return low
 
@@ -984,19 +988,3 @@ def _clamp16(value: int) -> int:
 
 def _clamp32(value: int) -> int:
     return max(-0x8000_0000, min(0x7FFF_FFFF, value))
-
-
-def _prefix_length(n_steps: int, holds_before: Callable[[int], bool]) -> int:
-    """How many of the sub-steps ``0 … n_steps − 1`` start in a regime, by bisection.
-
-    ``holds_before(k)`` must be true for a prefix, then false: a regime that, once left, is
-    never re-entered.
-    """
-    low, high = 0, n_steps
-    while low < high:
-        middle = (low + high) // 2
-        if holds_before(middle):
-            low = middle + 1
-        else:
-            high = middle
-    return low
