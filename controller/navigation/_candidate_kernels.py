@@ -22,7 +22,7 @@ from herdsman.controller.navigation._neighbour_kernels import (
     outside_rings_m,
     ring_spans,
     rings_cover_all,
-    start_fingers,
+    start_ring_walk,
 )
 from herdsman.controller.navigation._split_kernels import chunk_rows
 
@@ -113,10 +113,9 @@ def collect_candidates(
     border_slack_m = 1e-12 * (extent_m + cell_m)
     loose = 1.0 + 1e-12
     best = np.empty(k)
-    finger = np.empty(2 * max_ring + 1, dtype=np.intp)
-    start_fingers(lo, fraction_x, fraction_y, cell_key, n_y, max_ring, finger)
-    span_begin = np.empty(4 * max_ring + 2, dtype=np.intp)
-    span_stop = np.empty(4 * max_ring + 2, dtype=np.intp)
+    finger, span_begin, span_stop = start_ring_walk(
+        lo, fraction_x, fraction_y, cell_key, n_y, max_ring
+    )
     total = base
     found_q = np.empty(256, dtype=np.int32)
     found_d = np.empty(256)

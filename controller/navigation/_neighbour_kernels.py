@@ -2,8 +2,12 @@
 
 Robots are sorted into square cells (:func:`build_cell_list`, cells sized by
 :func:`choose_cell_size`); :func:`search_cells` finds each robot's k nearest visible
-neighbours by a ring walk over the cells around it (:func:`ring_walk_columns` and its
-companions, shared with the candidate lists of ``_candidate_kernels``).
+neighbours by a ring walk over the cells around it: rings of cells at Chebyshev distance
+0, 1, 2, … from the robot's cell, nearest first, until no unsearched cell can hold a closer
+robot. The walk's pieces (:func:`start_ring_walk`, :func:`advance_fingers`,
+:func:`ring_spans`, :func:`outside_rings_m`, :func:`rings_cover_all`) and the best-k
+insertion (:func:`insert_nearest`) are shared with the candidate lists of
+``_candidate_kernels``.
 """
 
 from __future__ import annotations
@@ -190,38 +194,44 @@ def cells_between(
 
 
 @compiled(inline=True)
-def start_fingers(
+def start_ring_walk(
     first: int,
     fraction_x: FloatArray,
     fraction_y: FloatArray,
     cell_key: IntArray,
     n_y: int,
     max_ring: int,
-    finger: IntArray,
-) -> None:
-    """Fingers for a ring walk over the positions from ``first`` on (in cell order).
+) -> tuple[IntArray, IntArray, IntArray]:
+    """The scratch of a ring walk over the positions from ``first`` on (in cell order).
 
-    There is one finger per column offset ``da`` in ``[−max_ring, max_ring]``: the first
+    The fingers: one per column offset ``da`` in ``[−max_ring, max_ring]``, the first
     occupied cell at or after row ``cj − max_ring`` of column ``ci + da``. Robots come in
     cell order, so the fingers only move forward (:func:`advance_fingers`): finding a
     robot's cells is a sweep, not a search. A walk that starts at a later position (a chunk
     of robots on another thread) starts each finger where a sweep from position 0 would
     have left it.
+
+    Returns:
+        ``(finger, span_begin, span_stop)``: the fingers, and room for the runs of cells of
+        one ring (:func:`ring_spans`).
     """
-    finger[:] = 0
+    finger = np.zeros(2 * max_ring + 1, dtype=np.intp)
     if first > 0:
         ci = math.floor(fraction_x[first])
         cj = math.floor(fraction_y[first])
         for offset in range(finger.size):
             target = (ci + offset - max_ring) * n_y + cj - max_ring
             finger[offset] = np.searchsorted(cell_key, target)
+    span_begin = np.empty(4 * max_ring + 2, dtype=np.intp)
+    span_stop = np.empty(4 * max_ring + 2, dtype=np.intp)
+    return finger, span_begin, span_stop
 
 
 @compiled(inline=True)
 def advance_fingers(
     ci: int, cj: int, cell_key: IntArray, n_y: int, max_ring: int, finger: IntArray
 ) -> None:
-    """Move the fingers (:func:`start_fingers`) forward to a robot in cell ``(ci, cj)``."""
+    """Move the fingers (:func:`start_ring_walk`) forward to a robot in cell ``(ci, cj)``."""
     for offset in range(finger.size):
         target = (ci + offset - max_ring) * n_y + cj - max_ring
         while finger[offset] < cell_key.size and cell_key[finger[offset]] < target:
@@ -428,10 +438,9 @@ def search_cells(
     radius_sq = view_radius_m * view_radius_m * loose
     best_distance = np.empty(k)
     best_index = np.empty(k, dtype=np.intp)
-    finger = np.empty(2 * max_ring + 1, dtype=np.intp)
-    start_fingers(first, fraction_x, fraction_y, cell_key, n_y, max_ring, finger)
-    span_begin = np.empty(4 * max_ring + 2, dtype=np.intp)
-    span_stop = np.empty(4 * max_ring + 2, dtype=np.intp)
+    finger, span_begin, span_stop = start_ring_walk(
+        first, fraction_x, fraction_y, cell_key, n_y, max_ring
+    )
     for p in range(first, end):
         i = order[p]
         if not active[i]:

@@ -242,7 +242,7 @@ def steer_and_clamp(
         speed_weight: (N,) sum of speed weights; read only when ``has_terms``.
         has_terms: Whether any term besides path following voted.
         wanted_rad: (N,) numpy's ``arctan2`` of ``(dy, dx)`` with terms, else of the path
-            direction: its SIMD loop is about 9 times as fast as libm's ``atan2`` and
+            direction: its SIMD loop is many times as fast as libm's ``atan2`` and
             differs from it by at most an ulp. Where ``d`` has no direction the pass takes
             libm's ``atan2`` of the path direction itself.
         wanted_cos_error: (N,) ``cos(wanted_rad − yaw_rad)`` (``_trig.sin_cos_into``), the

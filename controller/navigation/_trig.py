@@ -1,8 +1,8 @@
 """Sine and cosine for compiled loops: polynomials the compiler can inline and overlap.
 
-libm's ``sin`` and ``cos`` (glibc here) are correctly rounded calls of 8–18 ns each, one
-call per robot per pass that cannot be overlapped with the loop around it: the sine and
-cosine of the headings were three quarters of the herding vote pass at 10,000 robots.
+libm's ``sin`` and ``cos`` are correctly rounded calls, one call per robot per pass that
+cannot be overlapped with the loop around it: the sine and cosine of the headings would be
+most of the herding vote pass.
 :func:`sin_cos_into` is a handful of multiply-adds per angle instead, in a loop without
 branches that the compiler turns into SIMD code, within two ulps of libm (the tests
 measure it against ``math.sin`` and ``math.cos``). A kernel that needs the sines and
@@ -28,8 +28,8 @@ from fractions import Fraction
 from typing import Final
 
 import numpy as np
-from numba import njit
 
+from herdsman.controller.compiled import compiled
 from herdsman.controller.hal.types import FloatArray
 
 # π to 60 decimal places (far beyond the 3 × 53 bits of the split).
@@ -70,7 +70,7 @@ _S3, _S5, _S7, _S9, _S11, _S13, _S15, _S17 = (_coefficient(k) for k in range(3, 
 _C2, _C4, _C6, _C8, _C10, _C12, _C14, _C16 = (_coefficient(k) for k in range(2, 17, 2))
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@compiled(inline=True)
 def _reduced_sin_cos(x: float) -> tuple[float, float]:
     """``(sin x, cos x)`` for ``|x| < FAST_LIMIT_RAD``: no branch, so a loop of it is SIMD."""
     n = math.floor(x * _TWO_OVER_PI + 0.5)
@@ -94,12 +94,12 @@ def _reduced_sin_cos(x: float) -> tuple[float, float]:
     return sine_sign * first, cosine_sign * second
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@compiled
 def sin_cos_into(x: FloatArray, out_sin: FloatArray, out_cos: FloatArray) -> None:
     """``out_sin, out_cos = sin x, cos x`` elementwise, within two ulps of libm's.
 
     Two passes: the polynomial over every element (a loop without branches, which the
-    compiler makes SIMD: about 2.8 ns per element against 12–18 ns for libm's pair), then
+    compiler makes SIMD, a fraction of the cost of libm's pair), then
     libm's sin and cos where ``|x| ≥ FAST_LIMIT_RAD`` or ``x`` is not finite (NaN out for
     inf and NaN).
 

@@ -129,7 +129,7 @@ def wanted_heading(
     direction), in rad, and the cosine of its difference from the current yaw.
 
     For ``_steering_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
-    ``arctan2`` (a SIMD loop, about 9 times as fast as libm's ``atan2`` that a compiled
+    ``arctan2`` (a SIMD loop, many times as fast as libm's ``atan2`` that a compiled
     pass calls, and within an ulp of it) and
     :func:`~herdsman.controller.navigation._trig.sin_cos_into`
     (SIMD, within two ulps of libm's cosine). Where ``d`` is not finite the angle is NaN,

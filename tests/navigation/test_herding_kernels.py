@@ -1,9 +1,9 @@
 """The compiled herding kernels against the numpy implementation they replaced.
 
-The ``_reference_*`` functions are the numpy code of :mod:`herdsman.controller.navigation.herding`
-as it was before its per-(robot, neighbour) work was compiled (commit 2f50c84), kept
-verbatim (docstrings dropped), and the old ``HerdingTerm.compute`` /
-``VelocityMatchingTerm.compute`` rebuilt from them. The compiled code must agree with it to
+The ``_reference_*`` functions are the numpy formulation of
+:mod:`herdsman.controller.navigation.herding`'s per-(robot, neighbour) work, kept verbatim
+(docstrings dropped), and ``HerdingTerm.compute`` / ``VelocityMatchingTerm.compute`` rebuilt
+from them. The compiled code must agree with it to
 1e-9 (in practice, to the last bit for k < 8) on random scenes: coincident and collinear
 robots, no neighbours, a single robot, groups with and without ``same_group_only``,
 inactive robots, a limited field of view and ``-1`` padding anywhere in a row.

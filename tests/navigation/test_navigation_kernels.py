@@ -1,8 +1,8 @@
 """The compiled vote combination and mobility clamp against the numpy code they replaced.
 
 ``_reference_vote_sums`` and ``_reference_steer`` are the numpy code of
-``NavigationController._combine`` and of the end of ``NavigationController.update`` as it
-was before it was compiled into ``_steering_kernels.accumulate_vote`` and
+``NavigationController._combine`` and of the end of ``NavigationController.update``, the
+formulation compiled into ``_steering_kernels.accumulate_vote`` and
 ``_steering_kernels.steer_and_clamp`` (kept verbatim, but for the split at the votes);
 :func:`~herdsman.controller.navigation.limits.clamp_to_mobility` and
 :func:`~herdsman.controller.compiled.wrap_angles` are unchanged and serve as their own

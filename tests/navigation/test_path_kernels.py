@@ -1,8 +1,8 @@
 """The compiled path queries against the numpy implementation they replaced.
 
-``_NumpyReference`` is the numpy code of :class:`CatmullRomPath`'s arc-length queries and
-projection as it was before the queries were compiled (commit 920af6f), kept verbatim
-(docstrings dropped) and run on a path's own tables. The compiled queries must agree with
+``_NumpyReference`` is the vectorised numpy formulation of :class:`CatmullRomPath`'s
+arc-length queries and projection, kept verbatim (docstrings dropped) and run on a path's
+own tables. The compiled queries must agree with
 it to 1e-9 (in practice, bit for bit) on every input, hints, fallbacks and edge cases
 included.
 """
