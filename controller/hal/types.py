@@ -535,3 +535,27 @@ class JointCommands:
                 f"JointCommands have shapes {self.mode.shape} and {self.value.shape}, "
                 f"expected {shape}"
             )
+
+
+def compact_index(indices: IntArray) -> slice | IntArray:
+    """``indices`` as an equivalent slice if they are evenly spaced and increasing.
+
+    A group of one model (every robot a differential drive, say) has its robots at
+    ``0, 1, 2, …`` and its left wheels at ``0, 2, 4, …``: as slices, reading and writing them
+    costs no copy. Any other pattern is returned unchanged.
+
+    Args:
+        indices: (K,) non-negative indices.
+
+    Returns:
+        A slice selecting the same elements in the same order, or ``indices`` itself.
+    """
+    if indices.size == 0:
+        return slice(0, 0)
+    start = int(indices[0])
+    if indices.size == 1:
+        return slice(start, start + 1)
+    step = int(indices[1] - indices[0])
+    if step <= 0 or not np.array_equal(np.diff(indices), np.full(indices.size - 1, step)):
+        return indices
+    return slice(start, start + step * (indices.size - 1) + 1, step)

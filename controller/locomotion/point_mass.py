@@ -17,8 +17,9 @@ from herdsman.controller.hal.types import (
     JointCommands,
     PlantSpec,
     PlantState,
+    compact_index,
 )
-from herdsman.controller.locomotion._indexing import compact_index, model_joints
+from herdsman.controller.locomotion._indexing import model_joints
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import DRIVE_X, DRIVE_Y, POINT_MASS
 

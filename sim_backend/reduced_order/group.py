@@ -22,6 +22,7 @@ from herdsman.controller.hal.types import (
     Int8Array,
     IntArray,
     PlantSpec,
+    compact_index,
 )
 
 Index = slice | IntArray
@@ -230,17 +231,6 @@ def heading_yaw_rad(heading_cos: FloatArray, heading_sin: FloatArray) -> FloatAr
     return yaw
 
 
-def _compact_index(indices: IntArray) -> Index:
-    """A slice equal to ``indices`` when they form an increasing arithmetic progression."""
-    if indices.size == 0:
-        return slice(0, 0)
-    start = int(indices[0])
-    step = int(indices[1] - indices[0]) if indices.size > 1 else 1
-    if step > 0 and np.array_equal(indices, np.arange(start, start + step * indices.size, step)):
-        return slice(start, start + step * indices.size, step)
-    return indices
-
-
 class _StepCoefficients(NamedTuple):
     """Per-robot constants of one physics step of length dt."""
 
@@ -318,14 +308,14 @@ class _ModelGroup(abc.ABC):
     def __init__(self, spec: PlantSpec, robots: IntArray, physics_step_s: float) -> None:
         self.robots = np.ascontiguousarray(robots, dtype=np.intp)
         self.size = int(robots.size)
-        self.robot_index: Index = _compact_index(robots)
+        self.robot_index: Index = compact_index(robots)
         # Consecutive robots: compiled passes then address rows as robots[0] + a.
         rows = self.robot_index
         self._contiguous = isinstance(rows, slice) and rows.step == 1
         # The flat commands a compiled set_commands reads unchecked (see set_commands).
         self._joint_shape = (spec.n_joints,)
         # _check_spec verified the layout: two joints per robot, in robot order.
-        self.joint_index = (_compact_index(2 * robots), _compact_index(2 * robots + 1))
+        self.joint_index = (compact_index(2 * robots), compact_index(2 * robots + 1))
         members = [spec.robots[int(i)] for i in robots]
         self.radius_m = np.array([robot.radius_m for robot in members], dtype=np.float64)
         self.mass_kg = np.array([robot.mass_kg for robot in members], dtype=np.float64)

@@ -21,9 +21,10 @@ from herdsman.controller.hal.types import (
     JointCommands,
     PlantSpec,
     PlantState,
+    compact_index,
 )
 from herdsman.controller.joint import JointGains, pd_efforts
-from herdsman.controller.locomotion._indexing import compact_index, model_joints
+from herdsman.controller.locomotion._indexing import model_joints
 from herdsman.controller.locomotion.hopper import (
     HopperGains,
     hip_angles_for,

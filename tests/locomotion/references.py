@@ -12,8 +12,13 @@ from __future__ import annotations
 import numpy as np
 
 from herdsman.controller.compiled import wrap_angles
-from herdsman.controller.hal.types import CommandMode, FloatArray, JointCommands, PlantState
-from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.hal.types import (
+    CommandMode,
+    FloatArray,
+    JointCommands,
+    PlantState,
+    compact_index,
+)
 from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
 from herdsman.controller.navigation.desired import DesiredVelocity
 

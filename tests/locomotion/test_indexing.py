@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from herdsman.controller.locomotion._indexing import compact_index
+from herdsman.controller.hal.types import compact_index
 
 
 @pytest.mark.parametrize(
