@@ -20,6 +20,20 @@ def _small_team() -> Path:
     return shipped_teams()["small"]
 
 
+def _scouts_on(path: Path, backend: str) -> Path:
+    """A team file of two diff-drive scouts on the shipped oval, driven by ``backend``."""
+    path.write_text(
+        'name = "scouts"\n'
+        'course = { file = "oval" }\n'
+        "[[groups]]\n"
+        'name = "scouts"\n'
+        'type = "diff_drive"\n'
+        "count = 2\n"
+        f"backend = {backend!r}\n"
+    )
+    return path
+
+
 def test_run_writes_telemetry_metrics_and_plot(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -91,16 +105,7 @@ def test_check_on_a_bad_file_fails_cleanly(
 def test_unknown_backend_is_reported_with_the_group_and_known_backends(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    bad = tmp_path / "backend.toml"
-    bad.write_text(
-        'name = "bad"\n'
-        'course = { file = "oval" }\n'
-        "[[groups]]\n"
-        'name = "scouts"\n'
-        'type = "diff_drive"\n'
-        "count = 2\n"
-        'backend = "warp-drive"\n'
-    )
+    bad = _scouts_on(tmp_path / "backend.toml", "warp-drive")
     assert main(["run", str(bad), "--out", str(tmp_path / "r")]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert "scouts" in err
@@ -248,16 +253,7 @@ def test_check_reports_a_backend_whose_module_is_not_installed(
 ) -> None:
     from herdsman.controller.hal.registry import register_backend, unregister_backend
 
-    team = tmp_path / "missing.toml"
-    team.write_text(
-        'name = "missing"\n'
-        'course = { file = "oval" }\n'
-        "[[groups]]\n"
-        'name = "scouts"\n'
-        'type = "diff_drive"\n'
-        "count = 2\n"
-        'backend = "warp-drive"\n'
-    )
+    team = _scouts_on(tmp_path / "missing.toml", "warp-drive")
     register_backend("warp-drive", "herdsman_missing_module_for_test.plant:Plant")
     try:
         assert main(["check", str(team)]) == EXIT_BAD_INPUT
