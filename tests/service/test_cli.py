@@ -158,7 +158,7 @@ def test_check_names_the_group_whose_backend_options_are_refused(
     )
     assert main(["check", str(bad)]) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert "group 'noisy': key 'options'" in err
+    assert "group 'noisy': key 'options" in err  # 'options' or the option's own key
     assert "velocity_noise_std_m_s" in err  # what is allowed
 
 
