@@ -6,7 +6,8 @@
     ``--emulate`` runs every hardware robot through the real drivers against emulated
     devices; ``--port`` points a bus at another port (e.g. one ``herdsman emulate`` serves).
 ``herdsman check TEAM.toml [--emulate]``
-    Validate a team file, including that its backends and course can be built.
+    Validate a team file: the schema, that its backends are installed, that its course,
+    obstacles and hardware devices fit, and that a backend given options accepts them.
 ``herdsman teams``
     List the shipped example teams and courses.
 ``herdsman scan --port PORT [--baud BPS …]`` | ``--modbus PORT [--tcp] [--units A-B]``
@@ -37,9 +38,9 @@ if TYPE_CHECKING:
     from herdsman.service.assembly import Team
     from herdsman.service.run import RunOutputs
 
-# The command line imports only what the command it runs needs, inside that command: `--help`
-# and `teams` stay instant, and `check` never imports a backend's plant (its physics engine,
-# its bus libraries) unless the team gives that backend options to validate.
+# Each command imports what it needs inside its own function, after the arguments are parsed:
+# `--help` loads nothing of the package, and `check` never imports a backend's plant (its
+# physics engine, its bus libraries) unless the team gives that backend options to validate.
 
 _THREADS_VARIABLE = "HERDSMAN_THREADS"
 """The variable :func:`herdsman.controller.navigation.requested_threads` reads, spelled out so
