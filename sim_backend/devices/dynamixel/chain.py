@@ -244,7 +244,8 @@ class ServoChain:
         jump_after_steps: See the arguments.
 
     Raises:
-        ValueError: No servos, or two with the same ID.
+        ValueError: No servos, two with the same ID, a non-positive ``step_s`` or a negative
+            ``jump_after_steps``.
     """
 
     def __init__(
@@ -265,6 +266,8 @@ class ServoChain:
             raise ValueError(f"servo ids must be unique, got {ids}")
         if not step_s > 0.0:
             raise ValueError(f"step_s must be positive, got {step_s!r}")
+        if jump_after_steps < 0:
+            raise ValueError(f"jump_after_steps must be ≥ 0, got {jump_after_steps!r}")
         self.return_delay_override_s = return_delay_override_s
         self.step_s = step_s
         self.idle_reset_s = idle_reset_s
