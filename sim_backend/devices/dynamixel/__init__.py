@@ -3,6 +3,7 @@
 Layers (each usable alone)::
 
     EmulatedServo       one servo: control-table memory and rules, motor model      servo
+                        (closed forms of the motor over a quiet bus)                 catch_up
     ServoChain          servos on a bus: bytes in → status packets out, faults      chain
     InProcessSerial     pyserial-like port for unit tests and in-process HIL        transports
     PtyServer/TcpServer the chain behind a pseudo-terminal or a TCP port            servers
