@@ -298,6 +298,23 @@ def translate(
     return problems
 
 
+def located_messages(error: ValidationError, root: type[BaseModel]) -> list[tuple[Loc, str]]:
+    """Every error in ``error`` as (location, message), locations relative to ``root``.
+
+    For a model validated inside another's validator (a backend's options inside a group):
+    the caller puts the pairs into a :func:`rule_error` under its own key.
+    """
+    located: list[tuple[Loc, str]] = []
+    for details in error.errors(include_url=False):
+        loc: Loc = tuple(details["loc"])
+        context = details.get("ctx") or {}
+        if details["type"] == RULE_ERROR_TYPE and "problems" in context:
+            located.extend((loc + tuple(sub), message) for sub, message in context["problems"])
+        else:
+            located.append((loc, _message(details, root)))
+    return located
+
+
 def _problem(path: Path, loc: Loc, message: str, data: object, place: Placer) -> Problem:
     where, rest = place(loc, data)
     return Problem(path=path, where=where, key=render_key(rest), message=message)

@@ -33,7 +33,7 @@ from :meth:`HardwarePlant.feed_pose` (motion capture or a localiser). A point-ma
 two linear axes are its world x and y.
 
 Time: ``advance(until_s)`` waits for wall time (:class:`~herdsman.drivers.bus.WallTimeSource`);
-under emulation the emulator passes its own time source in ``setup.options["time_source"]``
+under emulation the emulator passes its own time source (``HardwareOptions.time_source``)
 so the real driver stack can run faster than real time.
 """
 
@@ -41,10 +41,11 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 
 import numpy as np
 
+from herdsman.config.backends import BackendOptions
 from herdsman.config.hardware import HardwareLayout
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.health import RobotHealth
@@ -74,6 +75,7 @@ from herdsman.drivers.bus import (
 )
 from herdsman.drivers.errors import DriverError
 from herdsman.drivers.odometry import DiffDriveOdometry
+from herdsman.drivers.options import HardwareOptions
 from herdsman.drivers.protocols import BUS_DRIVERS, load
 
 __all__ = ["HardwarePlant", "SlotSpec"]
@@ -96,31 +98,25 @@ class HardwarePlant(LifecyclePlant):
 
     Args:
         spec: The robots (every one must be described in the layout).
-        setup: Start poses (the odometry's initial poses) and options:
-            ``"hardware"`` (required): the :class:`~herdsman.config.hardware.HardwareLayout`;
-            ``"ports"``: optional mapping bus name → an open serial-like object to use
-            instead of opening the bus's port (emulated transports);
-            ``"time_source"``: optional :class:`~herdsman.drivers.bus.TimeSource`.
+        setup: Start poses (the odometry's initial poses) and options, a
+            :class:`~herdsman.drivers.options.HardwareOptions` (or a mapping of its keys:
+            ``layout`` required, ``ports`` and ``time_source`` optional).
 
     Raises:
         SpecError: no layout, a robot or joint without a device, an unknown bus protocol,
             a model the plant cannot drive on hardware, or unknown options.
     """
 
+    options_model: ClassVar[type[BackendOptions]] = HardwareOptions
+    """The model of this backend's options."""
+
     def __init__(self, spec: PlantSpec, setup: PlantSetup) -> None:
         super().__init__(spec)
-        unknown = set(setup.options) - {"hardware", "ports", "time_source"}
-        if unknown:
-            raise SpecError(
-                f"hardware plant: unknown options {sorted(unknown)}; "
-                "known: hardware, ports, time_source"
-            )
-        layout = setup.options.get("hardware")
-        if not isinstance(layout, HardwareLayout):
-            raise SpecError("hardware plant needs setup.options['hardware'], a HardwareLayout")
+        options = setup.options_as(HardwareOptions)
+        layout = options.layout
         self._layout = layout
-        self._ports: Mapping[str, Any] = setup.options.get("ports", {})
-        self._time: TimeSource = setup.options.get("time_source") or WallTimeSource()
+        self._ports: Mapping[str, Any] = options.ports
+        self._time: TimeSource = options.time_source or WallTimeSource()
         self._build_joint_map(spec, layout)
         self._build_pose_sources(spec, layout, setup)
         n, j = spec.n_robots, spec.n_joints

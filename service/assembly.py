@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from herdsman.config import ConfigError, ResolvedRobot, TeamConfig
+from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, ScheduledFault
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
 from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
 from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
@@ -33,6 +36,8 @@ from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.navigation.terms import NavigationTerm
 from herdsman.controller.robot_models import build_spec, joints_for
 from herdsman.controller.runtime.loop import LoopRates
+from herdsman.drivers.options import HardwareOptions
+from herdsman.sim_backend.emulated_options import EmulatedHardwareOptions
 
 
 class AssemblyError(ValueError):
@@ -50,17 +55,20 @@ EMULATED_BACKEND = "emulated"
 
 @dataclass(frozen=True)
 class BackendPart:
-    """The robots of one backend and the options its plant gets.
+    """The robots of one backend, the options its plant gets and their scheduled faults.
 
     Attributes:
         backend: Registry name of the backend.
         robots: Indices of its robots in the team's spec, in order.
-        options: Its plant's options (``PlantSetup.options``).
+        options: Its plant's options (``PlantSetup.options``): the backend's typed model
+            for a shipped backend, the merged tables as written for another one.
+        scheduled_faults: The ``[[faults]]`` of its robots.
     """
 
     backend: str
     robots: IntArray
-    options: dict[str, object]
+    options: BackendOptions | Mapping[str, Any]
+    scheduled_faults: tuple[ScheduledFault, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -104,7 +112,9 @@ class Team:
         built: list[CompositePart] = []
         try:
             for part in self.parts:
-                setup = split_setup(self.setup, part.robots, part.options)
+                setup = split_setup(
+                    self.setup, part.robots, part.options, part.scheduled_faults
+                )
                 plant = create_plant(part.backend, split_spec(self.spec, part.robots), setup)
                 built.append(CompositePart(plant=plant, robots=part.robots))
             return CompositePlant(self.spec, built)
@@ -120,8 +130,12 @@ class Team:
         devices at the far end of the bus are emulated, backed by simulated motors.
         """
         parts = tuple(
-            dataclasses.replace(part, backend=EMULATED_BACKEND)
-            if part.backend == HARDWARE_BACKEND
+            dataclasses.replace(
+                part,
+                backend=EMULATED_BACKEND,
+                options=EmulatedHardwareOptions(layout=part.options.layout),
+            )
+            if isinstance(part.options, HardwareOptions)
             else part
             for part in self.parts
         )
@@ -361,6 +375,7 @@ def assemble(config: TeamConfig) -> Team:
         seed=config.seed,
         physics_step_s=config.rates.physics_step_s,
         options=parts[0].options if len(parts) == 1 else {},
+        scheduled_faults=parts[0].scheduled_faults if len(parts) == 1 else (),
     )
     rates = LoopRates(navigation_hz=config.rates.navigation_hz, control_hz=config.rates.control_hz)
     return Team(
@@ -389,23 +404,27 @@ def _backend_parts(config: TeamConfig, robots: list[ResolvedRobot]) -> tuple[Bac
     for backend in order:
         members = indices[backend]
         names = {robots[i].name for i in members}
-        options: dict[str, object] = {}
+        tables: dict[str, Any] = {}
         for group in config.groups:
             if group.backend == backend:
-                options.update(group.options)
+                tables.update(group.options)
         for single in config.robots:
             if single.backend == backend:
-                options.update(single.options)
-        faults = [
-            {"robot": fault.robot, "at_s": fault.at_s, "reason": fault.reason}
+                tables.update(single.options)
+        faults = tuple(
+            ScheduledFault(robot=fault.robot, at_s=fault.at_s, reason=fault.reason)
             for fault in config.faults
             if fault.robot in names
-        ]
-        if faults:
-            options["faults"] = faults
+        )
+        options: BackendOptions | Mapping[str, Any]
         if backend == HARDWARE_BACKEND:
-            options["hardware"] = hardware_layout(config, [robots[i] for i in members])
-        parts.append(BackendPart(backend, np.array(members, dtype=np.intp), options))
+            options = HardwareOptions(layout=hardware_layout(config, [robots[i] for i in members]))
+        elif backend in TEAM_FILE_OPTIONS:
+            # Checked table by table when the file was loaded: valid, and so is their merge.
+            options = TEAM_FILE_OPTIONS[backend].model_validate(tables)
+        else:
+            options = tables  # a third party's backend checks its own
+        parts.append(BackendPart(backend, np.array(members, dtype=np.intp), options, faults))
     return tuple(parts)
 
 

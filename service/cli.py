@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, TextIO
 
 if TYPE_CHECKING:
     from herdsman.config import TeamConfig
-    from herdsman.service.assembly import Team
+    from herdsman.service.assembly import BackendPart, Team
     from herdsman.service.run import RunOutputs
 
 # Each command imports what it needs inside its own function, after the arguments are parsed:
@@ -363,7 +363,7 @@ def _check_runnable(config: TeamConfig, *, emulate: bool = False, build: bool = 
     team = assemble(config)
     if emulate:
         team = team.emulated()
-    if not build and not any(part.options for part in team.parts):
+    if not build and not any(_checked_only_when_built(part) for part in team.parts):
         return team
     try:
         team.create_plant().shutdown()
@@ -375,6 +375,22 @@ def _check_runnable(config: TeamConfig, *, emulate: bool = False, build: bool = 
             str(err),
         ) from err
     return team
+
+
+def _checked_only_when_built(part: BackendPart) -> bool:
+    """Whether a part's backend checks something only when its plant is built.
+
+    A shipped simulated backend's options were checked when the file loaded and it has
+    nothing else to check; the hardware plant checks its devices against the drivers, and
+    a third-party backend checks its own options tables.
+    """
+    from herdsman.config.backends import BackendOptions
+    from herdsman.drivers.options import HardwareOptions
+    from herdsman.sim_backend.emulated_options import EmulatedHardwareOptions
+
+    if isinstance(part.options, BackendOptions):
+        return isinstance(part.options, HardwareOptions | EmulatedHardwareOptions)
+    return bool(part.options)
 
 
 def _options_culprit(config: TeamConfig, team: Team) -> str:

@@ -92,11 +92,9 @@ the ground is touched). Fusing the check with the snapshot and with the fall tes
 the dispatch and the cold-cache cost of separate passes; the trajectories are the same to
 the bit either way.
 
-Options (``PlantSetup.options``)
---------------------------------
+Options (``PlantSetup.options``: :class:`~herdsman.config.backends.MujocoOptions`)
+------------------------------------------------------------------------------------
 
-* ``faults``: scheduled faults ``{"robot", "at_s", "reason"}`` (as the reduced-order
-  plant's); each fires at the first physics step at or after ``at_s``.
 * ``fall_tilt_rad`` (default 1.0): tilt of a root body beyond which its robot has fallen.
 * ``initial_position_noise_m``, ``initial_yaw_noise_rad`` (default 0): standard deviation
   of a seeded Gaussian perturbation of each start pose (horizontal position, heading).
@@ -105,18 +103,21 @@ Options (``PlantSetup.options``)
   call: gusts and ground unevenness, for robustness runs.
 * ``solver_iterations`` (default 20): most constraint-solver iterations per step.
 
-Unknown keys raise :class:`~herdsman.controller.hal.SpecError`.
+Unknown keys raise :class:`~herdsman.controller.hal.SpecError`. The setup's scheduled faults
+(``PlantSetup.scheduled_faults``) each fire at the first physics step at or after their
+time, as the reduced-order plant's do.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from typing import Final
+from typing import ClassVar, Final
 
 import mujoco
 import numpy as np
 
+from herdsman.config.backends import BackendOptions, MujocoOptions
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import LifecycleState, PlantSetup
 from herdsman.controller.hal.types import (
@@ -134,7 +135,6 @@ from herdsman.sim_backend import _articulated_kernels as kernels
 from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
 from herdsman.sim_backend.articulated_model import (
     _STEP_TOLERANCE,
-    ArticulatedOptions,
     ModelLayout,
     Snapshot,
     explicit_damping_is_accurate,
@@ -142,7 +142,11 @@ from herdsman.sim_backend.articulated_model import (
     rpy_from_quaternion,
 )
 from herdsman.sim_backend.characters.base import Character, load_character
-from herdsman.sim_backend.faults import FaultingPlant, checked_robot_index
+from herdsman.sim_backend.faults import (
+    FaultingPlant,
+    checked_robot_index,
+    resolve_scheduled_faults,
+)
 
 __all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
 
@@ -191,11 +195,15 @@ class ArticulatedPlant(FaultingPlant):
         ...     plant.write(commands); plant.advance(0.002); state = plant.read()
     """
 
+    options_model: ClassVar[type[BackendOptions]] = MujocoOptions
+    """The model of this backend's options."""
+
     def __init__(self, spec: PlantSpec, setup: PlantSetup) -> None:
         super().__init__(spec)
         setup.check(spec)
         self._setup = setup
-        self._options = ArticulatedOptions.parse(spec, setup.options)
+        self._options = setup.options_as(MujocoOptions)
+        self._scheduled_faults = resolve_scheduled_faults(spec, setup.scheduled_faults)
         self.physics_step_s = physics_step_for(setup.physics_step_s)
         self._characters: dict[str, Character] = {}
         for robot in spec.robots:
@@ -262,10 +270,10 @@ class ArticulatedPlant(FaultingPlant):
         # navigation only, so every robot stands on the plane below its start point.
         position[:, 2] = 0.0
         yaw = setup.initial_yaw_rad.astype(np.float64, copy=True)
-        if options.position_noise_m > 0.0:
-            position[:, :2] += self._rng.normal(0.0, options.position_noise_m, (n, 2))
-        if options.yaw_noise_rad > 0.0:
-            yaw += self._rng.normal(0.0, options.yaw_noise_rad, n)
+        if options.initial_position_noise_m > 0.0:
+            position[:, :2] += self._rng.normal(0.0, options.initial_position_noise_m, (n, 2))
+        if options.initial_yaw_noise_rad > 0.0:
+            yaw += self._rng.normal(0.0, options.initial_yaw_noise_rad, n)
         robot_rngs = self._rng.spawn(n)
         fragments = [
             self._characters[robot.model].fragment(
@@ -323,7 +331,7 @@ class ArticulatedPlant(FaultingPlant):
         self._fault_steps = np.array(
             [
                 max(0, math.ceil((fault.at_s - tolerance) / self.physics_step_s))
-                for fault in options.faults
+                for fault in self._scheduled_faults
             ],
             dtype=np.int64,
         )
@@ -690,7 +698,7 @@ class ArticulatedPlant(FaultingPlant):
         self._disable_robots(np.array([robot_index], dtype=np.intp))
 
     def _fire_due_faults(self) -> None:
-        faults = self._options.faults
+        faults = self._scheduled_faults
         while self._next_fault < len(faults) and self._fault_steps[self._next_fault] <= self._steps:
             fault = faults[self._next_fault]
             self._set_fault(fault.robot_index, fault.reason, self._fault_time_now_s())

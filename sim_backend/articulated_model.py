@@ -11,9 +11,8 @@ joint's numbers live in that model. The plant's own per-tick work is in
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Final
 
 import mujoco
 import numpy as np
@@ -21,14 +20,11 @@ import numpy as np
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import CommandMode, FloatArray, JointKind, PlantSpec
 from herdsman.sim_backend.characters.base import VELOCITY_ACTUATOR_SUFFIX
-from herdsman.sim_backend.faults import ScheduledFault, parse_scheduled_faults
 
 __all__ = [
     "DEFAULT_PHYSICS_STEP_S",
     "EXPLICIT_DAMPING_LIMIT",
-    "KNOWN_OPTIONS",
     "MAX_PHYSICS_STEP_S",
-    "ArticulatedOptions",
     "ModelLayout",
     "Snapshot",
     "explicit_damping_is_accurate",
@@ -41,20 +37,6 @@ DEFAULT_PHYSICS_STEP_S: Final = 0.001
 MAX_PHYSICS_STEP_S: Final = 0.002
 """Longest physics step the characters are stable at."""
 
-OPTION_FAULTS: Final = "faults"
-OPTION_FALL_TILT: Final = "fall_tilt_rad"
-OPTION_POSITION_NOISE: Final = "initial_position_noise_m"
-OPTION_YAW_NOISE: Final = "initial_yaw_noise_rad"
-OPTION_DISTURBANCE: Final = "disturbance_force_std_n"
-OPTION_SOLVER_ITERATIONS: Final = "solver_iterations"
-KNOWN_OPTIONS: Final = (
-    OPTION_DISTURBANCE,
-    OPTION_FALL_TILT,
-    OPTION_FAULTS,
-    OPTION_POSITION_NOISE,
-    OPTION_SOLVER_ITERATIONS,
-    OPTION_YAW_NOISE,
-)
 
 EXPLICIT_DAMPING_LIMIT: Final = 0.05
 """Largest h·b/m (physics step × joint damping × the dof's inverse mass at rest) integrated
@@ -79,65 +61,6 @@ def physics_step_for(requested_s: float) -> float:
     if requested_s <= MAX_PHYSICS_STEP_S * (1.0 + _STEP_TOLERANCE):
         return float(requested_s)
     return float(requested_s / math.ceil(requested_s / DEFAULT_PHYSICS_STEP_S - _STEP_TOLERANCE))
-
-
-def _number(options: Mapping[str, Any], key: str, default: float, *, positive: bool) -> float:
-    value = options.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise SpecError(f"option {key!r} must be a number, got {value!r}")
-    ok = 0 < value < math.inf if positive else 0 <= value < math.inf
-    if not ok:
-        bound = "> 0" if positive else "≥ 0"
-        raise SpecError(f"option {key!r} must be finite and {bound}, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class ArticulatedOptions:
-    """The plant's options from ``PlantSetup.options``, checked (see the plant's docstring).
-
-    Attributes:
-        faults: Scheduled faults, sorted by time.
-        fall_tilt_rad: Tilt of a root body beyond which its robot has fallen.
-        position_noise_m: Standard deviation of the start position's perturbation.
-        yaw_noise_rad: Standard deviation of the start heading's perturbation.
-        disturbance_force_std_n: Standard deviation of the horizontal gusts (N, per axis).
-        solver_iterations: Most constraint-solver iterations per step.
-    """
-
-    faults: tuple[ScheduledFault, ...]
-    fall_tilt_rad: float
-    position_noise_m: float
-    yaw_noise_rad: float
-    disturbance_force_std_n: float
-    solver_iterations: int
-
-    @classmethod
-    def parse(cls, spec: PlantSpec, options: Mapping[str, Any]) -> ArticulatedOptions:
-        """Check a team file's options against the spec.
-
-        Raises:
-            SpecError: an unknown key, or a value out of its range.
-        """
-        unknown = set(options) - set(KNOWN_OPTIONS)
-        if unknown:
-            raise SpecError(
-                f"unknown mujoco options {sorted(unknown)}; known options: {list(KNOWN_OPTIONS)}"
-            )
-        fall_tilt_rad = _number(options, OPTION_FALL_TILT, 1.0, positive=True)
-        if fall_tilt_rad > math.pi:
-            raise SpecError(f"option {OPTION_FALL_TILT!r} must be at most π, got {fall_tilt_rad}")
-        iterations = options.get(OPTION_SOLVER_ITERATIONS, 20)
-        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-            raise SpecError(f"option {OPTION_SOLVER_ITERATIONS!r} must be an integer ≥ 1")
-        return cls(
-            faults=parse_scheduled_faults(spec, options.get(OPTION_FAULTS, [])),
-            fall_tilt_rad=fall_tilt_rad,
-            position_noise_m=_number(options, OPTION_POSITION_NOISE, 0.0, positive=False),
-            yaw_noise_rad=_number(options, OPTION_YAW_NOISE, 0.0, positive=False),
-            disturbance_force_std_n=_number(options, OPTION_DISTURBANCE, 0.0, positive=False),
-            solver_iterations=iterations,
-        )
 
 
 def rpy_from_quaternion(quat: FloatArray) -> FloatArray:

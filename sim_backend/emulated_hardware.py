@@ -22,13 +22,14 @@ has the robot type's ``motor_time_constant_s`` as its first-order lag, as in the
 reduced-order plant, so a team run with ``backend = "sim"`` and with emulated hardware
 drive alike.
 
-Options (besides the hardware plant's ``hardware``):
+Options (:class:`EmulatedHardwareOptions`): the hardware plant's ``layout``, and
+``wire_time``: ``True`` makes replies take their time on the wire where the emulator
+models it (Dynamixel: baud rate and return delay time), for benchmarks.
 
-* ``faults``: scheduled faults from the team's ``[[faults]]``: at ``at_s`` the device of the
-  robot's first joint develops its family's hardware fault (a Dynamixel servo overheats, a
-  CiA 402 drive sends an EMCY and enters FAULT, …), so the driver finds it on the wire;
-* ``wire_time``: ``True`` makes replies take their time on the wire where the emulator
-  models it (Dynamixel: baud rate and return delay time), for benchmarks.
+Scheduled faults (``PlantSetup.scheduled_faults``, from the team's ``[[faults]]``): at their
+time the device of the robot's first joint develops its family's hardware fault (a
+Dynamixel servo overheats, a CiA 402 drive sends an EMCY and enters FAULT, …), so the
+driver finds it on the wire.
 
 :func:`serve_team_devices` serves the emulated Dynamixel chains to another process (TCP on
 127.0.0.1 or pseudo-terminals), for ``herdsman emulate``.
@@ -43,10 +44,11 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Final, Literal, Protocol
+from typing import Any, ClassVar, Final, Literal, Protocol
 
 import numpy as np
 
+from herdsman.config.backends import BackendOptions, ScheduledFault
 from herdsman.config.hardware import (
     HARDWARE_BACKEND,
     BusConfig,
@@ -60,10 +62,12 @@ from herdsman.controller.hal.plant import PlantSetup
 from herdsman.controller.hal.types import PlantSpec, RobotSpec
 from herdsman.drivers.dynamixel.control_table import model_by_name
 from herdsman.drivers.hardware_plant import HardwarePlant
+from herdsman.drivers.options import HardwareOptions
 from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
 from herdsman.sim_backend.devices.dynamixel.servers import PtyServer, TcpServer
 from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
 from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
+from herdsman.sim_backend.emulated_options import EmulatedHardwareOptions
 
 __all__ = [
     "DEFAULT_EMULATED_MODEL",
@@ -287,6 +291,16 @@ class EmulatedTime:
         self.time_s = max(self.time_s, until_s)
 
 
+def _layout_of(options: BackendOptions | Mapping[str, Any]) -> HardwareLayout:
+    """The hardware layout in a hardware or emulated part's options."""
+    if isinstance(options, HardwareOptions | EmulatedHardwareOptions):
+        return options.layout
+    layout = options.get("layout") if isinstance(options, Mapping) else None
+    if not isinstance(layout, HardwareLayout):
+        raise SpecError("the hardware part's options carry no hardware layout")
+    return layout
+
+
 def _devices_by_bus(spec: PlantSpec, layout: HardwareLayout) -> dict[str, list[EmulatedDevice]]:
     """The devices of the spec's robots, grouped by bus, in the spec's joint order."""
     per_bus: dict[str, list[EmulatedDevice]] = {}
@@ -304,7 +318,8 @@ class EmulatedHardwarePlant(HardwarePlant):
 
     Args:
         spec: The robots (every one described in the layout).
-        setup: Start poses and options: ``hardware`` (required), ``faults``, ``wire_time``.
+        setup: Start poses, scheduled faults and options (:class:`EmulatedHardwareOptions`,
+            or a mapping of its keys: ``layout`` required, ``wire_time``).
 
     Attributes:
         emulated_buses: Bus name → its emulated devices (tests inject faults here).
@@ -316,17 +331,12 @@ class EmulatedHardwarePlant(HardwarePlant):
             unknown robot; unknown options; a protocol that cannot be emulated.
     """
 
+    options_model: ClassVar[type[BackendOptions]] = EmulatedHardwareOptions
+    """The model of this backend's options."""
+
     def __init__(self, spec: PlantSpec, setup: PlantSetup) -> None:
-        options = dict(setup.options)
-        unknown = set(options) - {"hardware", "faults", "wire_time"}
-        if unknown:
-            raise SpecError(
-                f"emulated hardware: unknown options {sorted(unknown)}; "
-                "known: hardware, faults, wire_time"
-            )
-        layout = options.get("hardware")
-        if not isinstance(layout, HardwareLayout):
-            raise SpecError("emulated hardware needs setup.options['hardware'], a HardwareLayout")
+        options = setup.options_as(EmulatedHardwareOptions)
+        layout = options.layout
         self.time = EmulatedTime()
         self.emulated_buses: dict[str, EmulatedBus] = {}
         try:
@@ -337,10 +347,10 @@ class EmulatedHardwarePlant(HardwarePlant):
                     devices,
                     clock=self.time.now_s,
                     seed=setup.seed + len(self.emulated_buses),
-                    wire_time=bool(options.get("wire_time", False)),
+                    wire_time=options.wire_time,
                 )
             self.time.buses = list(self.emulated_buses.values())
-            self.time.scheduled = self._schedule(spec, layout, options.get("faults", ()))
+            self.time.scheduled = self._schedule(spec, layout, setup.scheduled_faults)
             driven = dataclasses.replace(
                 layout,
                 buses=tuple(
@@ -358,7 +368,7 @@ class EmulatedHardwarePlant(HardwarePlant):
                     initial_yaw_rad=setup.initial_yaw_rad,
                     seed=setup.seed,
                     physics_step_s=setup.physics_step_s,
-                    options={"hardware": driven, "ports": ports, "time_source": self.time},
+                    options=HardwareOptions(layout=driven, ports=ports, time_source=self.time),
                 ),
             )
         except BaseException:
@@ -375,17 +385,17 @@ class EmulatedHardwarePlant(HardwarePlant):
         }
 
     def _schedule(
-        self, spec: PlantSpec, layout: HardwareLayout, faults: Any
+        self, spec: PlantSpec, layout: HardwareLayout, faults: Sequence[ScheduledFault]
     ) -> list[tuple[float, EmulatedBus, int]]:
         scheduled: list[tuple[float, EmulatedBus, int]] = []
         for fault in faults:
-            name = fault["robot"]
+            name = fault.robot
             devices = layout.devices.get(name)
             if devices is None:
                 raise SpecError(f"fault for {name!r}: no such robot on emulated hardware")
             first = next(j.name for j in spec.joints if spec.robots[j.robot_index].name == name)
             device = devices[first]
-            scheduled.append((float(fault["at_s"]), self.emulated_buses[device.bus], device.id))
+            scheduled.append((fault.at_s, self.emulated_buses[device.bus], device.id))
         return scheduled
 
     def shutdown(self) -> None:
@@ -445,7 +455,7 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
     robots: list[int] = []
     for part in team.parts:
         if part.backend == HARDWARE_BACKEND:
-            layout = part.options["hardware"]
+            layout = _layout_of(part.options)
             robots = [int(i) for i in part.robots]
     if layout is None:
         raise SpecError("the team has no hardware robots: there are no devices to emulate")

@@ -2,20 +2,19 @@
 
 Both sim plants (:mod:`herdsman.sim_backend.reduced_order`,
 :mod:`herdsman.sim_backend.articulated`) keep each robot's health the same way, take the
-same ``faults`` option and offer the
+same scheduled faults and offer the
 :class:`~herdsman.controller.hal.capabilities.FaultInjection` capability with the same
-checks: :class:`FaultingPlant` and :func:`parse_scheduled_faults` are the one copy of both.
+checks: :class:`FaultingPlant` and :func:`resolve_scheduled_faults` are the one copy of both.
 """
 
 from __future__ import annotations
 
 import abc
 import operator
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
+from herdsman.config.backends import ScheduledFault as ScheduledFaultConfig
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.health import RobotHealth
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState
@@ -26,7 +25,7 @@ __all__ = [
     "ScheduledFault",
     "checked_fault_reason",
     "checked_robot_index",
-    "parse_scheduled_faults",
+    "resolve_scheduled_faults",
 ]
 
 
@@ -45,44 +44,25 @@ class ScheduledFault:
     reason: str
 
 
-def parse_scheduled_faults(spec: PlantSpec, raw: object) -> tuple[ScheduledFault, ...]:
-    """Validate the ``faults`` option.
+def resolve_scheduled_faults(
+    spec: PlantSpec, faults: Sequence[ScheduledFaultConfig]
+) -> tuple[ScheduledFault, ...]:
+    """The setup's scheduled faults with each robot's index, sorted by time.
 
     Args:
         spec: The plant's spec (to resolve robot names).
-        raw: A sequence of mappings ``{"robot": str, "at_s": float, "reason": str}``;
-            ``reason`` is optional.
+        faults: ``PlantSetup.scheduled_faults``.
 
     Returns:
         The faults, sorted by time (stable for equal times).
 
     Raises:
-        SpecError: not a sequence of mappings, an unknown key or robot, a time that is not
-            finite and ≥ 0, or a reason that is not a non-empty string.
+        SpecError: a fault names a robot that is not in the spec.
     """
-    if isinstance(raw, str | bytes) or not isinstance(raw, Sequence):
-        raise SpecError(f"option 'faults' must be a list of tables, got {type(raw).__name__}")
-    faults: list[ScheduledFault] = []
-    for number, entry in enumerate(raw):
-        where = f"option 'faults' entry {number}"
-        if not isinstance(entry, Mapping):
-            raise SpecError(f"{where} must be a table, got {type(entry).__name__}")
-        unknown = set(entry) - {"robot", "at_s", "reason"}
-        if unknown:
-            raise SpecError(f"{where}: unknown keys {sorted(unknown)}; known: robot, at_s, reason")
-        if "robot" not in entry or "at_s" not in entry:
-            raise SpecError(f"{where} needs 'robot' and 'at_s'")
-        robot = entry["robot"]
-        if not isinstance(robot, str):
-            raise SpecError(f"{where}: 'robot' must be a robot name, got {robot!r}")
-        at_s = entry["at_s"]
-        if isinstance(at_s, bool) or not isinstance(at_s, int | float) or not 0 <= at_s < np.inf:
-            raise SpecError(f"{where} (robot {robot!r}): 'at_s' must be a finite time ≥ 0")
-        reason = entry.get("reason", "scheduled fault")
-        if not isinstance(reason, str) or not reason:
-            raise SpecError(f"{where} (robot {robot!r}): 'reason' must be a non-empty string")
-        faults.append(ScheduledFault(spec.robot_index(robot), float(at_s), reason))
-    return tuple(sorted(faults, key=lambda fault: fault.at_s))
+    resolved = [
+        ScheduledFault(spec.robot_index(fault.robot), fault.at_s, fault.reason) for fault in faults
+    ]
+    return tuple(sorted(resolved, key=lambda fault: fault.at_s))
 
 
 def checked_robot_index(spec: PlantSpec, robot_index: int) -> int:

@@ -19,6 +19,7 @@ from pydantic import AfterValidator, Field, field_validator, model_validator
 
 from herdsman.config._messages import Loc, custom_error, rule_error, show, suggestion
 from herdsman.config._model import ConfigModel
+from herdsman.config.backends import TEAM_FILE_OPTIONS, options_problems
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig
 
 __all__ = [
@@ -57,7 +58,20 @@ Name = Annotated[str, AfterValidator(_check_name)]
 """A group, robot or type name: ``[A-Za-z0-9_-]+``."""
 
 BackendOptions = dict[str, Any]
-"""Backend-specific options of a group or robot, passed to the backend as written."""
+"""Backend-specific options of a group or robot, as written (checked for shipped backends)."""
+
+
+def _check_options(backend: str, options: Mapping[str, Any]) -> None:
+    """Raise a rule error unless ``options`` fit a shipped ``backend``'s model.
+
+    A backend that is not shipped (a third party's) checks its own options at assembly.
+    """
+    model = TEAM_FILE_OPTIONS.get(backend)
+    if model is None:
+        return
+    problems = options_problems(model, options)
+    if problems:
+        raise rule_error([(("options", *loc), message) for loc, message in problems])
 
 
 ARTICULATED_EFFORT_JOINTS: Final[Mapping[str, tuple[str, ...]]] = {
@@ -241,7 +255,9 @@ class GroupConfig(ConfigModel):
         default_factory=LimitsOverride, description="tighter mobility limits for this group"
     )
     options: BackendOptions = Field(
-        default_factory=dict, description="backend-specific options, passed through unchecked"
+        default_factory=dict,
+        description="backend-specific options; a shipped backend's are checked against its "
+        "model (herdsman.config.backends)",
     )
 
     @field_validator("backend")
@@ -253,6 +269,11 @@ class GroupConfig(ConfigModel):
                 "devices, so list it in a [[robots]] table with [robots.devices.<joint>] tables"
             )
         return backend
+
+    @model_validator(mode="after")
+    def _options_fit_the_backend(self) -> GroupConfig:
+        _check_options(self.backend, self.options)
+        return self
 
     def robot_name(self, index: int) -> str:
         """Name of robot ``index`` (0-based) of this group, e.g. ``"scouts-02"``."""
@@ -287,7 +308,9 @@ class RobotConfig(ConfigModel):
         default_factory=LimitsOverride, description="tighter mobility limits for this robot"
     )
     options: BackendOptions = Field(
-        default_factory=dict, description="backend-specific options, passed through unchecked"
+        default_factory=dict,
+        description="backend-specific options; a shipped backend's are checked against its "
+        "model (herdsman.config.backends)",
     )
     devices: dict[str, DeviceConfig] = Field(
         default_factory=dict,
@@ -316,6 +339,11 @@ class RobotConfig(ConfigModel):
         else:
             return self
         raise rule_error([(("devices",), message)])
+
+    @model_validator(mode="after")
+    def _options_fit_the_backend(self) -> RobotConfig:
+        _check_options(self.backend, self.options)
+        return self
 
 
 class SpawnConfig(ConfigModel):

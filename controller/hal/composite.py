@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from herdsman.config.backends import BackendOptions, ScheduledFault
 from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import LifecyclePlant, Plant, PlantSetup
@@ -59,14 +61,20 @@ def split_spec(spec: PlantSpec, robots: IntArray) -> PlantSpec:
     return PlantSpec.build(chosen, joints)
 
 
-def split_setup(setup: PlantSetup, robots: IntArray, options: dict[str, object]) -> PlantSetup:
-    """The setup of a subset of robots, with the part's own backend options."""
+def split_setup(
+    setup: PlantSetup,
+    robots: IntArray,
+    options: BackendOptions | Mapping[str, Any],
+    scheduled_faults: tuple[ScheduledFault, ...] = (),
+) -> PlantSetup:
+    """The setup of a subset of robots, with the part's own options and scheduled faults."""
     return PlantSetup(
         initial_position_world_m=setup.initial_position_world_m[robots].copy(),
         initial_yaw_rad=setup.initial_yaw_rad[robots].copy(),
         seed=setup.seed,
         physics_step_s=setup.physics_step_s,
         options=options,
+        scheduled_faults=scheduled_faults,
     )
 
 

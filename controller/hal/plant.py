@@ -26,10 +26,13 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Protocol, Self, runtime_checkable
+from typing import Any, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
+from pydantic import ValidationError
 
+from herdsman.config._messages import located_messages
+from herdsman.config.backends import BackendOptions, ScheduledFault
 from herdsman.controller.hal.errors import LifecycleError, SpecError
 from herdsman.controller.hal.safety import filter_commands_by_health, warm_kernels
 from herdsman.controller.hal.types import FloatArray, JointCommands, PlantSpec, PlantState
@@ -45,6 +48,7 @@ class LifecycleState(enum.Enum):
 
 
 _LOG = logging.getLogger(__name__)
+_Options = TypeVar("_Options", bound=BackendOptions)
 
 # The states read(), write() and advance() need, looked up once: an enum member is a class
 # attribute lookup through the enum machinery, and these run every tick.
@@ -61,14 +65,42 @@ class PlantSetup:
         initial_yaw_rad: (N,) initial headings.
         seed: Seed of every random draw the backend makes.
         physics_step_s: Fixed integration step of a simulated plant.
-        options: Backend-specific settings from the team file.
+        options: The backend's options: its typed model (a
+            :class:`~herdsman.config.backends.BackendOptions` subclass), or a mapping of the
+            same keys, which the backend validates with :meth:`options_as`.
+        scheduled_faults: Robots that fail at given plant times (``[[faults]]``), for
+            backends that simulate faults.
     """
 
     initial_position_world_m: FloatArray
     initial_yaw_rad: FloatArray
     seed: int = 0
     physics_step_s: float = 0.005
-    options: Mapping[str, Any] = field(default_factory=dict)
+    options: BackendOptions | Mapping[str, Any] = field(default_factory=dict)
+    scheduled_faults: tuple[ScheduledFault, ...] = ()
+
+    def options_as(self, model: type[_Options]) -> _Options:
+        """The options as the backend's model ``model``, validated.
+
+        Raises:
+            SpecError: the options are another backend's model, or a mapping with an unknown
+                key or a value out of range (the message names each key).
+        """
+        options = self.options
+        if isinstance(options, model):
+            return options
+        if isinstance(options, BackendOptions):
+            raise SpecError(
+                f"options are {type(options).__name__}; this backend takes {model.__name__}"
+            )
+        try:
+            return model.model_validate(dict(options))
+        except ValidationError as err:
+            problems = "; ".join(
+                f"option '{'.'.join(map(str, loc))}': {message}" if loc else message
+                for loc, message in located_messages(err, model)
+            )
+            raise SpecError(problems) from err
 
     def check(self, spec: PlantSpec) -> None:
         """Raise :class:`SpecError` unless the initial state matches the spec."""

@@ -98,34 +98,29 @@ What the state reports
 Options (``PlantSetup.options``)
 --------------------------------
 
+The options are :class:`~herdsman.config.backends.SimOptions`:
+
 * ``velocity_noise_std_m_s`` (float ≥ 0, default 0): actuator noise. Every physics step,
   each wheel's rim speed (diff drive) or each world velocity component (point mass) gets
   an independent zero-mean Gaussian perturbation of this standard deviation, drawn from
   ``np.random.default_rng(setup.seed)`` before the limits are applied.
-* ``faults`` (list of mappings, default empty): scheduled faults
-  ``{"robot": name, "at_s": time, "reason": text}``; each fires at the first physics-step
-  boundary at or after ``at_s`` (so dry runs can demonstrate fault isolation).
 
-Unknown option keys raise :class:`~herdsman.controller.hal.SpecError`, so a typo in a team file is
-reported instead of ignored.
+An unknown key or a value out of range raises :class:`~herdsman.controller.hal.SpecError`
+(a team file's options are checked when it is loaded). The setup's scheduled faults
+(``PlantSetup.scheduled_faults``) each fire at the first physics-step boundary at or after
+their time, so dry runs can demonstrate fault isolation.
 """
 
 from herdsman.sim_backend.reduced_order.diff_drive import half_angle_terms
 from herdsman.sim_backend.reduced_order.group import heading_yaw_rad
 from herdsman.sim_backend.reduced_order.options import (
     HEADING_MIN_SPEED_M_S,
-    KNOWN_OPTIONS,
-    OPTION_FAULTS,
-    OPTION_VELOCITY_NOISE,
     ROLLING_DAMPING_1_S,
 )
 from herdsman.sim_backend.reduced_order.plant import ReducedOrderPlant
 
 __all__ = [
     "HEADING_MIN_SPEED_M_S",
-    "KNOWN_OPTIONS",
-    "OPTION_FAULTS",
-    "OPTION_VELOCITY_NOISE",
     "ROLLING_DAMPING_1_S",
     "ReducedOrderPlant",
     "half_angle_terms",

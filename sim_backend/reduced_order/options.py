@@ -1,9 +1,8 @@
-"""Options and spec checks of the reduced-order plant, and the model constants they share."""
+"""Spec checks of the reduced-order plant, and the model constants its modules share."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any, Final
+from typing import Final
 
 import numpy as np
 
@@ -22,21 +21,11 @@ ROLLING_DAMPING_1_S: Final = 0.5
 """Linear rolling damping ``c`` (1/s) in EFFORT mode: free rolling speed decays as e^(−c t)."""
 HEADING_MIN_SPEED_M_S: Final = 0.01
 """Below this speed a point mass keeps its heading (it has no direction of travel)."""
-OPTION_VELOCITY_NOISE: Final = "velocity_noise_std_m_s"
-OPTION_FAULTS: Final = "faults"
-KNOWN_OPTIONS: Final = (OPTION_FAULTS, OPTION_VELOCITY_NOISE)
 
 _STEP_TOLERANCE: Final = 1e-9
 """Relative tolerance under which a time span counts as a whole number of physics steps."""
 _MODEL_JOINTS: Final = {DIFF_DRIVE: (WHEEL_LEFT, WHEEL_RIGHT), POINT_MASS: (DRIVE_X, DRIVE_Y)}
 _DRIVEN_MODES: Final = frozenset({CommandMode.VELOCITY, CommandMode.EFFORT})
-
-
-def _parse_noise(options: Mapping[str, Any]) -> float:
-    noise = options.get(OPTION_VELOCITY_NOISE, 0.0)
-    if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < np.inf:
-        raise SpecError(f"option {OPTION_VELOCITY_NOISE!r} must be a finite number ≥ 0")
-    return float(noise)
 
 
 def _check_spec(spec: PlantSpec) -> None:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 
+from herdsman.config.backends import BackendOptions, SimOptions
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import PlantSetup
 from herdsman.controller.hal.types import (
@@ -16,17 +18,11 @@ from herdsman.controller.hal.types import (
     PlantState,
 )
 from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS
-from herdsman.sim_backend.faults import FaultingPlant, parse_scheduled_faults
+from herdsman.sim_backend.faults import FaultingPlant, resolve_scheduled_faults
 from herdsman.sim_backend.reduced_order.contacts import ContactTracker
 from herdsman.sim_backend.reduced_order.diff_drive import _DiffDriveGroup
 from herdsman.sim_backend.reduced_order.group import _ModelGroup, _PlantRecords, _StateArrays
-from herdsman.sim_backend.reduced_order.options import (
-    _STEP_TOLERANCE,
-    KNOWN_OPTIONS,
-    OPTION_FAULTS,
-    _check_spec,
-    _parse_noise,
-)
+from herdsman.sim_backend.reduced_order.options import _STEP_TOLERANCE, _check_spec
 from herdsman.sim_backend.reduced_order.point_mass import _PointMassGroup
 
 
@@ -63,6 +59,9 @@ class ReducedOrderPlant(FaultingPlant):
         ...     plant.write(commands); plant.advance(0.01); state = plant.read()
     """
 
+    options_model: ClassVar[type[BackendOptions]] = SimOptions
+    """The model of this backend's options."""
+
     _GROUP_CLASSES: tuple[tuple[str, type[_ModelGroup]], ...] = (
         (DIFF_DRIVE, _DiffDriveGroup),
         (POINT_MASS, _PointMassGroup),
@@ -73,15 +72,11 @@ class ReducedOrderPlant(FaultingPlant):
         super().__init__(spec)
         setup.check(spec)
         _check_spec(spec)
-        unknown = set(setup.options) - set(KNOWN_OPTIONS)
-        if unknown:
-            raise SpecError(
-                f"unknown sim options {sorted(unknown)}; known options: {list(KNOWN_OPTIONS)}"
-            )
+        options = setup.options_as(SimOptions)
         self._setup = setup
         self._physics_step_s = float(setup.physics_step_s)
-        self._noise_std_m_s = _parse_noise(setup.options)
-        self._scheduled_faults = parse_scheduled_faults(spec, setup.options.get(OPTION_FAULTS, []))
+        self._noise_std_m_s = options.velocity_noise_std_m_s
+        self._scheduled_faults = resolve_scheduled_faults(spec, setup.scheduled_faults)
         self._next_fault = 0
 
         n = spec.n_robots

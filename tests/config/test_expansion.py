@@ -134,14 +134,44 @@ def test_a_team_type_replaces_a_shipped_type_of_the_same_name() -> None:
     assert (scout.type_name, scout.type.model) == ("diff_drive", "point_mass")
 
 
-def test_options_are_passed_through_read_only() -> None:
+def test_a_third_party_backends_options_are_passed_through_read_only() -> None:
     data = _team()
+    data["groups"][0]["backend"] = "gazebo"
     data["groups"][0]["options"] = {"noise": {"speed": 0.1}, "port": "/dev/ttyUSB0"}
     robots = team_from_dict(data).resolved_robots()
     assert robots[0].options["noise"] == {"speed": 0.1}
     with pytest.raises(TypeError):
         robots[0].options["port"] = "elsewhere"  # type: ignore[index]
     assert robots[3].options == {}
+
+
+@pytest.mark.parametrize(
+    ("backend", "options", "problem"),
+    [
+        ("sim", {"velocity_noise_std_m_s": -0.1}, "options.velocity_noise_std_m_s"),
+        ("sim", {"noise": 0.1}, "options.noise"),
+        ("mujoco", {"solver_iterations": 0}, "options.solver_iterations"),
+        ("mujoco", {"fall_tilt_rad": "steep"}, "options.fall_tilt_rad"),
+    ],
+)
+def test_a_shipped_backends_options_are_checked_when_the_file_loads(
+    backend: str, options: dict[str, object], problem: str
+) -> None:
+    data = _team()
+    data["groups"][0]["backend"] = backend
+    data["groups"][0]["options"] = options
+    with pytest.raises(ConfigError) as caught:
+        team_from_dict(data)
+    (found,) = caught.value.problems
+    assert found.where.startswith("group ")
+    assert found.key == problem
+
+
+def test_a_shipped_backends_valid_options_load() -> None:
+    data = _team()
+    data["groups"][0]["options"] = {"velocity_noise_std_m_s": 0.02}
+    robots = team_from_dict(data).resolved_robots()
+    assert robots[0].options == {"velocity_noise_std_m_s": 0.02}
 
 
 def test_a_group_of_100000_robots_resolves() -> None:

@@ -93,7 +93,7 @@ VALID_TEAM: dict[str, Any] = {
     },
     "groups": [
         {"name": "a", "type": "diff_drive", "count": 3, "limits": {"max_speed_m_s": 1.0}},
-        {"name": "b", "type": "point_mass", "count": 2, "options": {"noise": 0.1}},
+        {"name": "b", "type": "point_mass", "count": 2, "options": {"velocity_noise_std_m_s": 0.1}},
     ],
     "robots": [
         {"name": "lead", "type": "cart", "start": {"x_m": 1.0, "y_m": 0.0, "yaw_rad": 0.1}},

@@ -8,6 +8,7 @@ import pytest
 
 from herdsman.config import BusProtocol, ConfigError, load_team
 from herdsman.config.hardware import CAN_PROTOCOLS, DEVICE_ID_RANGES, BusConfig, HardwareLayout
+from herdsman.drivers.options import HardwareOptions
 from herdsman.service.assembly import assemble
 
 BASE = """name = "wheels"
@@ -49,7 +50,9 @@ def _error(tmp_path: Path, text: str) -> ConfigError:
 
 def test_a_hardware_team_loads_and_assembles_a_layout(tmp_path: Path) -> None:
     team = assemble(_load(tmp_path, BASE))  # type: ignore[arg-type]
-    layout = team.parts[0].options["hardware"]
+    options = team.parts[0].options
+    assert isinstance(options, HardwareOptions)
+    layout = options.layout
     assert isinstance(layout, HardwareLayout)
     assert layout.bus("chain").baud_rate == 1_000_000
     right = layout.devices["wheelie"]["wheel_right"]

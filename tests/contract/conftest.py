@@ -147,7 +147,7 @@ def _emulated_hardware_case(
 
     def setup(spec: PlantSpec, seed: int, options: Mapping[str, Any]) -> PlantSetup:
         return grid_setup(
-            spec, spacing_m=3.0, seed=seed, options={"hardware": layout_of(spec), **options}
+            spec, spacing_m=3.0, seed=seed, options={"layout": layout_of(spec), **options}
         )
 
     def break_robot(plant: Plant, robot_index: int) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from herdsman.config.backends import ScheduledFault
 from herdsman.controller.hal import MobilityLimits, PlantSetup, PlantSpec, RobotSpec
 from herdsman.controller.robot_models import DIFF_DRIVE, POINT_MASS, build_spec
 
@@ -77,6 +78,11 @@ def spec_of(robots: Sequence[RobotSpec]) -> PlantSpec:
     return build_spec(list(robots))
 
 
+def scheduled_faults(faults: Sequence[Mapping[str, Any]]) -> tuple[ScheduledFault, ...]:
+    """``[[faults]]``-like tables as a setup's scheduled faults."""
+    return tuple(ScheduledFault.model_validate(fault) for fault in faults)
+
+
 def grid_setup(
     spec: PlantSpec,
     *,
@@ -84,6 +90,7 @@ def grid_setup(
     seed: int = 0,
     physics_step_s: float = 0.005,
     options: Mapping[str, Any] | None = None,
+    faults: Sequence[Mapping[str, Any]] = (),
     z_m: float = 0.1,
 ) -> PlantSetup:
     """Robots on a square grid ``spacing_m`` apart, at height ``z_m``, with varied headings."""
@@ -101,6 +108,7 @@ def grid_setup(
         seed=seed,
         physics_step_s=physics_step_s,
         options=dict(options or {}),
+        scheduled_faults=scheduled_faults(faults),
     )
 
 
@@ -111,6 +119,7 @@ def placed_setup(
     seed: int = 0,
     physics_step_s: float = 0.005,
     options: Mapping[str, Any] | None = None,
+    faults: Sequence[Mapping[str, Any]] = (),
 ) -> PlantSetup:
     """Robots at the given ground positions (z = 0)."""
     n = len(positions_xy_m)
@@ -123,4 +132,5 @@ def placed_setup(
         seed=seed,
         physics_step_s=physics_step_s,
         options=dict(options or {}),
+        scheduled_faults=scheduled_faults(faults),
     )

@@ -19,6 +19,7 @@ from herdsman.controller.locomotion.hopper import HopperLocomotion
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
 from herdsman.sim_backend.articulated import ArticulatedPlant
+from tests.contract.specs import scheduled_faults
 
 CONTROL_PERIOD_S = 0.002
 HOPPER_LIMITS = MobilityLimits(max_speed_m_s=1.5, max_accel_m_s2=1.0, max_turn_rate_rad_s=1.0)
@@ -82,6 +83,7 @@ def make_hoppers(n: int = 1, *, seed: int = 0, **options: Any) -> HopperRun:
         initial_yaw_rad=np.zeros(n),
         seed=seed,
         physics_step_s=0.001,
+        scheduled_faults=scheduled_faults(options.pop("faults", ())),
         options=options,
     )
     plant = create_plant("mujoco", spec, setup)

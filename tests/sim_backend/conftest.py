@@ -22,7 +22,8 @@ def make_sim() -> Iterator[MakeSim]:
     """Factory of configured, active sim plants; every plant made is shut down after the test.
 
     Called as ``make_sim(robots, positions_xy_m, yaws_rad, *, seed=0, activate=True,
-    **options)`` (options go to ``PlantSetup.options``) or ``make_sim(robots, setup=...)``.
+    **options)`` (options go to ``PlantSetup.options``, ``faults`` to its scheduled faults)
+    or ``make_sim(robots, setup=...)``.
     """
     made: list[ReducedOrderPlant] = []
 
@@ -40,7 +41,10 @@ def make_sim() -> Iterator[MakeSim]:
         if setup is None:
             if positions_xy_m is None:
                 positions_xy_m = [(5.0 * i, 0.0) for i in range(len(robots))]
-            setup = placed_setup(positions_xy_m, yaws_rad, seed=seed, options=options)
+            faults = options.pop("faults", ())
+            setup = placed_setup(
+                positions_xy_m, yaws_rad, seed=seed, options=options, faults=faults
+            )
         plant = create_plant("sim", spec, setup)
         assert isinstance(plant, ReducedOrderPlant)
         made.append(plant)

@@ -187,9 +187,9 @@ def test_a_hoppers_leg_joint_reads_its_length_and_it_starts_just_above_the_groun
 @pytest.mark.parametrize(
     ("options", "match"),
     [
-        ({"fall_tilt": 1.0}, "unknown mujoco options"),
+        ({"fall_tilt": 1.0}, "unknown key 'fall_tilt'; did you mean 'fall_tilt_rad'"),
         ({"fall_tilt_rad": -1.0}, "fall_tilt_rad"),
-        ({"fall_tilt_rad": 4.0}, "at most π"),
+        ({"fall_tilt_rad": 4.0}, "fall_tilt_rad': must be less than or equal to 3.14"),
         ({"disturbance_force_std_n": "strong"}, "disturbance_force_std_n"),
         ({"solver_iterations": 0}, "solver_iterations"),
     ],

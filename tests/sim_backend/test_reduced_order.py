@@ -8,7 +8,9 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
+from herdsman.config.backends import ScheduledFault
 from herdsman.controller.hal import (
     CommandMode,
     Health,
@@ -494,22 +496,25 @@ def test_a_fault_at_time_zero_is_present_from_configure(make_sim: MakeSim) -> No
 
 
 @pytest.mark.parametrize(
-    ("faults", "message"),
+    ("fault", "key"),
     [
-        ([{"robot": "nobody", "at_s": 1.0}], "nobody"),
-        ([{"robot": "a", "at_s": -1.0}], "at_s"),
-        ([{"robot": "a", "at_s": math.nan}], "at_s"),
-        ([{"robot": "a", "at_s": 1.0, "reason": ""}], "reason"),
-        ([{"robot": "a", "at_s": 1.0, "when": 2}], "when"),
-        ([{"at_s": 1.0}], "robot"),
-        ("a at 1 s", "list"),
-        (["a"], "table"),
+        ({"robot": "a", "at_s": -1.0}, "at_s"),
+        ({"robot": "a", "at_s": math.nan}, "at_s"),
+        ({"robot": "a", "at_s": 1.0, "reason": ""}, "reason"),
+        ({"robot": "a", "at_s": 1.0, "when": 2}, "when"),
+        ({"at_s": 1.0}, "robot"),
     ],
 )
-def test_bad_scheduled_faults_are_refused_naming_the_problem(faults: object, message: str) -> None:
+def test_a_bad_scheduled_fault_is_refused_naming_the_key(fault: object, key: str) -> None:
+    with pytest.raises(ValidationError, match=key):
+        ScheduledFault.model_validate(fault)
+
+
+def test_a_scheduled_fault_of_an_unknown_robot_is_refused() -> None:
     spec = spec_of([point_mass_robot("a")])
-    with pytest.raises(SpecError, match=message):
-        create_plant("sim", spec, placed_setup([(0.0, 0.0)], options={"faults": faults}))
+    setup = placed_setup([(0.0, 0.0)], faults=[{"robot": "nobody", "at_s": 1.0}])
+    with pytest.raises(SpecError, match="nobody"):
+        create_plant("sim", spec, setup)
 
 
 def test_inject_fault_isolates_the_robot_and_clear_fault_rearms_it_at_rest(

@@ -189,7 +189,15 @@ def _twins(
 
     The robots stand 0.55 m apart, closer than two footprints: they touch from the start.
     """
-    setup = grid_setup(spec, spacing_m=0.55, seed=3, physics_step_s=physics_step_s, options=options)
+    faults = options.pop("faults", ())
+    setup = grid_setup(
+        spec,
+        spacing_m=0.55,
+        seed=3,
+        physics_step_s=physics_step_s,
+        options=options,
+        faults=faults,  # type: ignore[arg-type]
+    )
     compiled = ReducedOrderPlant(spec, setup)
     reference = ReferencePlant(spec, setup)
     try:

@@ -48,7 +48,7 @@ def layout(
 def make_plant(n: int = 3, **kwargs: Any) -> EmulatedHardwarePlant:
     """An unconfigured emulated plant of ``n`` diff-drive robots on one Modbus bus."""
     spec = spec_of([diff_drive_robot(f"agv-{k}") for k in range(n)])
-    setup = grid_setup(spec, spacing_m=3.0, seed=0, options={"hardware": layout(spec, **kwargs)})
+    setup = grid_setup(spec, spacing_m=3.0, seed=0, options={"layout": layout(spec, **kwargs)})
     plant = create_plant("emulated", spec, setup)
     assert isinstance(plant, EmulatedHardwarePlant)
     return plant

@@ -1,0 +1,110 @@
+"""Typed options of the shipped backends: what a group's or robot's ``options`` table holds.
+
+A team file gives a backend settings in the ``options`` table of each group and robot it
+drives (``options = { velocity_noise_std_m_s = 0.02 }``). For herdsman's own backends those
+tables are validated when the file is loaded, against the backend's model here, with the
+same located messages as every other key (``group 'scouts': key
+'options.velocity_noise_std_m_s': must be greater than or equal to 0; got -1``). A
+third-party backend's tables pass through as written and its own model
+(:attr:`BackendOptions` subclass) checks them when the team is assembled.
+
+Every backend's model derives from :class:`BackendOptions`. Scheduled faults are not
+options: the team file's ``[[faults]]`` tables reach each backend as
+:class:`ScheduledFault` entries of its setup.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, Final
+
+from pydantic import Field, ValidationError
+
+from herdsman.config._messages import located_messages
+from herdsman.config._model import ConfigModel
+
+__all__ = [
+    "TEAM_FILE_OPTIONS",
+    "BackendOptions",
+    "MujocoOptions",
+    "ScheduledFault",
+    "SimOptions",
+    "options_problems",
+]
+
+class ScheduledFault(ConfigModel):
+    """A robot that fails when plant time reaches ``at_s`` (from a ``[[faults]]`` table)."""
+
+    robot: str = Field(min_length=1, description="name of the robot that fails")
+    at_s: float = Field(ge=0.0, description="plant time at which it fails, in s")
+    reason: str = Field(
+        default="scheduled fault", min_length=1, description="what its health reason says"
+    )
+
+
+class BackendOptions(ConfigModel):
+    """Base of every backend's options model; a backend without options takes it as it is."""
+
+
+class SimOptions(BackendOptions):
+    """Options of backend ``sim``, the reduced-order plant."""
+
+    velocity_noise_std_m_s: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="standard deviation of the seeded actuator noise on each wheel's rim "
+        "speed (diff drive) or velocity component (point mass) every physics step, in m/s",
+    )
+
+
+class MujocoOptions(BackendOptions):
+    """Options of backend ``mujoco``, the articulated rigid-body plant."""
+
+    fall_tilt_rad: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=math.pi,
+        description="tilt of a robot's root body beyond which it has fallen (faulted), in rad",
+    )
+    initial_position_noise_m: float = Field(
+        default=0.0, ge=0.0, description="seeded perturbation of each start position, in m"
+    )
+    initial_yaw_noise_rad: float = Field(
+        default=0.0, ge=0.0, description="seeded perturbation of each start heading, in rad"
+    )
+    disturbance_force_std_n: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="seeded horizontal gust on every root body each advance, per axis, in N",
+    )
+    solver_iterations: int = Field(
+        default=20, ge=1, description="most constraint-solver iterations per physics step"
+    )
+
+
+TEAM_FILE_OPTIONS: Final[Mapping[str, type[BackendOptions]]] = {
+    "sim": SimOptions,
+    "mujoco": MujocoOptions,
+    "hardware": BackendOptions,
+}
+"""The model of each shipped backend's ``options`` tables, by backend name."""
+
+
+def options_problems(
+    model: type[BackendOptions], options: Mapping[str, Any]
+) -> list[tuple[tuple[str | int, ...], str]]:
+    """What is wrong with an ``options`` table for ``model``, as (key path, message) pairs.
+
+    Args:
+        model: The backend's options model.
+        options: The table as written.
+
+    Returns:
+        One pair per problem, the key path relative to the table; empty when it is valid.
+    """
+    try:
+        model.model_validate(dict(options))
+    except ValidationError as err:
+        return located_messages(err, model)
+    return []
