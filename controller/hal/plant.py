@@ -26,7 +26,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, Protocol, Self, TypeVar, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, TypeVar, runtime_checkable
 
 import numpy as np
 from pydantic import ValidationError
@@ -193,7 +193,13 @@ class LifecyclePlant(abc.ABC):
     """Base class for backends: enforces the lifecycle and the safety filter.
 
     Subclasses implement the ``_on_*`` hooks; the public methods check the state first.
+
+    Attributes:
+        options_model: The model of the backend's options (:meth:`PlantSetup.options_as`);
+            a backend that takes options overrides it.
     """
+
+    options_model: ClassVar[type[BackendOptions]] = BackendOptions
 
     def __init__(self, spec: PlantSpec) -> None:
         self.spec = spec

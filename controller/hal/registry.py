@@ -22,11 +22,13 @@ import functools
 import importlib
 from dataclasses import dataclass
 from importlib import metadata
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 from herdsman.controller.hal.errors import BackendNotFoundError, BackendUnavailableError
-from herdsman.controller.hal.plant import Plant, PlantSetup
-from herdsman.controller.hal.types import PlantSpec
+
+if TYPE_CHECKING:
+    from herdsman.controller.hal.plant import Plant, PlantSetup
+    from herdsman.controller.hal.types import PlantSpec
 
 __all__ = [
     "ENTRY_POINT_GROUP",

@@ -255,7 +255,7 @@ def _filter(
 
 @functools.cache
 def warm_kernels() -> None:
-    """Load (or compile) both compiled passes for the argument types of a control tick.
+    """Load (or compile) both compiled passes for the argument types of a plant's tick.
 
     Once per process (cached). :class:`~herdsman.controller.hal.plant.LifecyclePlant` calls it on
     ``activate``: otherwise the general pass would be loaded from ``__pycache__`` (or
@@ -267,21 +267,23 @@ def warm_kernels() -> None:
     spec_values = _read_only(np.zeros(0))
     allowed = _read_only(np.zeros((0, _N_MODES), dtype=np.bool_))
     joint_robot = _read_only(np.zeros(0, dtype=np.intp))
-    for flags in (np.zeros(0, dtype=np.int8), np.zeros(0, dtype=np.uint8)):  # health, mask
-        _velocity_kernel(mode, value, flags, 0, spec_values, out_mode, out_value)
-        _filter_kernel(
-            mode,
-            value,
-            allowed,
-            joint_robot,
-            flags,
-            0,
-            value,
-            spec_values,
-            spec_values,
-            out_mode,
-            out_value,
-        )
+    # Health codes, as plants pass them; the masks of filter_commands are compiled on their
+    # first use, which no plant's tick makes.
+    flags = np.zeros(0, dtype=np.int8)
+    _velocity_kernel(mode, value, flags, 0, spec_values, out_mode, out_value)
+    _filter_kernel(
+        mode,
+        value,
+        allowed,
+        joint_robot,
+        flags,
+        0,
+        value,
+        spec_values,
+        spec_values,
+        out_mode,
+        out_value,
+    )
 
 
 def _read_only(array: npt.NDArray[Any]) -> npt.NDArray[Any]:

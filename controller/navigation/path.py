@@ -64,16 +64,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import cKDTree
 
 from herdsman.controller.compiled import wrap_angles
 from herdsman.controller.hal.types import FloatArray, IntArray
 from herdsman.controller.navigation import _path_kernels
 from herdsman.controller.navigation._split import run_rows
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 KNOT_ALPHA: Final = 0.5
 """Catmull-Rom knot exponent: 0.5 is the centripetal parametrisation."""
@@ -338,8 +340,10 @@ class CatmullRomPath:
         self._segment_start_s_m = np.concatenate([[-np.inf], sample_s_m[1:-1]])
         self._segment_end_s_m = np.concatenate([sample_s_m[1:-1], [np.inf]])
         # A closed path's last sample repeats its first: keep it out of the tree, so the
-        # nearest-sample index always starts a segment.
-        self._tree = cKDTree(vertex_xy[:-1] if self._closed else vertex_xy)
+        # nearest-sample index always starts a segment. The tree is built at the first
+        # search that needs it: validating a team builds its path but never searches it.
+        self._tree_xy = vertex_xy[:-1] if self._closed else vertex_xy
+        self._tree_built: cKDTree | None = None
         for array in (self._sample_param, self._sample_xyz_m, self._sample_s_m):
             array.setflags(write=False)
         self._build_kernel_tables()
@@ -740,7 +744,7 @@ class CatmullRomPath:
         else:  # every point within the half width of its hinted foot: nothing to search
             searched = np.zeros(0, dtype=np.intp)
         if searched.size:
-            _, nearest = self._tree.query(points[searched])
+            _, nearest = self._tree().query(points[searched])
             start = np.minimum(np.asarray(nearest, dtype=np.intp), self._segment_length_m.size - 1)
             # The nearest sample starts a segment and the closest point is on it or on the
             # one before: a window of a few segments is all the descent needs.
@@ -806,6 +810,14 @@ class CatmullRomPath:
     def _max_walk_steps(self, window_m: float) -> int:
         # Segments are never longer than the spacing, so this many steps stay in the window.
         return max(1, math.ceil(window_m / self._sample_spacing_m))
+
+    def _tree(self) -> cKDTree:
+        """The k-d tree of the path's samples (built on first use)."""
+        if self._tree_built is None:
+            from scipy.spatial import cKDTree
+
+            self._tree_built = cKDTree(self._tree_xy)
+        return self._tree_built
 
     def _feet(self, points: FloatArray, start: IntArray, window_m: float) -> tuple[_Feet, float]:
         """Walk from ``start`` to the nearest local minimum of distance and project there.

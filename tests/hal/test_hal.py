@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from herdsman.config.backends import TEAM_FILE_OPTIONS
 from herdsman.controller.hal import (
     BackendNotFoundError,
     BackendUnavailableError,
@@ -17,6 +18,7 @@ from herdsman.controller.hal import (
     JointCommands,
     JointKind,
     JointSpec,
+    LifecyclePlant,
     MobilityLimits,
     PlantSpec,
     PlantState,
@@ -238,3 +240,10 @@ def test_an_assembled_state_is_the_state_the_constructor_builds() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         assembled.time_s = 0.0  # type: ignore[misc]
     assembled.check(_spec())
+
+
+def test_each_shipped_backend_takes_the_options_its_team_file_tables_are_checked_against() -> None:
+    for name, model in TEAM_FILE_OPTIONS.items():
+        backend = load_backend(name)
+        assert issubclass(backend, LifecyclePlant)
+        assert issubclass(backend.options_model, model), name

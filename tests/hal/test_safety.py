@@ -332,7 +332,7 @@ def _same_bits(a: JointCommands, b: JointCommands) -> None:
 _WARM_UP_CHECK = """
 import numpy as np
 from herdsman.controller.hal import safety
-from herdsman.controller.hal.safety import filter_commands, filter_commands_by_health
+from herdsman.controller.hal.safety import filter_commands_by_health
 from herdsman.controller.hal.types import CommandMode, Health, JointCommands
 from tests.hal.test_safety import _spec
 
@@ -347,7 +347,7 @@ health = np.array([Health.OK, Health.FAULT, Health.OK, Health.STALE], dtype=np.i
 for codes in (np.zeros(4, dtype=np.int8), health):
     filter_commands_by_health(spec, commands, measured_position=measured, health=codes)
 commands.mode[1] = CommandMode.EFFORT
-filter_commands(spec, commands, measured_position=measured, robot_enabled=np.ones(4, bool))
+filter_commands_by_health(spec, commands, measured_position=measured, health=health)
 used = [list(kernel.signatures) for kernel in kernels]
 assert used == loaded, (loaded, used)
 """

@@ -38,6 +38,7 @@ class _NumpyReference:
         self.__dict__.update(
             {name: value for name, value in vars(path).items() if name.startswith("_")}
         )
+        self._path = path
 
     def __getattr__(self, name: str) -> Any:  # the path's tables, copied in __init__
         raise AttributeError(name)
@@ -196,7 +197,7 @@ class _NumpyReference:
         else:
             searched = np.flatnonzero(feet.distance_m > self._half_width_m)
         if searched.size:
-            _, nearest = self._tree.query(points[searched])
+            _, nearest = self._path._tree().query(points[searched])
             start = np.minimum(np.asarray(nearest, dtype=np.intp), self._segment_length_m.size - 1)
             # The nearest sample starts a segment and the closest point is on it or on the
             # one before: a window of a few segments is all the descent needs.
