@@ -11,7 +11,7 @@ otherwise behaves like the SDK's class, so ``PacketHandler``, ``GroupSyncRead`` 
 - The packet timeout is ``bytes × byte time + 2 × latency_timer_ms + 2 ms`` as in the SDK,
   but ``latency_timer_ms`` is per handler (the SDK's module-global 16 ms is the FTDI USB
   latency timer; an emulated or loopback port needs far less, so a missing servo costs
-  ~4 ms instead of ~34 ms).
+  a few milliseconds of waiting instead of tens).
 - Time is measured with ``time.perf_counter`` (monotonic) instead of ``time.time``.
 - A port that cannot be opened raises :class:`~herdsman.drivers.errors.BusOpenError` (an
   ``OSError``) naming it, instead of pyserial's exception.
