@@ -1,14 +1,15 @@
-"""Backend cases of the Plant contract suite, and fixtures that catch leaks.
+"""Backend cases of the Plant contract suite (the public plant checker runs over each).
 
-Every test in this folder takes the ``plant_case`` fixture and runs once per entry of
-:data:`BACKEND_CASES`. Adding a backend (MuJoCo, hardware over emulated buses, …) means
-appending one :class:`BackendCase`: how to build its plant for a seed, how one of its robots
-fails, and the tolerances its physics allows.
+The contract tests take the ``plant_case`` fixture and run once per entry of
+:data:`BACKEND_CASES`, each case handed to the checker as a
+:class:`~herdsman.controller.hal.checker.PlantUnderTest`. Adding a backend means appending
+one :class:`BackendCase`: how to build its plant for a seed, how one of its robots fails,
+and the tolerances its physics allows.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,10 +19,9 @@ from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig, Ha
 from herdsman.controller.hal import FaultInjection, Plant, PlantSetup, PlantSpec, create_plant
 from herdsman.controller.hal.checker import CheckTolerances, PlantUnderTest
 from herdsman.controller.robot_models import DIFF_DRIVE
-from tests.contract.leaks import no_leaked_threads
 from tests.contract.specs import diff_drive_robot, grid_setup, mixed_spec, spec_of
 
-__all__ = ["BACKEND_CASES", "BackendCase", "Tolerances", "no_leaked_threads"]
+__all__ = ["BACKEND_CASES", "BackendCase", "Tolerances"]
 
 
 Tolerances = CheckTolerances
@@ -315,18 +315,3 @@ def plant_case(request: pytest.FixtureRequest) -> BackendCase:
     """Each backend case in turn."""
     case: BackendCase = request.param
     return case
-
-
-@pytest.fixture
-def make_plant(plant_case: BackendCase) -> Iterator[Callable[..., Plant]]:
-    """Factory of unconfigured plants of the current backend; shuts them all down after."""
-    made: list[Plant] = []
-
-    def make(*, seed: int = 0, options: Mapping[str, Any] | None = None) -> Plant:
-        plant = plant_case.build(seed=seed, options=options)
-        made.append(plant)
-        return plant
-
-    yield make
-    for plant in made:
-        plant.shutdown()

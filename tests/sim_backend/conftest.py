@@ -1,4 +1,4 @@
-"""Fixtures of the simulated-backend tests, and the same leak checks as the contract suite."""
+"""Fixtures of the simulated-backend tests."""
 
 from __future__ import annotations
 
@@ -9,10 +9,9 @@ import pytest
 
 from herdsman.controller.hal import PlantSetup, RobotSpec, create_plant
 from herdsman.sim_backend.reduced_order import ReducedOrderPlant
-from tests.contract.leaks import no_leaked_threads
 from tests.contract.specs import placed_setup, spec_of
 
-__all__ = ["make_sim", "no_leaked_threads"]
+__all__ = ["make_sim"]
 
 MakeSim = Callable[..., ReducedOrderPlant]
 

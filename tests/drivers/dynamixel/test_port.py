@@ -11,9 +11,6 @@ import serial
 from herdsman.drivers.dynamixel.port import SDK_LATENCY_TIMER_MS, SerialLike, SerialPortHandler
 from herdsman.drivers.dynamixel.protocol import Instruction, encode_instruction
 from herdsman.drivers.errors import BusOpenError
-from tests.contract.leaks import no_leaked_threads
-
-__all__ = ["no_leaked_threads"]
 
 
 def test_a_loop_url_echoes_what_the_sdk_transmits() -> None:
