@@ -31,14 +31,17 @@ time the device of the robot's first joint develops its family's hardware fault 
 Dynamixel servo overheats, a CiA 402 drive sends an EMCY and enters FAULT, …), so the
 driver finds it on the wire.
 
-:func:`serve_team_devices` serves the emulated Dynamixel chains to another process (TCP on
-127.0.0.1 or pseudo-terminals), for ``herdsman emulate``.
+:func:`serve_team_devices` serves a team's emulated devices to other processes, one client
+run after another, for ``herdsman emulate``: Dynamixel chains on TCP (127.0.0.1 unless told
+otherwise, at fixed ports if asked) or pseudo-terminals, Modbus drives on TCP or an RTU
+pseudo-terminal, CAN buses as slcan adapters on pseudo-terminals.
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib
 import threading
 import time
@@ -419,38 +422,29 @@ class ServedDevices:
     """Emulated devices being served to other processes.
 
     Attributes:
-        endpoints: Bus name → where it listens (``socket://127.0.0.1:PORT`` or a pty path),
-            ready to be passed to ``herdsman run --port BUS=ENDPOINT``.
-        chains: Bus name → the emulated chain.
+        endpoints: Bus name → where it listens (``socket://HOST:PORT`` for a Dynamixel chain
+            on TCP, ``HOST:PORT`` for Modbus TCP, a pty path for the rest), ready to be
+            passed to ``herdsman run --port BUS=ENDPOINT``.
+        chains: Bus name → the emulated chain (replaced when a client connects under
+            ``reset_on_connect``).
+        drives: Bus name → the emulated bus of every Modbus and CAN bus.
+        kinds: Bus name → what the endpoint is: ``"tcp"``, ``"pty"`` or ``"slcan"`` (a
+            pseudo-terminal speaking the slcan protocol).
     """
 
     endpoints: dict[str, str]
     chains: dict[str, ServoChain]
+    drives: dict[str, EmulatedBus] = field(default_factory=dict)
+    kinds: dict[str, str] = field(default_factory=dict)
 
 
-@contextlib.contextmanager
-def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedDevices]:
-    """Serve the emulated devices of a team's hardware robots until the block ends.
+Address = tuple[str, int]
+"""``(host, port)`` a served bus listens on."""
 
-    Dynamixel chains are served on TCP (127.0.0.1, a free port per bus) or pseudo-terminals,
-    as ``transport`` says; Modbus drives on what their bus is (``modbus_tcp``: loopback
-    TCP, ``modbus_rtu``: a pseudo-terminal). Every device's motor runs on the wall clock.
-    CAN buses cannot be served: python-can's virtual bus does not leave the process (run
-    the team with ``--emulate`` instead).
+_LOOPBACK: Final = "127.0.0.1"
 
-    Args:
-        team: An assembled :class:`herdsman.service.assembly.Team`.
-        transport: ``"tcp"`` or ``"pty"``, for the Dynamixel chains.
 
-    Yields:
-        Where each bus listens.
-
-    Raises:
-        SpecError: the team has no hardware robots, or a bus on CAN.
-        ValueError: an unknown transport.
-    """
-    if transport not in ("tcp", "pty"):
-        raise ValueError(f"transport must be 'tcp' or 'pty', got {transport!r}")
+def _served_layout(team: Any) -> tuple[HardwareLayout, dict[str, list[EmulatedDevice]]]:
     layout: HardwareLayout | None = None
     robots: list[int] = []
     for part in team.parts:
@@ -460,44 +454,186 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
     if layout is None:
         raise SpecError("the team has no hardware robots: there are no devices to emulate")
     spec: PlantSpec = team.spec
-    per_bus = _devices_by_bus(split_spec(spec, np.array(robots, dtype=np.intp)), layout)
+    return layout, _devices_by_bus(split_spec(spec, np.array(robots, dtype=np.intp)), layout)
+
+
+def _addresses(
+    layout: HardwareLayout,
+    per_bus: Mapping[str, Sequence[EmulatedDevice]],
+    *,
+    transport: str,
+    listen: Mapping[str, Address] | None,
+    port_base: int | None,
+) -> dict[str, Address]:
+    """Where each TCP-served bus listens: ``listen`` first, then ``port_base`` + index."""
+    tcp = {
+        name
+        for name in per_bus
+        if (_emulated_protocol(layout.bus(name).protocol).served == "chain" and transport == "tcp")
+        or layout.bus(name).protocol == BusProtocol.MODBUS_TCP
+    }
+    given = dict(listen or {})
+    for name in given:
+        if name not in per_bus:
+            raise SpecError(
+                f"--listen {name}=…: no emulated bus of that name; buses: {sorted(per_bus)}"
+            )
+        if name not in tcp:
+            raise SpecError(
+                f"--listen {name}=…: bus {name!r} is served on a pseudo-terminal, not TCP"
+            )
+    addresses: dict[str, Address] = {}
+    for index, bus in enumerate(layout.buses):
+        if bus.name not in tcp:
+            continue
+        if bus.name in given:
+            addresses[bus.name] = given[bus.name]
+        elif port_base is not None:
+            addresses[bus.name] = (_LOOPBACK, port_base + index)
+        else:
+            addresses[bus.name] = (_LOOPBACK, 0)
+    return addresses
+
+
+def _can_endpoint(drive_bus: EmulatedBus) -> tuple[Any, bool]:
+    """The CAN endpoint a bridge uses, and whether the bridge's owner must shut it down."""
+    import can
+
+    port = drive_bus.port
+    if isinstance(port, can.BusABC):
+        return port, False  # the emulator's own driver endpoint (ODrive)
+    config = drive_bus.bus_config
+    return can.Bus(interface="virtual", channel=config.port, receive_own_messages=False), True
+
+
+@contextlib.contextmanager
+def serve_team_devices(
+    team: Any,
+    *,
+    transport: str = "tcp",
+    listen: Mapping[str, Address] | None = None,
+    port_base: int | None = None,
+    reset_on_connect: bool = False,
+    serve_can: bool = False,
+    announce: Callable[[str], None] | None = None,
+) -> Iterator[ServedDevices]:
+    """Serve the emulated devices of a team's hardware robots until the block ends.
+
+    Dynamixel chains are served on TCP or pseudo-terminals, as ``transport`` says; Modbus
+    drives on what their bus is (``modbus_tcp``: TCP, ``modbus_rtu``: a pseudo-terminal
+    speaking RTU); with ``serve_can``, every CAN bus (CiA 402 drives, ODrive axes) on a
+    pseudo-terminal that speaks slcan (:class:`~herdsman.sim_backend.devices.slcan.
+    SlcanBridge`), which python-can's ``slcan`` interface opens like a USB-CAN adapter.
+    Every device's motor runs on the wall clock.
+
+    One client after another may connect: a client that leaves does not end serving.
+    Device state (positions, settings written to RAM, faults) persists from one client to
+    the next, as on a bus that stays powered; with ``reset_on_connect`` a Dynamixel chain
+    is rebuilt at its power-on defaults whenever a TCP client connects.
+
+    Args:
+        team: An assembled :class:`herdsman.service.assembly.Team`.
+        transport: ``"tcp"`` or ``"pty"``, for the Dynamixel chains.
+        listen: Bus name → ``(host, port)`` for TCP-served buses (Dynamixel on TCP, Modbus
+            TCP); port 0 is a free one.
+        port_base: TCP-served buses not in ``listen`` listen on 127.0.0.1 at
+            ``port_base + i``, ``i`` the bus's index among the team's ``[[buses]]``;
+            without it, on a free port.
+        reset_on_connect: Rebuild a Dynamixel chain at power-on defaults per TCP client.
+        serve_can: Serve CAN buses over slcan; ``False`` refuses them (SpecError).
+        announce: Called with one line when a client connects or leaves (from a serving
+            thread).
+
+    Yields:
+        Where each bus listens.
+
+    Raises:
+        SpecError: the team has no hardware robots, a CAN bus without ``serve_can``, a
+            ``listen`` entry for a bus that is not served on TCP, or a server that could
+            not start.
+        OSError: an address that cannot be bound (in use, not local).
+        ValueError: an unknown transport.
+    """
+    if transport not in ("tcp", "pty"):
+        raise ValueError(f"transport must be 'tcp' or 'pty', got {transport!r}")
+    layout, per_bus = _served_layout(team)
     for name in per_bus:
         protocol = layout.bus(name).protocol
-        if _emulated_protocol(protocol).served is None:
+        if _emulated_protocol(protocol).served is None and not serve_can:
             raise SpecError(
                 f"bus {name!r}: '{protocol}' devices cannot be served to another process "
                 "(python-can's virtual bus stays in one process); run the team with "
                 "--emulate instead"
             )
+    addresses = _addresses(layout, per_bus, transport=transport, listen=listen, port_base=port_base)
+    say = announce or (lambda line: None)
     start = time.monotonic()
 
     def wall_clock() -> float:
         return time.monotonic() - start
 
-    chains: dict[str, ServoChain] = {}
-    drives: dict[str, EmulatedBus] = {}
-    for name, devices in per_bus.items():
-        bus = layout.bus(name)
-        if _emulated_protocol(bus.protocol).served == "chain":
-            chains[name] = DynamixelEmulatedBus(bus, devices, clock=wall_clock).chain
-        else:
-            drives[name] = _load_emulated_bus(bus.protocol)(
-                bus, devices, clock=wall_clock, seed=team.config.seed, wire_time=False
-            )
+    def new_chain(name: str) -> ServoChain:
+        return DynamixelEmulatedBus(layout.bus(name), per_bus[name], clock=wall_clock).chain
+
+    served = ServedDevices(endpoints={}, chains={})
     servers: list[PtyServer | TcpServer] = []
+    servers_by_name: dict[str, PtyServer | TcpServer] = {}
+    bridges: list[Any] = []
+    owned_can: list[Any] = []
     threads: list[threading.Thread] = []
-    keep_alive: list[Any] = []
     stop = threading.Event()
     try:
-        endpoints: dict[str, str] = {}
-        for name, chain in chains.items():
+        for name in per_bus:
+            bus = layout.bus(name)
+            served_as = _emulated_protocol(bus.protocol).served
+            if served_as == "chain":
+                served.chains[name] = new_chain(name)
+            else:
+                options: dict[str, Any] = {}
+                if bus.protocol == BusProtocol.MODBUS_TCP:
+                    options["listen"] = addresses[name]
+                    options["on_connection"] = functools.partial(_modbus_connection, say, name)
+                served.drives[name] = _load_emulated_bus(bus.protocol)(
+                    bus,
+                    per_bus[name],
+                    clock=wall_clock,
+                    seed=team.config.seed,
+                    wire_time=False,
+                    **options,
+                )
+        for name, chain in served.chains.items():
             server: PtyServer | TcpServer
             if transport == "tcp":
-                server = TcpServer(chain, baud_rate=layout.bus(name).baud_rate)
-                endpoints[name] = server.url
+                host, port = addresses[name]
+                tcp_server: TcpServer
+
+                def on_connect(peer: str, name: str = name) -> None:
+                    if reset_on_connect:
+                        fresh = new_chain(name)
+                        servers_by_name[name].chain = fresh
+                        served.chains[name] = fresh
+                    reset = " (devices reset to power-on defaults)" if reset_on_connect else ""
+                    say(f"bus '{name}': client {peer} connected{reset}")
+
+                def on_leave(peer: str, name: str = name) -> None:
+                    say(f"bus '{name}': client {peer} left")
+
+                tcp_server = TcpServer(
+                    chain,
+                    host,
+                    port,
+                    baud_rate=layout.bus(name).baud_rate,
+                    on_connect=on_connect,
+                    on_leave=on_leave,
+                )
+                server = tcp_server
+                served.endpoints[name] = tcp_server.url
+                served.kinds[name] = "tcp"
             else:
                 server = PtyServer(chain)
-                endpoints[name] = server.path
+                served.endpoints[name] = server.path
+                served.kinds[name] = "pty"
+            servers_by_name[name] = server
             servers.append(server)
             # This process only serves devices (no driver busy-waits here), so one thread
             # per bus is enough; each chain advances on the wall clock per request.
@@ -506,22 +642,42 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
             )
             thread.start()
             threads.append(thread)
-        for name, drive_bus in drives.items():
-            # The Modbus emulator serves while a client of it is connected: hold one.
-            keep_alive.append(drive_bus.port())
-            endpoints[name] = drive_bus.bus_config.port
-        if drives:
+        for name, drive_bus in served.drives.items():
+            protocol = layout.bus(name).protocol
+            if _emulated_protocol(protocol).served == "server":
+                from herdsman.sim_backend.devices.modbus.emulated import ModbusEmulatedBus
+
+                if isinstance(drive_bus, ModbusEmulatedBus):
+                    drive_bus.serve()
+                served.endpoints[name] = drive_bus.bus_config.port
+                served.kinds[name] = "tcp" if protocol == BusProtocol.MODBUS_TCP else "pty"
+                continue
+            from herdsman.sim_backend.devices.slcan import SlcanBridge
+
+            endpoint, owned = _can_endpoint(drive_bus)
+            if owned:
+                owned_can.append(endpoint)
+            bridge = SlcanBridge(
+                endpoint,
+                name=name,
+                on_open=functools.partial(_slcan_event, say, name, "opened"),
+                on_close=functools.partial(_slcan_event, say, name, "closed"),
+            )
+            bridges.append(bridge)
+            served.endpoints[name] = bridge.path
+            served.kinds[name] = "slcan"
+        if served.drives:
 
             def run_motors() -> None:
                 while not stop.wait(0.005):
                     now_s = wall_clock()
-                    for drive_bus in drives.values():
+                    for drive_bus in served.drives.values():
                         drive_bus.advance(now_s)
 
             motors = threading.Thread(target=run_motors, name="emulated motors", daemon=True)
             motors.start()
             threads.append(motors)
-        yield ServedDevices(endpoints=endpoints, chains=chains)
+        yield served
     finally:
         stop.set()
         for server in servers:
@@ -530,7 +686,18 @@ def serve_team_devices(team: Any, *, transport: str = "tcp") -> Iterator[ServedD
             thread.join(timeout=5.0)
         for server in servers:
             server.close()
-        for client in keep_alive:
-            client.close()
-        for drive_bus in drives.values():
+        for bridge in bridges:
+            bridge.close()
+        for endpoint in owned_can:
+            endpoint.shutdown()
+        for drive_bus in served.drives.values():
             drive_bus.close()
+
+
+def _modbus_connection(say: Callable[[str], None], name: str, connected: bool) -> None:
+    say(f"bus '{name}': client {'connected' if connected else 'left'}")
+
+
+def _slcan_event(say: Callable[[str], None], name: str, event: str, path: str) -> None:
+    verb = "connected" if event == "opened" else "left"
+    say(f"bus '{name}': client {verb} (slcan channel {event} on {path})")

@@ -11,7 +11,9 @@ advances itself on the wall clock before each request.
   another baud rate stay deaf as on a real bus.
 - :class:`TcpServer`: a listening socket (127.0.0.1 unless told otherwise); clients use
   ``socket://host:port`` through :class:`herdsman.drivers.dynamixel.port.SerialPortHandler`. Each
-  connection has its own parser; TCP_NODELAY is set.
+  connection has its own parser; TCP_NODELAY is set. A client that leaves does not end the
+  server: the next connection is served (``on_connect`` / ``on_leave`` hear of both), and
+  the chain's state (positions, RAM items written) carries over, as on a powered bus.
 
 Both stop when :meth:`stop` is called (from a signal handler or another thread), or when a
 watched file descriptor (the parent's pipe on stdin) reaches end of file.
@@ -180,10 +182,16 @@ class TcpServer(_Server):
         wire_time: Delay replies by their wire time at ``baud_rate`` and return delays.
         baud_rate: Line speed assumed for wire time (TCP carries none).
         clock: Time given to the chain (wall time).
+        on_connect: Called with the peer (``host:port``) when a client connects, before
+            its first request is served (it may replace :attr:`chain`).
+        on_leave: Called with the peer when a client has left.
 
     Attributes:
         host: The address listened on.
         port: The port listened on.
+
+    Raises:
+        OSError: The address cannot be bound (e.g. the port is in use).
     """
 
     def __init__(
@@ -195,12 +203,21 @@ class TcpServer(_Server):
         wire_time: bool = False,
         baud_rate: int = 1_000_000,
         clock: Callable[[], float] = time.monotonic,
+        on_connect: Callable[[str], None] | None = None,
+        on_leave: Callable[[str], None] | None = None,
     ) -> None:
         super().__init__(chain, wire_time=wire_time, clock=clock)
-        self._listener = socket.create_server((host, port))
+        try:
+            self._listener = socket.create_server((host, port))
+        except OSError:
+            self._close_pipes()
+            raise
         self.host, self.port = self._listener.getsockname()[:2]
         self.baud_rate = baud_rate
+        self._on_connect = on_connect
+        self._on_leave = on_leave
         self._clients: dict[socket.socket, PacketParser] = {}
+        self._peers: dict[socket.socket, str] = {}
 
     @property
     def url(self) -> str:
@@ -219,11 +236,28 @@ class TcpServer(_Server):
             if watch_fd is not None and watch_fd in ready and not os.read(watch_fd, _READ_SIZE):
                 return
             if self._listener in ready:
-                client, _ = self._listener.accept()
-                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                self._clients[client] = PacketParser()
+                self._accept()
             for client in [c for c in self._clients if c in ready]:
                 self._serve_client(client)
+
+    def _accept(self) -> None:
+        try:
+            client, address = self._listener.accept()
+        except OSError:
+            return  # the peer gave up between select and accept
+        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        peer = f"{address[0]}:{address[1]}"
+        self._clients[client] = PacketParser()
+        self._peers[client] = peer
+        if self._on_connect is not None:
+            self._on_connect(peer)
+
+    def _drop(self, client: socket.socket) -> None:
+        self._clients.pop(client, None)
+        peer = self._peers.pop(client, "?")
+        client.close()
+        if self._on_leave is not None:
+            self._on_leave(peer)
 
     def _serve_client(self, client: socket.socket) -> None:
         try:
@@ -231,15 +265,13 @@ class TcpServer(_Server):
         except OSError:
             data = b""
         if not data:
-            self._clients.pop(client)
-            client.close()
+            self._drop(client)
             return
         try:
             parser = self._clients[client]
             self._reply(data, client.sendall, baud_rate=self.baud_rate, parser=parser)
         except OSError:
-            self._clients.pop(client)
-            client.close()
+            self._drop(client)
 
     def close(self) -> None:
         """Close the listener, every client and the stop pipe (safe twice)."""
@@ -249,6 +281,7 @@ class TcpServer(_Server):
         for client in self._clients:
             client.close()
         self._clients.clear()
+        self._peers.clear()
         self._listener.close()
         self._close_pipes()
 

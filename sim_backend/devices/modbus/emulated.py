@@ -122,6 +122,10 @@ class ModbusEmulatedBus:
         clock: The emulated time.
         seed: Unused (the drives have no random draws); accepted for the interface.
         wire_time: Accepted for the interface; not modelled.
+        listen: ``(host, port)`` a ``modbus_tcp`` server listens on (default: a free port
+            on 127.0.0.1).
+        on_connection: Called with ``True`` when a TCP client connects, ``False`` when it
+            leaves (from the server's thread).
 
     Raises:
         SpecError: a device whose register map cannot be loaded, or axes of one unit with
@@ -136,9 +140,12 @@ class ModbusEmulatedBus:
         clock: Callable[[], float],
         seed: int = 0,
         wire_time: bool = False,
+        listen: tuple[str, int] | None = None,
+        on_connection: Callable[[bool], None] | None = None,
     ) -> None:
         del seed, wire_time
         self._clock = clock
+        self._on_connection = on_connection
         self.drives: dict[int, EmulatedDrive] = {}
         lags: dict[int, dict[int, float]] = {}
         maps: dict[int, DriveMap] = {}
@@ -172,8 +179,8 @@ class ModbusEmulatedBus:
             self._open_ptys()
             self._bus = bus.model_copy(update={"port": self._client_path})
         else:
-            self._tcp_port = _free_port()
-            self._bus = bus.model_copy(update={"port": f"127.0.0.1:{self._tcp_port}"})
+            self._tcp_host, self._tcp_port = listen or ("127.0.0.1", _free_port())
+            self._bus = bus.model_copy(update={"port": f"{self._tcp_host}:{self._tcp_port}"})
 
     def _start(self) -> None:
         """Start the server thread (when the driver first connects)."""
@@ -185,15 +192,23 @@ class ModbusEmulatedBus:
         ready = threading.Event()
         self._error = None
         self._thread = threading.Thread(
-            target=self._run, args=(self._loop, ready), name=f"modbus emulator {self._name}",
+            target=self._run,
+            args=(self._loop, ready),
+            name=f"modbus emulator {self._name}",
             daemon=True,
         )
         self._thread.start()
         if not ready.wait(_START_TIMEOUT_S) or self._error is not None:
             self._stop_server()
-            raise SpecError(
-                f"bus {self._name!r}: the Modbus emulator did not start: {self._error}"
-            )
+            raise SpecError(f"bus {self._name!r}: the Modbus emulator did not start: {self._error}")
+
+    def serve(self) -> None:
+        """Serve clients of other processes until :meth:`close`, with no client held here.
+
+        Raises:
+            SpecError: the server did not start (e.g. its port is in use) or is closed.
+        """
+        self._start()
 
     def _connect(self) -> Any:
         """A pymodbus client on the emulator's port; closing it stops the server thread.
@@ -322,7 +337,10 @@ class ModbusEmulatedBus:
         context = self._context()
         if self._protocol == "modbus_tcp":
             self._server = ModbusTcpServer(
-                context, address=("127.0.0.1", self._tcp_port), ignore_missing_devices=True
+                context,
+                address=(self._tcp_host, self._tcp_port),
+                ignore_missing_devices=True,
+                trace_connect=self._on_connection,
             )
         else:
             loop = asyncio.get_running_loop()
