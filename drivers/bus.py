@@ -23,13 +23,13 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Final, Protocol, Self
+from typing import Any, ClassVar, Final, Protocol, Self
 
 import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import BoolArray, FloatArray, Int8Array
-from herdsman.drivers.errors import DriverError
+from herdsman.drivers.errors import BusLostError, DriverError
 
 __all__ = [
     "MODE_GOAL_KIND",
@@ -176,14 +176,21 @@ class DeviceBus(Protocol):
         ...
 
     def read(self, now_s: float) -> BusSample:
-        """Read every slot; a slot that does not answer is marked, never given a value."""
+        """Read every slot; a slot that does not answer is marked, never given a value.
+
+        Raises:
+            drivers.errors.BusLostError: the transport is gone (port, socket, bus-off).
+        """
         ...
 
     def write(self, kind: Int8Array, goal: FloatArray, now_s: float) -> None:
         """Send one goal per slot (``kind`` holds :class:`GoalKind` values).
 
         Slots whose device is faulted or whose kind does not match the device's mode are
-        sent the stop goal. Never raises on a bus error: the next read shows it.
+        sent the stop goal. Never raises on a device error: the next read shows it.
+
+        Raises:
+            drivers.errors.BusLostError: the transport is gone (port, socket, bus-off).
         """
         ...
 
@@ -225,10 +232,20 @@ class BusBase(abc.ABC):
         lock: The lock every transaction holds; by default the port's one lock in this
             process (:func:`port_lock`).
 
+    Transport loss: a driver's ``read``/``write`` turn the errors of a dead transport
+    (:attr:`transport_errors`, never a :class:`DriverError`) into
+    :class:`~herdsman.drivers.errors.BusLostError` with :meth:`_lost_error`; the plant then
+    closes the bus and opens it again later (:meth:`close` then :meth:`open`), so ``_open``
+    must work on a bus that was opened and closed before.
+
     Attributes:
         failed_stops: Stop requests that could not be sent (the device watchdog backs
             them up).
     """
+
+    transport_errors: ClassVar[tuple[type[BaseException], ...]] = (OSError,)
+    """Exceptions that mean the port, socket or channel is gone (pyserial's
+    ``SerialException`` is an ``OSError``); drivers add their library's own."""
 
     def __init__(
         self,
@@ -299,6 +316,15 @@ class BusBase(abc.ABC):
     @abc.abstractmethod
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some devices only (a faulted robot's); never raises."""
+
+    def is_transport_error(self, err: BaseException) -> bool:
+        """Whether ``err`` says the transport is gone (not a device or driver problem)."""
+        return isinstance(err, self.transport_errors) and not isinstance(err, DriverError)
+
+    def _lost_error(self, cause: BaseException | str) -> BusLostError:
+        """The :class:`BusLostError` for this bus, naming ``cause``."""
+        text = cause if isinstance(cause, str) else (str(cause) or type(cause).__name__)
+        return BusLostError(f"bus '{self.name}': connection lost ({text})", cause=text)
 
     def _bus_error(
         self, cls: type[DriverError], problems: Sequence[str], where: str = ""

@@ -9,6 +9,7 @@
     ├── UnknownModelError (DriverError, LookupError)   a model number or name we have no table for
     ├── BusTimeoutError (DriverError, TimeoutError)    a transaction got no (valid) reply in time
     ├── DeviceFaultError (DriverError)                 the device reports a hardware fault
+    ├── BusLostError (DriverError, ConnectionError)    the transport of an open bus is gone
     └── DeviceRefusedError (DriverError, ValueError)   the device answered with an error code
 
 Vendor errors (dynamixel-sdk result codes, python-can and pymodbus exceptions) are
@@ -22,6 +23,7 @@ from __future__ import annotations
 from herdsman.controller.hal.errors import HalError
 
 __all__ = [
+    "BusLostError",
     "BusOpenError",
     "BusTimeoutError",
     "DeviceFaultError",
@@ -67,3 +69,19 @@ class DeviceFaultError(DriverError):
 
 class DeviceRefusedError(DriverError, ValueError):
     """A device answered a request with an error code (range, access, …)."""
+
+
+class BusLostError(DriverError, ConnectionError):
+    """The transport of an open bus is gone: port removed, socket reset, CAN bus-off.
+
+    Raised by a bus's ``read``/``write`` only; the hardware plant turns it into a fault of
+    the robots on that bus and reconnects the bus by itself.
+
+    Attributes:
+        cause: What the transport said (``"read failed: [Errno 104] Connection reset by
+            peer"``, ``"bus-off"``).
+    """
+
+    def __init__(self, message: str, *, cause: str) -> None:
+        super().__init__(message)
+        self.cause = cause

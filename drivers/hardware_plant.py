@@ -21,6 +21,17 @@ the id, its devices are stopped, and the rest of the group goes on. :meth:`clear
 re-arms it (reboots faulted devices) and restarts it from its measured state. The records
 are a :class:`~herdsman.controller.hal.health.RobotHealth`.
 
+Lost transports: a bus whose port, socket or CAN channel is gone (its ``read`` or ``write``
+raises :class:`~herdsman.drivers.errors.BusLostError`) faults every robot on it with the
+reason ``bus 'chain': connection lost (<cause>)``; its devices are sent the stop once (a
+failure is logged) and the bus is closed, while the other buses keep cycling: the loop never
+sees the exception. The plant then opens the bus again by itself with exponential back-off
+(:data:`RECONNECT_FIRST_S` doubling to :data:`RECONNECT_MAX_S`, on the plant's time
+source); once it is back its devices are stopped again and its robots stay FAULT until
+:meth:`HardwarePlant.clear_fault` re-arms them as ``activate`` would (torque, mode and
+watchdog for Dynamixel, NMT and SDO set-up for CANopen…). :meth:`HardwarePlant.bus_status`
+tells, per bus, whether it is connected, why not, and how many attempts were made.
+
 Emergency stop (any state, latched by the base class): every bus is stopped as ``[hardware]
 stop`` says (one failing bus does not keep the others from stopping) and every robot is
 FAULT with the stop's reason. ``release_emergency_stop`` clears those faults, so the next
@@ -41,6 +52,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar, Final
 
 import numpy as np
@@ -73,12 +85,12 @@ from herdsman.drivers.bus import (
     TimeSource,
     WallTimeSource,
 )
-from herdsman.drivers.errors import DriverError
+from herdsman.drivers.errors import BusLostError, DriverError
 from herdsman.drivers.odometry import DiffDriveOdometry
 from herdsman.drivers.options import HardwareOptions
 from herdsman.drivers.protocols import BUS_DRIVERS, load
 
-__all__ = ["HardwarePlant", "SlotSpec"]
+__all__ = ["RECONNECT_FIRST_S", "RECONNECT_MAX_S", "BusStatus", "HardwarePlant", "SlotSpec"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -86,6 +98,46 @@ _COMMAND_GOAL: Final = np.array(
     [GoalKind.STOP, GoalKind.POSITION, GoalKind.VELOCITY, GoalKind.EFFORT], dtype=np.int8
 )
 assert len(_COMMAND_GOAL) == len(CommandMode)
+
+
+RECONNECT_FIRST_S: Final = 0.1
+"""Wait before the first attempt to open a lost bus again, s (doubled after each failure)."""
+RECONNECT_MAX_S: Final = 5.0
+"""Longest wait between two attempts to open a lost bus again, s."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class BusStatus:
+    """Whether one bus's transport is up, as :meth:`HardwarePlant.bus_status` reports it.
+
+    Attributes:
+        connected: The bus is open and cycling.
+        cause: Why it was lost last (``""`` if never).
+        lost_at_s: Plant time of the last loss, s (``nan`` if never).
+        reconnect_attempts: Attempts to open it again since the last loss.
+        losses: How many times it was lost since configure.
+        next_attempt_s: Plant time of the next attempt, s (``nan`` while connected).
+    """
+
+    connected: bool
+    cause: str
+    lost_at_s: float
+    reconnect_attempts: int
+    losses: int
+    next_attempt_s: float
+
+
+@dataclass(kw_only=True)
+class _Link:
+    """The transport bookkeeping of one open bus."""
+
+    connected: bool = True
+    cause: str = ""
+    lost_at_s: float = float("nan")
+    attempts: int = 0
+    losses: int = 0
+    wait_s: float = RECONNECT_FIRST_S
+    next_attempt_s: float = float("nan")
 
 
 def _load_bus_class(protocol: str) -> type[DeviceBus]:
@@ -130,6 +182,7 @@ class HardwarePlant(LifecyclePlant):
         self._external_time_s = np.full(n, -np.inf)
         self._stale_after_s = max(2.0 * layout.settings.watchdog_s, 0.2)
         self._open: list[DeviceBus] = []
+        self._links: list[_Link] = []
         self._advanced_to_s = -np.inf
         self._now_s = 0.0
 
@@ -251,6 +304,7 @@ class HardwarePlant(LifecyclePlant):
                 bus.close()
                 continue
             self._open.append(bus)
+            self._links.append(_Link())
         if problems:
             self._close_all()
             raise DriverError("; ".join(problems))
@@ -263,8 +317,9 @@ class HardwarePlant(LifecyclePlant):
 
     def _on_activate(self) -> None:
         now_s = self._time.now_s()
-        for bus in self._open:
-            bus.activate(now_s)
+        for bus, link in zip(self._open, self._links, strict=True):
+            if link.connected:
+                bus.activate(now_s)
 
     def _on_deactivate(self) -> None:
         self._stop_buses("stop")
@@ -277,10 +332,13 @@ class HardwarePlant(LifecyclePlant):
         for bus in self._open:
             bus.close()
         self._open = []
+        self._links = []
 
     def _stop_buses(self, what: str) -> None:
         """Stop every open bus, each on its own: one that raises is logged, the rest stop."""
-        for bus in self._open:
+        for bus, link in zip(self._open, self._links, strict=True):
+            if not link.connected:
+                continue
             try:
                 bus.stop()
             except Exception:  # a stop must never raise; the next bus still has to stop
@@ -295,7 +353,20 @@ class HardwarePlant(LifecyclePlant):
         newly_faulted: set[int] = set()
         for bus_index, bus in enumerate(self._open):
             joints = self._bus_joints[bus_index]
-            sample = bus.read(now_s)
+            link = self._links[bus_index]
+            if not link.connected:
+                if now_s >= link.next_attempt_s:
+                    self._reconnect(bus_index, now_s)
+                self._misses[joints] += 1
+                continue
+            try:
+                sample = bus.read(now_s)
+            except (BusLostError, OSError) as err:
+                if isinstance(err, DriverError) and not isinstance(err, BusLostError):
+                    raise
+                self._misses[joints] += 1
+                newly_faulted |= self._lose_bus(bus_index, err, now_s)
+                continue
             ok = sample.ok
             good = joints[ok]
             fresh[good] = True
@@ -331,8 +402,85 @@ class HardwarePlant(LifecyclePlant):
         joints = np.flatnonzero(self.spec.joint_robot_index == robot)
         for bus_index, bus in enumerate(self._open):
             on_bus = joints[self._joint_bus[joints] == bus_index]
-            if on_bus.size:
+            if on_bus.size and self._links[bus_index].connected:
                 bus.stop_slots(self._joint_slot[on_bus])
+
+    # -- lost transports ----------------------------------------------------------------
+
+    def _robots_on_bus(self, bus_index: int) -> list[int]:
+        joints = self._bus_joints[bus_index]
+        return sorted({int(r) for r in self.spec.joint_robot_index[joints]})
+
+    def _lose_bus(self, bus_index: int, err: BaseException, now_s: float) -> set[int]:
+        """Fault the robots of a bus whose transport is gone; stop its devices once; close it.
+
+        Returns the robots faulted now (their devices are already stopped here).
+        """
+        bus = self._open[bus_index]
+        link = self._links[bus_index]
+        cause = err.cause if isinstance(err, BusLostError) else (str(err) or type(err).__name__)
+        reason = f"bus '{bus.name}': connection lost ({cause})"
+        _LOG.warning("%s; its robots are faulted, reconnecting", reason)
+        link.connected = False
+        link.cause = cause
+        link.lost_at_s = now_s
+        link.attempts = 0
+        link.losses += 1
+        link.wait_s = RECONNECT_FIRST_S
+        link.next_attempt_s = now_s + RECONNECT_FIRST_S
+        faulted = {
+            robot
+            for robot in self._robots_on_bus(bus_index)
+            if self._health.fault(robot, reason, now_s)
+        }
+        # The devices may still hear a stop (a write can outlive a dead read side); one try,
+        # then their own watchdogs have to do it.
+        try:
+            bus.stop()
+        except Exception:  # the transport is gone: a failed stop is expected, not an error
+            _LOG.info("stop of lost bus '%s' did not go out", bus.name, exc_info=True)
+        bus.close()
+        return faulted
+
+    def _reconnect(self, bus_index: int, now_s: float) -> None:
+        """One attempt to open a lost bus again; on failure the next waits twice as long."""
+        bus = self._open[bus_index]
+        link = self._links[bus_index]
+        link.attempts += 1
+        try:
+            bus.open()
+        except Exception as err:  # any failure to open is one more failed attempt
+            bus.close()
+            link.wait_s = min(2.0 * link.wait_s, RECONNECT_MAX_S)
+            link.next_attempt_s = now_s + link.wait_s
+            _LOG.debug("bus '%s': reconnect attempt %d failed: %s", bus.name, link.attempts, err)
+            return
+        link.connected = True
+        link.next_attempt_s = float("nan")
+        _LOG.warning(
+            "bus '%s' is back after %d attempt(s); its robots stay faulted until re-armed",
+            bus.name,
+            link.attempts,
+        )
+        # Devices that kept their last goal (no watchdog, or one that did not trip) stop.
+        bus.stop()
+
+    def bus_status(self) -> dict[str, BusStatus]:
+        """Per open bus (by name), whether its transport is up, why not, and the attempts.
+
+        Empty before configure and after shutdown.
+        """
+        return {
+            bus.name: BusStatus(
+                connected=link.connected,
+                cause=link.cause,
+                lost_at_s=link.lost_at_s,
+                reconnect_attempts=link.attempts,
+                losses=link.losses,
+                next_attempt_s=link.next_attempt_s,
+            )
+            for bus, link in zip(self._open, self._links, strict=True)
+        }
 
     def _update_poses(self, fresh_robot: np.ndarray) -> None:
         diff, points = self._diff, self._points
@@ -424,9 +572,19 @@ class HardwarePlant(LifecyclePlant):
             np.where(kind == GoalKind.EFFORT, d * value / g, d * value * g),
         )
         goal = np.where(kind == GoalKind.STOP, 0.0, goal)
+        lost: set[int] = set()
         for bus_index, bus in enumerate(self._open):
+            if not self._links[bus_index].connected:
+                continue
             joints = self._bus_joints[bus_index]
-            bus.write(kind[joints], goal[joints], now_s)
+            try:
+                bus.write(kind[joints], goal[joints], now_s)
+            except (BusLostError, OSError) as err:
+                if isinstance(err, DriverError) and not isinstance(err, BusLostError):
+                    raise
+                lost |= self._lose_bus(bus_index, err, now_s)
+        for robot in lost:
+            self._stop_robot(robot)
 
     def _on_advance(self, until_s: float) -> None:
         if until_s < self._advanced_to_s:
@@ -469,6 +627,8 @@ class HardwarePlant(LifecyclePlant):
             SpecError: no such robot.
             drivers.errors.DriverError: a device still faults or does not answer; the
                 robot stays faulted.
+            drivers.errors.BusLostError: a bus of the robot is not connected (yet); the
+                robot stays faulted.
         """
         self._require("clear_fault()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
         index = self._robot(robot_index)
@@ -476,10 +636,25 @@ class HardwarePlant(LifecyclePlant):
             return
         joints = np.flatnonzero(self.spec.joint_robot_index == index)
         now_s = self._time.now_s()
-        for bus_index, bus in enumerate(self._open):
-            on_bus = joints[self._joint_bus[joints] == bus_index]
-            if on_bus.size:
+        buses = [
+            (bus_index, bus, joints[self._joint_bus[joints] == bus_index])
+            for bus_index, bus in enumerate(self._open)
+        ]
+        buses = [(i, bus, on_bus) for i, bus, on_bus in buses if on_bus.size]
+        for bus_index, bus, _ in buses:
+            link = self._links[bus_index]
+            if not link.connected:
+                raise BusLostError(
+                    f"robot {self.spec.robots[index].name!r}: bus '{bus.name}' is not "
+                    f"connected ({link.cause}); {link.attempts} reconnect attempt(s) so far",
+                    cause=link.cause,
+                )
+        for bus_index, bus, on_bus in buses:
+            try:
                 bus.rearm(self._joint_slot[on_bus], now_s)
+            except BusLostError as err:
+                self._lose_bus(bus_index, err, now_s)
+                raise
         self._misses[joints] = 0
         self._health.clear(index, now_s)
         self._estop_faulted.discard(index)

@@ -107,7 +107,6 @@ _STALL_MIN_GOAL_RAD_S: Final = 0.5
 _STALL_FRACTION: Final = 0.2
 
 
-
 def open_port_handler(
     port_name: str,
     *,
@@ -466,26 +465,41 @@ class DynamixelBus(BusBase):
         raise DriverError(f"{self._slots[slot].label}: writing {item.name} = {value}: {reason}")
 
     def read(self, now_s: float) -> BusSample:
-        """SYNC_READ (or FAST_SYNC_READ) every servo; missing ones are ``ok = False``."""
+        """SYNC_READ (or FAST_SYNC_READ) every servo; missing ones are ``ok = False``.
+
+        Raises:
+            BusLostError: the port or socket is gone (pyserial's errors, ``OSError``).
+        """
         n = self.n_slots
         raw: list[bytes | None] = [None] * n
         errors = [0] * n
         # A servo that missed missed_reads_to_fault reads in a row is given up on until it
         # is re-armed: asking it every cycle would cost a timeout (and a flush) per cycle.
         slots = [s for s in range(n) if self._misses[s] < self._settings.missed_reads_to_fault]
-        with self._lock:
-            if not slots:
-                pass
-            elif self._fast and not any(self._fault[s] for s in slots):
-                if not self._fast_read(slots, raw, errors):
-                    self.fast_read_fallbacks += 1
-                    raw = [None] * n
+        if self._port is None:
+            raise self._lost_error("port closed")
+        try:
+            with self._lock:
+                if not slots:
+                    pass
+                elif self._fast and not any(self._fault[s] for s in slots):
+                    if not self._fast_read(slots, raw, errors):
+                        self.fast_read_fallbacks += 1
+                        raw = [None] * n
+                        self._sync_read(slots, raw, errors)
+                else:
                     self._sync_read(slots, raw, errors)
-            else:
-                self._sync_read(slots, raw, errors)
-            for slot in range(n):
-                if raw[slot] is not None and errors[slot] & _ALERT_BIT and not self._fault[slot]:
-                    self._check_hardware_error(slot)
+                for slot in range(n):
+                    if (
+                        raw[slot] is not None
+                        and errors[slot] & _ALERT_BIT
+                        and not self._fault[slot]
+                    ):
+                        self._check_hardware_error(slot)
+        except self.transport_errors as err:
+            if not self.is_transport_error(err):
+                raise
+            raise self._lost_error(err) from err
         ok = np.fromiter((data is not None for data in raw), dtype=bool, count=n)
         # Unpack every reply in C, then scale whole arrays (missing slots read as 0 here and
         # are marked ok = False: never passed on as values).
@@ -655,13 +669,24 @@ class DynamixelBus(BusBase):
             self._stopped[slot] = True
 
     def write(self, kind: Int8Array, goal: FloatArray, now_s: float) -> None:
-        """SYNC_WRITE the goals: one packet per goal register in use (see the module doc)."""
-        with self._lock:
-            if self._watchdog_may_have_tripped(now_s):
-                self._rearm_watchdogs()
-            units = self._goal_array(kind, goal)
-            live = [s for s in range(self.n_slots) if not (self._stopped[s] or self._fault[s])]
-            self._sync_write_goals(live, units)
+        """SYNC_WRITE the goals: one packet per goal register in use (see the module doc).
+
+        Raises:
+            BusLostError: the port or socket is gone.
+        """
+        if self._port is None:
+            raise self._lost_error("port closed")
+        try:
+            with self._lock:
+                if self._watchdog_may_have_tripped(now_s):
+                    self._rearm_watchdogs()
+                units = self._goal_array(kind, goal)
+                live = [s for s in range(self.n_slots) if not (self._stopped[s] or self._fault[s])]
+                self._sync_write_goals(live, units)
+        except self.transport_errors as err:
+            if not self.is_transport_error(err):
+                raise
+            raise self._lost_error(err) from err
         self._last_write_s = now_s
 
     def _sync_write_goals(self, slots: Sequence[int], units: FloatArray) -> None:
@@ -756,7 +781,19 @@ class DynamixelBus(BusBase):
             DeviceMissingError: a servo does not come back after the reboot.
             DeviceFaultError: it still reports a hardware error.
             DriverError: it refused its configuration.
+            BusLostError: the port or socket is gone.
         """
+        if self._port is None:
+            raise self._lost_error("port closed")
+        try:
+            self._rearm(slots)
+        except self.transport_errors as err:
+            if not self.is_transport_error(err):
+                raise
+            raise self._lost_error(err) from err
+        self._last_write_s = now_s
+
+    def _rearm(self, slots: np.ndarray) -> None:
         with self._lock:
             for slot in (int(s) for s in slots):
                 device_id = self._ids[slot]
@@ -781,7 +818,6 @@ class DynamixelBus(BusBase):
                 self._goal_rad_s[slot] = 0.0
                 self._stall_since_s[slot] = np.nan
                 self._misses[slot] = 0
-        self._last_write_s = now_s
 
     def _release(self) -> None:
         """Close the port (an emulated serial object is closed too)."""

@@ -145,9 +145,14 @@ class SerialPortHandler(dynamixel_sdk.PortHandler):  # type: ignore[misc]
         return port
 
     def closePort(self) -> None:  # noqa: N802 - the SDK's method name
-        """Close the port (safe when already closed)."""
+        """Close the port (safe when already closed), its socket too if the peer reset it."""
         if self.ser is not None:
+            sock = getattr(self.ser, "_socket", None)
             self.ser.close()
+            # pyserial's socket:// close skips close() when shutdown() fails, which it
+            # does on a connection the peer reset: the descriptor would leak.
+            if isinstance(sock, socket.socket):
+                sock.close()
         self.is_open = False
 
     # --- timing --------------------------------------------------------------------------
