@@ -1,13 +1,16 @@
 """The ``herdsman`` command line.
 
-``herdsman run [TEAM.toml] [--out DIR] [--duration SECONDS] [--seed N] [--realtime]
-[--emulate] [--port BUS=PORT]``
+``herdsman run [TEAM.toml] [--out DIR] [--force] [--duration SECONDS] [--seed N]
+[--realtime] [--emulate] [--port BUS=PORT] [--memory-limit SIZE]``
     Run a team (the shipped default when no file is given) and write its run folder.
     ``--emulate`` runs every hardware robot through the real drivers against emulated
     devices; ``--port`` points a bus at another port (e.g. one ``herdsman emulate`` serves).
-``herdsman check TEAM.toml [--emulate]``
+    A folder another run is using is refused; one that holds an earlier run's outputs is
+    refused unless ``--force``, which removes them first.
+``herdsman check TEAM.toml [--emulate] [--memory-limit SIZE]``
     Validate a team file: the schema, that its backends are installed, that its course,
-    obstacles and hardware devices fit, and that a backend given options accepts them.
+    obstacles and hardware devices fit, that a backend given options accepts them, and that
+    the run fits in memory.
 ``herdsman teams``
     List the shipped example teams and courses.
 ``herdsman scan --port PORT [--baud BPS …]`` | ``--modbus PORT [--tcp] [--units A-B]``
@@ -18,9 +21,34 @@
     Serve emulated devices for every Dynamixel and Modbus bus of a team (TCP on 127.0.0.1,
     or pseudo-terminals) and print where they listen, until Ctrl-C.
 
-Exit codes: 0 success, 1 the run failed inside (details in the run folder's
-``error.log``), 2 bad input (the message names the file, the robot or group and the key),
-130 interrupted (outputs are still written).
+Memory: ``check`` and ``run`` estimate what the run will hold (robots, and the history its
+metrics and plot keep per navigation update, control cycle and telemetry tick) and refuse
+a team that will not fit in half the available memory, saying how many robots or how
+long a run would; ``--memory-limit 4G`` sets the limit instead.
+
+A run stops in a controlled way on SIGINT (Ctrl-C), SIGTERM or SIGHUP: the loop ends, the
+actuators are stopped safely, every output is written and one line says why
+(``herdsman: stopped: SIGTERM (asked to terminate)``). A second of these signals while it
+stops emergency-stops the plant. SIGUSR1, or ``e`` then Enter on the terminal the run was
+started from, emergency-stops the plant at once (latched: nothing more is sent); the run
+then ends and writes its outputs, with the reason and time under ``emergency_stop`` in
+``metrics.json``.
+
+Exit codes:
+
+====  ==============================================================================
+0     success
+1     the run failed inside (details in the run folder's ``error.log``)
+2     bad input: the team file (the message names the file, the robot or group and the
+      key), ``--out`` (a file, unwritable, in use by another run, an earlier run without
+      ``--force``), or a team that will not fit in memory
+3     the run finished but at least one robot ended faulted
+4     the run was emergency-stopped (SIGUSR1, the terminal's ``e``, a second signal)
+130   stopped by SIGINT (Ctrl-C); 143 by SIGTERM; 129 by SIGHUP (128 + the signal
+      number; the outputs are still written)
+====  ==============================================================================
+
+When several apply, the first in this order wins: 1, the signal's code, 4, 3.
 """
 
 from __future__ import annotations
@@ -49,7 +77,46 @@ the help text does not import navigation (a test keeps the two equal)."""
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_FAULTED = 3
+EXIT_EMERGENCY_STOP = 4
 EXIT_INTERRUPTED = 130
+EXIT_SIGNAL_BASE = 128
+"""A run stopped by a signal exits with this plus the signal's number (130 for SIGINT)."""
+
+
+def _write(stream: TextIO, text: str) -> None:
+    """Write and flush, never failing a run because the reader went away.
+
+    A closed pipe (``herdsman run … | head -1``) makes every later write fail, and Python's
+    final flush at exit too; as the Python documentation on SIGPIPE recommends, the stream's
+    descriptor is pointed at ``/dev/null`` so the run carries on and exits quietly.
+    """
+    try:
+        stream.write(text)
+        stream.flush()
+    except BrokenPipeError:
+        _silence(stream)
+
+
+def _fileno(stream: TextIO) -> int | None:
+    """The stream's file descriptor, or ``None`` (a test's capture has none)."""
+    try:
+        return stream.fileno()
+    except (OSError, ValueError):
+        return None
+
+
+def _silence(stream: TextIO) -> None:
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, stream.fileno())
+        finally:
+            os.close(devnull)
+    except (OSError, ValueError):  # no descriptor (a test's capture): nothing to redirect
+        pass
 
 
 class Progress:
@@ -86,25 +153,24 @@ class Progress:
             width = 30
             filled = round(fraction * width)
             bar = "#" * filled + "." * (width - filled)
-            self._stream.write(
+            _write(
+                self._stream,
                 f"\r[{bar}] {fraction * 100:5.1f}%  t={done_s:7.1f}/{self._total_s:g} s  "
-                f"{rtf:6.1f}× real time"
+                f"{rtf:6.1f}× real time",
             )
-            self._stream.flush()
         elif fraction + 1e-9 >= self._next_line_fraction:
-            self._stream.write(
+            _write(
+                self._stream,
                 f"progress {fraction * 100:3.0f}%  t={done_s:.1f}/{self._total_s:g} s  "
-                f"{rtf:.1f}x real time\n"
+                f"{rtf:.1f}x real time\n",
             )
-            self._stream.flush()
             while self._next_line_fraction <= fraction + 1e-9:
                 self._next_line_fraction += 0.1
 
     def finish(self) -> None:
         """End the bar's line."""
         if self._tty:
-            self._stream.write("\n")
-            self._stream.flush()
+            _write(self._stream, "\n")
 
 
 def _positive_seconds(text: str) -> float:
@@ -140,6 +206,25 @@ def _threads(text: str) -> int | None:
     return value
 
 
+def _memory_size(text: str) -> float:
+    from herdsman.service.resources import parse_bytes
+
+    try:
+        return parse_bytes(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _add_memory_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--memory-limit",
+        type=_memory_size,
+        metavar="SIZE",
+        help="refuse a team whose run needs more memory than SIZE, e.g. 4G (default: half "
+        "the available memory)",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="herdsman",
@@ -157,6 +242,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--out", type=Path, help="run folder (default: runs/TEAM-TIMESTAMP)")
     run.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an earlier run's outputs in --out (refused without it)",
+    )
+    run.add_argument(
         "--duration", type=_positive_seconds, metavar="SECONDS", help="override duration_s"
     )
     run.add_argument("--seed", type=_seed, metavar="N", help="override seed")
@@ -169,10 +259,12 @@ def _parser() -> argparse.ArgumentParser:
         f"${_THREADS_VARIABLE}; 1: one thread)",
     )
     _add_hardware_arguments(run)
+    _add_memory_argument(run)
 
     check = commands.add_parser("check", help="validate a team file")
     check.add_argument("team", type=Path, help="team file, or the name of a shipped team")
     _add_hardware_arguments(check)
+    _add_memory_argument(check)
 
     commands.add_parser("teams", help="list the shipped example teams and courses")
 
@@ -293,8 +385,10 @@ def _input_errors() -> tuple[type[Exception], ...]:
     from herdsman.config import ConfigError
     from herdsman.controller.hal.errors import HalError
     from herdsman.service.assembly import AssemblyError
+    from herdsman.service.resources import ResourceError
+    from herdsman.service.run_folder import RunFolderError
 
-    return (ConfigError, AssemblyError, HalError)
+    return (ConfigError, AssemblyError, HalError, ResourceError, RunFolderError)
 
 
 def _locate_backends(config: TeamConfig, *, emulate: bool) -> None:
@@ -437,18 +531,21 @@ def _team_path(team: Path | None) -> Path:
 
 def _command_check(args: argparse.Namespace) -> int:
     from herdsman.config import load_team
+    from herdsman.service.resources import check_memory, format_bytes
 
     try:
         config = _with_ports(load_team(_team_path(args.team)), args.port)
+        estimate = check_memory(config, limit_bytes=args.memory_limit)
         _check_runnable(config, emulate=args.emulate, build=False)
     except _input_errors() as err:
         return _error(str(err))
-    robots = config.resolved_robots()
     groups = len(config.groups) + len(config.robots)
+    backends = {group.backend for group in config.groups} | {r.backend for r in config.robots}
     print(
-        f"ok: {args.team}: team {config.name!r}, {len(robots)} robots in {groups} "
+        f"ok: {args.team}: team {config.name!r}, {config.robot_count} robots in {groups} "
         f"group(s), course {config.course.name!r}, {config.duration_s:g} s, "
-        f"backends: {', '.join(sorted({r.backend for r in robots}))}"
+        f"backends: {', '.join(sorted(backends))}, memory about "
+        f"{format_bytes(estimate.total_bytes)}"
     )
     return EXIT_OK
 
@@ -476,89 +573,117 @@ def _default_folder(config: TeamConfig) -> Path:
 
 def _print_summary(outputs: RunOutputs) -> None:
     s = outputs.summary
-    print(
+    lines = [
         f"team {s['team']!r}: {s['n_robots']} robots, {s['duration_s']:g} s simulated in "
-        f"{s['wall_time_s']:g} s ({s.get('real_time_factor', 0):g}× real time)"
-    )
-    print(
+        f"{s['wall_time_s']:g} s ({s.get('real_time_factor', 0):g}× real time)",
         f"  contact events {s['collisions']}, outside edges "
         f"{s['path_outside_fraction'] * 100:.1f}%, speed error "
         f"{s['speed_error_mean_m_s']:.3f} m/s, mean speed {s['speed_mean_m_s']:.2f} m/s "
         f"(nominal {s['nominal_speed_m_s']:g}), faulted robots {s['robots_faulted']}, "
-        f"overruns {s.get('overruns', 0)}"
-    )
-    for robot in s["robots"]:
-        if robot["health"] != "ok":
-            print(f"  {robot['name']}: {robot['health']}: {robot['health_reason']}")
-    print(f"  telemetry {outputs.telemetry}")
-    print(f"  metrics   {outputs.metrics}")
-    print(f"  plot      {outputs.plot}")
+        f"overruns {s.get('overruns', 0)}",
+    ]
+    lines += [
+        f"  {robot['name']}: {robot['health']}: {robot['health_reason']}"
+        for robot in s["robots"]
+        if robot["health"] != "ok"
+    ]
+    lines += [
+        f"  telemetry {outputs.telemetry}",
+        f"  metrics   {outputs.metrics}",
+        f"  plot      {outputs.plot}",
+    ]
+    _write(sys.stdout, "".join(line + "\n" for line in lines))
+
+
+def _run_exit_code(outputs: RunOutputs, stop_signal: int | None) -> int:
+    """The exit code of a run that wrote its outputs (the module docstring's table)."""
+    if stop_signal is not None:
+        return EXIT_SIGNAL_BASE + stop_signal
+    if "emergency_stop" in outputs.summary:
+        return EXIT_EMERGENCY_STOP
+    if outputs.summary.get("robots_faulted", 0):
+        return EXIT_FAULTED
+    return EXIT_OK
 
 
 def _command_run(args: argparse.Namespace) -> int:
-    import signal
     import traceback
-    from collections.abc import Callable
-    from types import FrameType
 
     from herdsman.config import load_team
     from herdsman.controller.hal.errors import HalError
     from herdsman.controller.navigation import requested_threads, set_threads
-    from herdsman.controller.runtime.loop import ControlLoop
     from herdsman.service.assembly import AssemblyError
+    from herdsman.service.resources import check_memory
     from herdsman.service.run import run_team
+    from herdsman.service.run_folder import RunFolder
+    from herdsman.service.signals import RunSignals, stdin_terminal
 
-    try:
-        config = load_team(_team_path(args.team)).with_overrides(
-            duration_s=args.duration, seed=args.seed
+    def announce_emergency_stop(reason: str) -> None:
+        _write(sys.stderr, f"\nherdsman: EMERGENCY STOP: {reason}; nothing more is sent\n")
+
+    terminal = stdin_terminal()
+    with RunSignals(
+        terminal=terminal, on_emergency_stop=announce_emergency_stop, notice_fd=_fileno(sys.stderr)
+    ) as signals:
+        try:
+            config = load_team(_team_path(args.team)).with_overrides(
+                duration_s=args.duration, seed=args.seed
+            )
+            config = _with_ports(config, args.port)
+            check_memory(config, limit_bytes=args.memory_limit)
+            team = _check_runnable(config, emulate=args.emulate)
+        except _input_errors() as err:
+            return _error(str(err))
+        try:
+            set_threads(args.threads if args.threads is not None else requested_threads())
+        except ValueError as err:  # a bad HERDSMAN_THREADS
+            return _error(str(err))
+        folder = RunFolder(
+            args.out if args.out is not None else _default_folder(config), force=args.force
         )
-        config = _with_ports(config, args.port)
-        team = _check_runnable(config, emulate=args.emulate)
-    except _input_errors() as err:
-        return _error(str(err))
-    try:
-        set_threads(args.threads if args.threads is not None else requested_threads())
-    except ValueError as err:  # a bad HERDSMAN_THREADS
-        return _error(str(err))
-    folder = args.out if args.out is not None else _default_folder(config)
-    progress = Progress(config.duration_s, sys.stderr)
-    interrupted: list[ControlLoop] = []
-
-    def wire_stop(loop: ControlLoop) -> None:
-        def on_sigint(signum: int, frame: FrameType | None) -> None:
-            interrupted.append(loop)
-            loop.request_stop("interrupted by the user (Ctrl-C)")
-
-        signal.signal(signal.SIGINT, on_sigint)
-
-    previous_handler: Callable[[int, FrameType | None], object] | int | None
-    previous_handler = signal.getsignal(signal.SIGINT)
-    try:
-        outputs = run_team(
-            team,
-            folder,
-            pace_to_wall_clock=args.realtime,
-            on_progress=progress,
-            on_loop=wire_stop,
-        )
-    except (AssemblyError, HalError) as err:
+        try:
+            folder.acquire()
+        except _input_errors() as err:
+            return _error(str(err))
+        with folder:
+            if terminal is not None:
+                _write(sys.stderr, "herdsman: e then Enter: emergency stop\n")
+            progress = Progress(config.duration_s, sys.stderr)
+            try:
+                outputs = run_team(
+                    team,
+                    folder.path,
+                    pace_to_wall_clock=args.realtime,
+                    on_progress=progress,
+                    on_loop=signals.attach_loop,
+                    on_plant=signals.attach_plant,
+                    on_loop_end=signals.wait_for_emergency_stop,
+                )
+            except (AssemblyError, HalError) as err:
+                progress.finish()
+                return _error(str(err))
+            except Exception as err:
+                progress.finish()
+                log = folder.path / "error.log"
+                log.write_text(traceback.format_exc())
+                _write(
+                    sys.stderr,
+                    f"herdsman: the run failed: {type(err).__name__}: {err}\n"
+                    f"  outputs written so far are in {folder.path}; the traceback is in {log}\n",
+                )
+                return EXIT_FAILED
         progress.finish()
-        return _error(str(err))
-    except Exception as err:
-        progress.finish()
-        folder.mkdir(parents=True, exist_ok=True)
-        log = folder / "error.log"
-        log.write_text(traceback.format_exc())
-        sys.stderr.write(
-            f"herdsman: the run failed: {type(err).__name__}: {err}\n"
-            f"  outputs written so far are in {folder}; the traceback is in {log}\n"
-        )
-        return EXIT_FAILED
-    finally:
-        signal.signal(signal.SIGINT, previous_handler)
-    progress.finish()
-    _print_summary(outputs)
-    return EXIT_INTERRUPTED if interrupted else EXIT_OK
+        _print_summary(outputs)
+        estop = outputs.summary.get("emergency_stop")
+        if estop is not None:
+            _write(
+                sys.stderr,
+                f"herdsman: emergency stop: {estop['reason']} (t={estop['time_s']:g} s); "
+                f"outputs in {folder.path}\n",
+            )
+        if signals.stop_reason is not None:
+            _write(sys.stderr, f"herdsman: stopped: {signals.stop_reason}\n")
+        return _run_exit_code(outputs, signals.stop_signal)
 
 
 def _unit_range(text: str) -> range:
@@ -682,6 +807,12 @@ def _command_emulate(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``herdsman`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
+    if args.command == "run":
+        try:
+            return _command_run(args)
+        except KeyboardInterrupt:  # a second Ctrl-C before there was a plant to stop
+            _write(sys.stderr, "herdsman: stopped: interrupted before the run started\n")
+            return EXIT_INTERRUPTED
     if args.command == "check":
         return _command_check(args)
     if args.command == "teams":

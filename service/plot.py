@@ -22,8 +22,11 @@ from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.runtime.loop import CycleRecord
 from herdsman.controller.runtime.status import CycleStatusLog
+from herdsman.service.resources import PLOTTED_ROBOTS, TRACK_SAMPLES
 
-MAX_PLOTTED_ROBOTS = 300
+MAX_PLOTTED_ROBOTS = PLOTTED_ROBOTS
+MAX_TRACK_SAMPLES = TRACK_SAMPLES
+"""Samples of each track kept; beyond them every other sample is dropped (bounded memory)."""
 WIDE_COURSE_ASPECT = 3.0
 """A course this many times wider than tall is drawn across the top of the figure."""
 
@@ -32,17 +35,25 @@ class TrajectoryRecorder:
     """Loop observer keeping the ground-plane track of up to ``MAX_PLOTTED_ROBOTS`` robots.
 
     With more robots than that, every k-th robot is kept so the picture stays readable
-    and memory stays bounded for very large groups.
+    and memory stays bounded for very large groups. A run long enough to fill
+    ``max_samples`` samples drops every other one and samples half as often from then on,
+    so memory stays bounded however long the run.
 
     Args:
         spec: The plant's spec.
         cycles_per_sample: Control cycles between samples.
+        max_samples: Most samples kept (see above).
     """
 
-    def __init__(self, spec: PlantSpec, *, cycles_per_sample: int) -> None:
+    def __init__(
+        self, spec: PlantSpec, *, cycles_per_sample: int, max_samples: int = MAX_TRACK_SAMPLES
+    ) -> None:
+        if max_samples < 2:
+            raise ValueError(f"max_samples must be at least 2; got {max_samples}")
         stride = max(1, -(-spec.n_robots // MAX_PLOTTED_ROBOTS))
         self.robot_indices = np.arange(0, spec.n_robots, stride)
         self._every = max(1, cycles_per_sample)
+        self._max_samples = max_samples
         self._xy: list[FloatArray] = []
         self.final_health = np.zeros(spec.n_robots, dtype=np.int8)
 
@@ -50,6 +61,13 @@ class TrajectoryRecorder:
         """Keep a sample every ``cycles_per_sample`` cycles."""
         self.final_health = record.state.health
         if record.index % self._every == 0:
+            if len(self._xy) >= self._max_samples:
+                # Kept samples are at multiples of the period; the even ones are multiples
+                # of twice the period, the new one.
+                del self._xy[1::2]
+                self._every *= 2
+                if record.index % self._every:
+                    return
             self._xy.append(record.state.position_xy_m[self.robot_indices].copy())
 
     @property

@@ -9,11 +9,17 @@ The run folder holds:
 
 Telemetry and metrics are written even when the run is interrupted or a controller
 fails: the plant is shut down (a safe stop) first, then the outputs are finished.
+
+An emergency stop latched on the plant during the run (see
+:meth:`herdsman.controller.hal.Plant.emergency_stop`) ends the loop cleanly; ``metrics.json``
+then has an ``emergency_stop`` entry with the reason and the plant time the loop found it
+(the entry is absent from a run without one).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import platform
 import time
 from collections.abc import Callable
@@ -24,6 +30,7 @@ from typing import Any
 from herdsman.config import TeamConfig
 from herdsman.controller.character_metrics import CharacterMetrics
 from herdsman.controller.formation_metrics import FormationMetrics
+from herdsman.controller.hal.plant import Plant
 from herdsman.controller.metrics import GroupMetrics
 from herdsman.controller.runtime.loop import ControlLoop, CycleObserver, LoopResult
 from herdsman.controller.runtime.status import CycleStatusLog
@@ -81,6 +88,8 @@ def run_team(
     pace_to_wall_clock: bool = False,
     on_progress: Callable[[float], None] | None = None,
     on_loop: Callable[[ControlLoop], None] | None = None,
+    on_plant: Callable[[Plant], None] | None = None,
+    on_loop_end: Callable[[], None] | None = None,
 ) -> RunOutputs:
     """Run a team once and write its run folder.
 
@@ -91,6 +100,10 @@ def run_team(
         pace_to_wall_clock: Run in real time instead of as fast as possible.
         on_progress: Called with the plant time covered, about once a navigation period.
         on_loop: Called with the loop before it starts (to wire a stop request).
+        on_plant: Called with the plant as soon as it is built, before it is configured
+            (to wire an emergency stop that must work during setup too).
+        on_loop_end: Called when the loop has ended (or failed), before the plant is
+            deactivated and shut down (to let an emergency stop in flight finish first).
 
     Returns:
         Paths of the outputs and the metrics summary.
@@ -134,8 +147,13 @@ def run_team(
         ) as telemetry,
         team.create_plant() as plant,
     ):
+        if on_plant is not None:
+            on_plant(plant)
         plant.configure()
-        plant.activate()
+        # A plant already emergency-stopped stays inactive; the loop sees the latch at its
+        # first cycle and ends the run with it.
+        if plant.emergency_stop_reason is None:
+            plant.activate()
         # Updates of a throwaway controller compile (or load from cache) the numba kernels
         # this team's navigation uses, so compilation is not charged to the run's first
         # cycles; activate() has loaded the safety filter's. Twice: the neighbour tracker
@@ -167,7 +185,10 @@ def run_team(
             failure = f"{type(err).__name__}: {err}"
             raise
         finally:
+            if on_loop_end is not None:
+                on_loop_end()
             plant.deactivate()
+            estop_reason = plant.emergency_stop_reason
             outputs = _write_outputs(
                 folder,
                 team,
@@ -178,6 +199,7 @@ def run_team(
                 result,
                 failure,
                 wall_start_s,
+                estop_reason,
             )
     return outputs
 
@@ -192,6 +214,7 @@ def _write_outputs(
     result: LoopResult | None,
     failure: str,
     wall_start_s: float,
+    estop_reason: str | None = None,
 ) -> RunOutputs:
     config = team.config
     summary: dict[str, Any] = {"team": config.name, "backend": team.backend}
@@ -230,6 +253,12 @@ def _write_outputs(
     summary.update(formation.summary())
     summary.update(characters.summary())
     summary["robots"] = robots
+    if estop_reason is not None:
+        # Latched outside the loop (during setup, or after its last cycle): the run's end.
+        found_s = float(summary["duration_s"])
+        if result is not None and math.isfinite(result.emergency_stop_time_s):
+            found_s = result.emergency_stop_time_s - result.start_time_s
+        summary["emergency_stop"] = {"reason": estop_reason, "time_s": round(found_s, 6)}
     metrics_path = folder / METRICS_FILE
     metrics_path.write_text(json.dumps(summary, indent=2) + "\n")
 

@@ -17,6 +17,13 @@ A robot's failure never stops the loop: the plant marks it in the robot's health
 navigation treats a faulted robot as inactive, and the per-cycle status counts it.
 An observer (telemetry, metrics, progress) that raises is detached and reported; control
 goes on.
+
+An emergency stop latched on the plant (from another thread, a signal, an operator) ends
+the run cleanly: the loop checks the latch before every write, and a write the plant
+refuses because the latch was set meanwhile is not an error. The loop sends nothing more,
+reads the state once more to close the run, and reports the stop in
+:attr:`LoopResult.emergency_stop` with the plant time it noticed it; the latch itself holds
+until whoever owns the plant releases it.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from typing import Protocol
 
 import numpy as np
 
+from herdsman.controller.hal.errors import LifecycleError
 from herdsman.controller.hal.types import BoolArray, Health, JointCommands, PlantState
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.runtime.clock import Clock, WallClock
@@ -66,6 +74,11 @@ class LoopPlant(Protocol):
 
     def advance(self, until_s: float) -> None:
         """Move plant time to ``until_s``."""
+        ...
+
+    @property
+    def emergency_stop_reason(self) -> str | None:
+        """Why an emergency stop is latched, or ``None``."""
         ...
 
 
@@ -153,6 +166,9 @@ class LoopResult:
         status: Per-cycle status log.
         stopped_early: Why the run stopped before its duration, or ``""``.
         observer_errors: Observers detached after raising, with their error.
+        emergency_stop: The latched emergency stop's reason that ended the run, or ``""``.
+        emergency_stop_time_s: Plant time at which the loop found the latch (``nan`` if
+            it never did).
     """
 
     cycles: int
@@ -165,6 +181,8 @@ class LoopResult:
     status: CycleStatusLog
     stopped_early: str = ""
     observer_errors: list[str] = field(default_factory=list)
+    emergency_stop: str = ""
+    emergency_stop_time_s: float = math.nan
 
     @property
     def simulated_time_s(self) -> float:
@@ -249,6 +267,8 @@ class ControlLoop:
         desired: DesiredVelocity | None = None
         overruns = missed = navigations = executed = 0
         index = 0
+        estop_reason: str | None = None
+        estop_time_s = math.nan
         while index < n_cycles:
             if self._stop.is_set():
                 break
@@ -264,7 +284,19 @@ class ControlLoop:
                 navigations += 1
             assert desired is not None
             requested = self._locomotor.commands(state, desired)
-            sent = self._plant.write(requested)
+            estop_reason = self._plant.emergency_stop_reason
+            if estop_reason is None:
+                try:
+                    sent = self._plant.write(requested)
+                except LifecycleError:
+                    # Refused because an emergency stop latched between the check and the
+                    # write: that is the stop, not a failure. Any other refusal is raised.
+                    estop_reason = self._plant.emergency_stop_reason
+                    if estop_reason is None:
+                        raise
+            if estop_reason is not None:
+                estop_time_s = state.time_s
+                break
             record = CycleRecord(index, time_s, state, desired, requested, sent, navigated)
             self._notify(record)
 
@@ -315,8 +347,16 @@ class ControlLoop:
             overruns=overruns,
             missed_cycles=missed,
             status=status.trimmed(),
-            stopped_early=self._stop_reason if self._stop.is_set() else "",
+            stopped_early=(
+                f"emergency stop: {estop_reason}"
+                if estop_reason is not None
+                else self._stop_reason
+                if self._stop.is_set()
+                else ""
+            ),
             observer_errors=list(self._observer_errors),
+            emergency_stop=estop_reason or "",
+            emergency_stop_time_s=estop_time_s,
         )
 
     def _notify(self, record: CycleRecord) -> None:
