@@ -1,4 +1,4 @@
-"""A team's devices served to one client after another: Dynamixel on TCP, Modbus TCP, CAN on slcan."""
+"""A team's devices served to one client after another: Dynamixel, Modbus TCP, CAN (slcan)."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_a_port_in_use_is_an_os_error() -> None:
     with socket.create_server(("127.0.0.1", 0)) as taken:
         port = taken.getsockname()[1]
         with (
-            pytest.raises(OSError),
+            pytest.raises(OSError, match="in use"),
             serve_team_devices(team_of("turtles_dynamixel"), port_base=port),
         ):
             pass
