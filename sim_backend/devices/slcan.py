@@ -185,6 +185,9 @@ class SlcanBridge:
             ready, _, _ = select.select([self._master, self._stop_read], [], [], self._poll_s)
             if self._stop_read in ready:
                 return
+            # Frames first: what reached the bus before a command (e.g. before ``O``) is
+            # handled in the state the channel was in then.
+            self._drain_bus()
             if self._master in ready:
                 try:
                     data = os.read(self._master, _READ_SIZE)
@@ -193,7 +196,6 @@ class SlcanBridge:
                 except OSError:
                     return  # the terminal is gone: nothing left to serve
                 self._feed(data)
-            self._drain_bus()
 
     def _drain_bus(self) -> None:
         while True:

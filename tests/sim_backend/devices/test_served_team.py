@@ -252,40 +252,42 @@ def test_odrive_axes_round_trip_through_python_cans_slcan_interface(
                     return message
             raise AssertionError(f"no frame 0x{node << 5 | command:03x}")
 
-        heartbeat = frame(0x01)
-        assert heartbeat.data[4] == 1  # IDLE after boot
-        bus.send(
-            can.Message(
-                arbitration_id=node << 5 | 0x0B, data=struct.pack("<II", 2, 1), is_extended_id=False
-            )
-        )
-        bus.send(
-            can.Message(
-                arbitration_id=node << 5 | 0x07, data=struct.pack("<I", 8), is_extended_id=False
-            )
-        )
-        bus.send(
-            can.Message(
-                arbitration_id=node << 5 | 0x0D,
-                data=struct.pack("<ff", 2.0, 0.0),
-                is_extended_id=False,
-            )
-        )
-        assert wait_for(lambda: frame(0x01).data[4] == 8)  # CLOSED_LOOP_CONTROL
-
-        def spinning() -> bool:
+        try:
+            heartbeat = frame(0x01)
+            assert heartbeat.data[4] == 1  # IDLE after boot
             bus.send(
                 can.Message(
-                    arbitration_id=node << 5 | 0x09,
-                    is_remote_frame=True,
-                    dlc=8,
+                    arbitration_id=node << 5 | 0x0B,
+                    data=struct.pack("<II", 2, 1),
                     is_extended_id=False,
                 )
             )
-            _, velocity = struct.unpack("<ff", frame(0x09).data)
-            return velocity > 1.0
+            bus.send(
+                can.Message(
+                    arbitration_id=node << 5 | 0x07, data=struct.pack("<I", 8), is_extended_id=False
+                )
+            )
+            bus.send(
+                can.Message(
+                    arbitration_id=node << 5 | 0x0D,
+                    data=struct.pack("<ff", 2.0, 0.0),
+                    is_extended_id=False,
+                )
+            )
+            assert wait_for(lambda: frame(0x01).data[4] == 8)  # CLOSED_LOOP_CONTROL
 
-        try:
+            def spinning() -> bool:
+                bus.send(
+                    can.Message(
+                        arbitration_id=node << 5 | 0x09,
+                        is_remote_frame=True,
+                        dlc=8,
+                        is_extended_id=False,
+                    )
+                )
+                _, velocity = struct.unpack("<ff", frame(0x09).data)
+                return velocity > 1.0
+
             assert wait_for(spinning)
         finally:
             bus.shutdown()  # before the adapter goes away with the served devices
