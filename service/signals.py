@@ -24,6 +24,7 @@ flight. The run waits for that thread before it deactivates the plant.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import signal
@@ -185,10 +186,8 @@ class RunSignals:
             # os.write, not the buffered stream: the main thread may be inside a write to
             # that stream, and a buffered write re-entered from a handler raises.
             notice = f"herdsman: stopping: {STOP_REASONS[number]}; again to emergency-stop\n"
-            try:
+            with contextlib.suppress(OSError):  # a closed stderr must not stop the stop
                 os.write(self._notice_fd, notice.encode())
-            except OSError:  # a closed stderr must not stop the stop
-                pass
 
     def _send_emergency_stop(self, reason: str) -> None:
         plant = self._plant
