@@ -20,7 +20,7 @@ import enum
 import threading
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, ClassVar, Final, Protocol, Self
@@ -37,6 +37,7 @@ __all__ = [
     "BusSample",
     "DeviceBus",
     "GoalKind",
+    "ReceiveListener",
     "SlotSpec",
     "TimeSource",
     "WallTimeSource",
@@ -361,6 +362,34 @@ class BusBase(abc.ABC):
                 )
             finally:
                 self.close()
+
+
+class ReceiveListener:
+    """A python-can Notifier listener that survives a dead channel.
+
+    Frames go to ``on_frame``. When the channel's ``recv`` raises (bus closed, bus-off,
+    adapter unplugged), the Notifier records the error in its ``exception`` (where the bus
+    driver finds it) and asks its listeners' ``on_error``: handling it here keeps the
+    Notifier's thread from ending with a traceback, and the pause keeps a channel that
+    raises at once on every ``recv`` from spinning a core until the driver closes it.
+
+    Args:
+        on_frame: Called with every received frame, in the Notifier's thread.
+        pause_s: Sleep after each receive error, s.
+    """
+
+    def __init__(self, on_frame: Callable[[Any], object], *, pause_s: float = 0.05) -> None:
+        self._on_frame = on_frame
+        self._pause_s = pause_s
+
+    def __call__(self, message: Any) -> None:
+        """Hand one frame on."""
+        self._on_frame(message)
+
+    def on_error(self, exc: Exception) -> None:
+        """Wait a little after a receive error; the driver reads it from the Notifier."""
+        del exc
+        time.sleep(self._pause_s)
 
 
 class TimeSource(Protocol):

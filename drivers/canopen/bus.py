@@ -79,7 +79,7 @@ import threading
 import time
 from collections.abc import Iterable, Sequence
 from functools import partial
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 
 import can
 import canopen
@@ -90,7 +90,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, ReceiveListener, SlotSpec
 from herdsman.drivers.canopen.codec import (
     FrameError,
     PdoLayout,
@@ -136,6 +136,7 @@ from herdsman.drivers.errors import (
     DeviceMismatchError,
     DeviceMissingError,
     DeviceRefusedError,
+    DriverError,
     UnknownModelError,
 )
 
@@ -183,6 +184,10 @@ def _wrap32(value: int) -> int:
 class CanOpenBus(BusBase):
     """CiA 402 drives on one CAN bus; see the module docstring.
 
+    A python-can error on send (or one that ended the receiving thread), a closed channel,
+    or a controller that reports bus-off or error-passive is a lost transport
+    (:class:`~herdsman.drivers.errors.BusLostError` from ``read``/``write``).
+
     Args:
         config: The bus table (interface, channel, bit rate, SDO timeout, heartbeat timeout,
             retries).
@@ -197,6 +202,9 @@ class CanOpenBus(BusBase):
         failed_stops: Stop requests that could not be sent (the drive's deadline monitor
             stops it then).
     """
+
+    transport_errors: ClassVar[tuple[type[BaseException], ...]] = (OSError, can.CanError)
+    """A dead channel: python-can's errors (``CanOperationError`` …) and ``OSError``."""
 
     def __init__(
         self,
@@ -325,7 +333,7 @@ class CanOpenBus(BusBase):
         # The Notifier (made by connect) gets one listener: ours, which forwards all but
         # the TPDOs to canopen's own.
         self._canopen_listeners = list(network.listeners)
-        network.listeners = [self._on_frame]  # type: ignore[list-item]  # any callable will do
+        network.listeners = [ReceiveListener(self._on_frame)]  # type: ignore[list-item]
         network.connect()
         self._build_layouts()
         for slot in range(self.n_slots):
@@ -603,7 +611,12 @@ class CanOpenBus(BusBase):
         )
 
     def read(self, now_s: float) -> BusSample:
-        """SYNC, then both TPDOs of every drive; missing or malformed ones are ``ok = False``."""
+        """SYNC, then both TPDOs of every drive; missing or malformed ones are ``ok = False``.
+
+        Raises:
+            BusLostError: the CAN channel is closed, bus-off or error-passive, or a send (or
+                the receiving thread) failed with a python-can error.
+        """
         n = self.n_slots
         threshold = self._settings.missed_reads_to_fault
         configured = self._configured
@@ -618,10 +631,25 @@ class CanOpenBus(BusBase):
             self._pending = 2 * sum(expected)
             self._window = True
         try:
+            self._check_bus_state()
+        except DriverError:
+            with self._rx:
+                self._window = False
+            raise
+        try:
             assert self._network is not None
             self._send_frame(self._network, self._sync_frame)
             sent = True
-        except (can.CanError, RuntimeError, AssertionError):
+        except (can.CanError, OSError, RuntimeError, AssertionError) as err:
+            # No network or a python-can error on an open bus: the channel is gone.
+            if self.is_open and (
+                isinstance(err, (AssertionError, RuntimeError)) or self.is_transport_error(err)
+            ):
+                with self._rx:
+                    self._window = False
+                raise self._lost_error(
+                    "bus closed" if isinstance(err, AssertionError) else err
+                ) from err
             sent = False
         with self._rx:
             if sent:
@@ -760,8 +788,16 @@ class CanOpenBus(BusBase):
             self._latch(slot, f"no heartbeat for {age_s:.2f} s")
 
     def write(self, kind: Int8Array, goal: FloatArray, now_s: float) -> None:
-        """One RPDO per drive: enable operation + target, or the stop command if stopped."""
-        if self._network is None or not self._info:
+        """One RPDO per drive: enable operation + target, or the stop command if stopped.
+
+        Raises:
+            BusLostError: the CAN channel is closed, bus-off, or its send fails.
+        """
+        if self._network is None:
+            if self.is_open:
+                raise self._lost_error("bus closed")
+            return
+        if not self._info:
             return
         if self._stalled(now_s):
             # The drives' deadline monitors quick-stopped them; this RPDO re-enables them.
@@ -804,6 +840,23 @@ class CanOpenBus(BusBase):
                 target = 0.0
             units.append(round(min(max(target * scale, low), high)))
         return units
+
+    def _check_bus_state(self) -> None:
+        """Raise the controller's bus-off or error-passive state as a lost transport.
+
+        Raises:
+            BusLostError: the CAN controller is bus-off or error-passive.
+        """
+        bus = self._can
+        if bus is None:
+            if self.is_open:
+                raise self._lost_error("bus closed")
+            return
+        state = bus.state
+        if state is can.BusState.ERROR:
+            raise self._lost_error("bus-off")
+        if state is can.BusState.PASSIVE:
+            raise self._lost_error("error-passive")
 
     def _send_frame(self, network: canopen.Network, frame: can.Message) -> None:
         """Send a prebuilt frame the way ``Network.send_message`` sends a new one.
@@ -853,8 +906,9 @@ class CanOpenBus(BusBase):
                     layouts[slot].pack_into(frame.data, (word, units[slot]))
                     bus.send(frame)
                 network.check()
-            except can.CanError:
-                pass
+            except (can.CanError, OSError) as err:
+                if self.is_transport_error(err):
+                    raise self._lost_error(err) from err
 
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some drives; they get the stop command every cycle until re-armed. Never raises."""
@@ -888,8 +942,9 @@ class CanOpenBus(BusBase):
         self._after_enable(np.arange(self.n_slots), now_s)
 
     def _after_enable(self, slots: np.ndarray, now_s: float) -> None:
-        units = self._goal_units(np.full(self.n_slots, GoalKind.STOP, dtype=np.int8),
-                                 np.zeros(self.n_slots))
+        units = self._goal_units(
+            np.full(self.n_slots, GoalKind.STOP, dtype=np.int8), np.zeros(self.n_slots)
+        )
         self._send_rpdos([int(s) for s in slots if not self._fault[int(s)]], units)
         self._last_write_s = now_s
 
@@ -902,9 +957,8 @@ class CanOpenBus(BusBase):
         position = self._sdo_read(slot, Obj.POSITION_ACTUAL)
         signed = _wrap32(position)
         self._last_position_rad[slot] = (
-            (self._position_units[slot] if self._last_raw_position[slot] is not None else signed)
-            * self._rad_per_unit_list[slot]
-        )
+            self._position_units[slot] if self._last_raw_position[slot] is not None else signed
+        ) * self._rad_per_unit_list[slot]
         if mode == OperationMode.PROFILE_POSITION:
             self._sdo_write(slot, Obj.TARGET_POSITION, 0, signed)
         else:

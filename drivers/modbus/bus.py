@@ -501,18 +501,28 @@ class ModbusBus(BusBase):
     # -- transactions (lock held) ----------------------------------------------------
 
     def _call(self, what: str, unit: int, function: Any, *args: Any, **kwargs: Any) -> Any:
-        from pymodbus.exceptions import ModbusException
+        from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
         self.transactions += 1
         try:
             return function(*args, device_id=unit, **kwargs)
+        except ConnectionException as err:
+            raise self._lost_error(str(err) or "connection closed") from err
         except ModbusException as err:
+            client = self._client
+            if isinstance(err, ModbusIOException) and not getattr(client, "connected", True):
+                # An I/O error on a connection pymodbus has since closed: the peer is gone,
+                # not one reply late.
+                raise self._lost_error(f"connection closed ({err})") from err
             raise ModbusTransactionError(
                 f"unit {unit}: no reply {what} within {self.transaction_budget_s:.3f} s "
                 f"({type(err).__name__})"
             ) from err
-        except (OSError, ValueError) as err:
-            # A serial line that vanished, or a reply pymodbus could not even frame.
+        except OSError as err:
+            # A serial line that vanished, or a socket the peer reset.
+            raise self._lost_error(err) from err
+        except ValueError as err:
+            # A reply pymodbus could not even frame.
             raise ModbusTransactionError(f"unit {unit}: {what}: {err}") from err
 
     def _transact_read(self, unit: _Unit, address: int, count: int) -> list[int]:

@@ -68,14 +68,14 @@ import math
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 
 import can
 import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, ReceiveListener, SlotSpec
 from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
@@ -170,6 +170,9 @@ class ODriveCanBus(BusBase):
         garbage_frames: Frames for our nodes that did not decode (wrong length, NaN).
         send_failures: Frames python-can refused to send (bus off, buffer full).
     """
+
+    transport_errors: ClassVar[tuple[type[BaseException], ...]] = (OSError, can.CanError)
+    """A dead channel: python-can's errors (``CanOperationError`` …) and ``OSError``."""
 
     def __init__(
         self,
@@ -280,7 +283,9 @@ class ODriveCanBus(BusBase):
                     f"{self._config.interface!r} channel {self._config.port!r} at "
                     f"{self._config.baud_rate} bit/s: {err}"
                 ) from err
-        self._notifier = can.Notifier(self._can, [self._on_message], timeout=_NOTIFIER_POLL_S)
+        self._notifier = can.Notifier(
+            self._can, [ReceiveListener(self._on_message)], timeout=_NOTIFIER_POLL_S
+        )
         budget_s = confirm_budget_s(self._config)
         wanted = (Command.HEARTBEAT, Command.GET_ENCODER_ESTIMATES)
         self._wait(
@@ -352,8 +357,14 @@ class ODriveCanBus(BusBase):
                 self._enable(slot, now_s)
 
     def read(self, now_s: float) -> BusSample:
-        """The latest estimates of every axis; stale or missing ones are ``ok = False``."""
+        """The latest estimates of every axis; stale or missing ones are ``ok = False``.
+
+        Raises:
+            BusLostError: the channel is closed, bus-off or error-passive, or a python-can
+                error ended the receiving thread.
+        """
         n = self.n_slots
+        self._check_transport()
         with self._lock:
             self._refresh(now_s)
             self._supervise(now_s)
@@ -388,8 +399,12 @@ class ODriveCanBus(BusBase):
         """One setpoint frame per live axis; a wrong-kind or non-finite goal is the stop goal.
 
         Stop goal: velocity 0, torque 0, or the last held position. Faulted and stopped
-        axes get nothing. Never raises.
+        axes get nothing.
+
+        Raises:
+            BusLostError: the channel is closed or python-can cannot send (bus-off …).
         """
+        self._check_transport()
         with self._lock:
             if self._can is None:
                 return
@@ -435,10 +450,32 @@ class ODriveCanBus(BusBase):
         self._setpoint_structs[slot].pack_into(frame.data, 0, *values)
         try:
             bus.send(frame)
-        except (can.CanError, OSError, ValueError):
+        except (can.CanError, OSError, ValueError) as err:
             self.send_failures += 1
+            if self.is_transport_error(err):
+                raise self._lost_error(err) from err
             return False
         return True
+
+    def _check_transport(self) -> None:
+        """Raise a closed channel, a dead receiving thread or a bus-off controller.
+
+        Raises:
+            BusLostError: what is wrong, as its cause.
+        """
+        bus, notifier = self._can, self._notifier
+        if bus is None or notifier is None:
+            # Never opened (or closed by its owner): nothing to lose.
+            if self.is_open:
+                raise self._lost_error("bus closed")
+            return
+        if notifier.exception is not None:
+            raise self._lost_error(notifier.exception)
+        state = bus.state
+        if state is can.BusState.ERROR:
+            raise self._lost_error("bus-off")
+        if state is can.BusState.PASSIVE:
+            raise self._lost_error("error-passive")
 
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some axes; they get no goals until activated or re-armed. Never raises."""
