@@ -303,6 +303,9 @@ class CanOpenBus(BusBase):
             UnknownModelError: a model that names no EDS.
             DeviceRefusedError: a drive refused its configuration.
         """
+        # A bus reopened after a lost transport starts from no nodes.
+        self._nodes = []
+        self._tpdo_of = {}
         self._can = self._open_can()
         network = canopen.Network(self._can)
         network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE_S

@@ -266,6 +266,15 @@ class ODriveCanBus(BusBase):
                 :func:`confirm_budget_s` (all of them named).
         """
         self._check_slots()
+        # Frames from before a lost transport prove nothing about the axes now.
+        n = self.n_slots
+        with self._rx_cond:
+            self._rx = [{} for _ in range(n)]
+            self._changes = []
+            self._changes_dropped = False
+        self._seen_seq = [{} for _ in range(n)]
+        self._seen_s = [{} for _ in range(n)]
+        self._latest = [{} for _ in range(n)]
         if self._given is not None:
             self._can = self._given
         else:

@@ -50,6 +50,7 @@ class Switch:
 
     def __init__(self) -> None:
         self.mode = "ok"
+        self.openable = True
         self.made: list[FlakyVirtualBus] = []
 
 
@@ -85,7 +86,7 @@ def switch(monkeypatch: pytest.MonkeyPatch) -> Switch:
         caller = sys._getframe(1).f_globals.get("__name__")
         if caller not in _DRIVER_MODULES or kwargs.get("interface") != "virtual":
             return real_bus(*args, **kwargs)
-        if flaky.mode != "ok":
+        if flaky.mode != "ok" or not flaky.openable:
             raise can.CanOperationError("cannot open: controller error")
         kwargs.pop("interface")
         made = FlakyVirtualBus(flaky, **kwargs)
@@ -120,7 +121,9 @@ def plant(switch: Switch) -> Iterator[EmulatedHardwarePlant]:
 
 def forward(plant: EmulatedHardwarePlant) -> JointCommands:
     n = plant.spec.n_joints
-    return JointCommands(mode=np.full(n, CommandMode.VELOCITY, dtype=np.int8), value=np.full(n, 3.0))
+    return JointCommands(
+        mode=np.full(n, CommandMode.VELOCITY, dtype=np.int8), value=np.full(n, 3.0)
+    )
 
 
 def cycle_until(
@@ -146,7 +149,9 @@ def travel_rad(plant: EmulatedHardwarePlant, states: list[PlantState], robot: in
     return float(moved.min())
 
 
-def kill_odrive(plant: EmulatedHardwarePlant, monkeypatch: pytest.MonkeyPatch) -> Callable[[], None]:
+def kill_odrive(
+    plant: EmulatedHardwarePlant, monkeypatch: pytest.MonkeyPatch
+) -> Callable[[], None]:
     """The ODrive driver's end of its virtual channel fails every send and receive."""
     end = plant.emulated_buses["odrive"].port
 
@@ -161,12 +166,13 @@ def kill_odrive(plant: EmulatedHardwarePlant, monkeypatch: pytest.MonkeyPatch) -
 def kill_canopen(mode: str, switch: Switch) -> Callable[[], None]:
     if mode == "shutdown":
         switch.made[-1].shutdown()
-        switch.mode = "error"  # and it cannot be opened again until restored
+        switch.openable = False  # and it cannot be opened again until restored
     else:
         switch.mode = mode
 
     def restore() -> None:
         switch.mode = "ok"
+        switch.openable = True
 
     return restore
 
@@ -217,8 +223,8 @@ def test_a_lost_transport_faults_only_its_robots_and_clear_fault_restores_them(
             plant.clear_fault(robot)
 
     restore()
-    cycle_until(plant, lambda s: plant.bus_status()[bus].connected)
-    still = cycle_until(plant, lambda s: s.time_s > plant.read().time_s + 0.1)
+    reconnected = cycle_until(plant, lambda s: plant.bus_status()[bus].connected)
+    still = cycle_until(plant, lambda s: s.time_s > reconnected[-1].time_s + 0.1)
     assert still[-1].health[robot] == Health.FAULT  # back on the wire, not re-armed yet
     plant.clear_fault(robot)
     back = cycle_until(plant, lambda s: s.time_s > still[-1].time_s + 1.0)
