@@ -6,24 +6,18 @@ be FAULT with a reason naming the bus and the cause, the other three must stay O
 driving, and no exception may reach the caller. Once the transport is back the plant must
 reconnect by itself, the robot must stay FAULT until ``clear_fault``, and then drive again.
 
-This kernel has no CAN at all (no SocketCAN, no vcan), so a CAN controller going bus-off or
-failing its sends cannot happen for real: :class:`FlakyVirtualBus` is python-can's virtual
-bus with a switch that makes it raise ``CanOperationError`` on send and receive, or report
-``BusState.ERROR``, as a real interface does. The other cases are real: a virtual bus shut
-down, a pymodbus server stopped (its clients' connections close).
+The faults are those of :mod:`tests.drivers.transport_faults` (CAN ones on a switched
+virtual bus, since this kernel has no CAN; a real stopped pymodbus server).
 """
 
 from __future__ import annotations
 
-import sys
 import time
 import tomllib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import can
-import can.interfaces.virtual
 import numpy as np
 import pytest
 
@@ -32,6 +26,13 @@ from herdsman.controller.hal.types import CommandMode, Health, JointCommands, Pl
 from herdsman.drivers.errors import BusLostError
 from herdsman.service.assembly import assemble
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
+from tests.drivers.transport_faults import (
+    Switch,
+    flaky_can,
+    kill_canopen,
+    kill_modbus,
+    kill_odrive,
+)
 
 TEAM_FILE = shipped_teams()["mixed_buses"]
 ROBOTS = ("turtle", "cia402-cart", "odrive-cart", "agv")
@@ -45,56 +46,11 @@ WALL_LIMIT_S = 120.0
 _DRIVER_MODULES = ("herdsman.drivers.canopen.bus", "herdsman.drivers.odrive.bus")
 
 
-class Switch:
-    """How the flaky CAN buses behave now: ``"ok"``, ``"error"`` or ``"bus_off"``."""
-
-    def __init__(self) -> None:
-        self.mode = "ok"
-        self.openable = True
-        self.made: list[FlakyVirtualBus] = []
-
-
-class FlakyVirtualBus(can.interfaces.virtual.VirtualBus):
-    """The real virtual bus, failing as its :class:`Switch` says (see the module doc)."""
-
-    def __init__(self, switch: Switch, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._switch = switch
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._switch.mode == "error":
-            raise can.CanOperationError("send failed: no ACK (error frame)")
-        super().send(msg, timeout)
-
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if self._switch.mode == "error":
-            raise can.CanOperationError("receive failed: controller error")
-        return super()._recv_internal(timeout)
-
-    @property
-    def state(self) -> can.BusState:
-        return can.BusState.ERROR if self._switch.mode == "bus_off" else can.BusState.ACTIVE
-
-
 @pytest.fixture
-def switch(monkeypatch: pytest.MonkeyPatch) -> Switch:
+def switch() -> Iterator[Switch]:
     """CAN buses the drivers open are flaky ones; the emulators' own stay plain."""
-    real_bus = can.Bus
-    flaky = Switch()
-
-    def bus(*args: Any, **kwargs: Any) -> Any:
-        caller = sys._getframe(1).f_globals.get("__name__")
-        if caller not in _DRIVER_MODULES or kwargs.get("interface") != "virtual":
-            return real_bus(*args, **kwargs)
-        if flaky.mode != "ok" or not flaky.openable:
-            raise can.CanOperationError("cannot open: controller error")
-        kwargs.pop("interface")
-        made = FlakyVirtualBus(flaky, **kwargs)
-        flaky.made.append(made)
-        return made
-
-    monkeypatch.setattr(can, "Bus", bus)
-    return flaky
+    with flaky_can() as flaky:
+        yield flaky
 
 
 def team_data() -> dict[str, Any]:
@@ -149,40 +105,6 @@ def travel_rad(plant: EmulatedHardwarePlant, states: list[PlantState], robot: in
     return float(moved.min())
 
 
-def kill_odrive(
-    plant: EmulatedHardwarePlant, monkeypatch: pytest.MonkeyPatch
-) -> Callable[[], None]:
-    """The ODrive driver's end of its virtual channel fails every send and receive."""
-    end = plant.emulated_buses["odrive"].port
-
-    def fail(*_args: Any, **_kwargs: Any) -> Any:
-        raise can.CanOperationError("send failed: controller error")
-
-    monkeypatch.setattr(end, "send", fail)
-    monkeypatch.setattr(end, "_recv_internal", fail)
-    return monkeypatch.undo
-
-
-def kill_canopen(mode: str, switch: Switch) -> Callable[[], None]:
-    if mode == "shutdown":
-        switch.made[-1].shutdown()
-        switch.openable = False  # and it cannot be opened again until restored
-    else:
-        switch.mode = mode
-
-    def restore() -> None:
-        switch.mode = "ok"
-        switch.openable = True
-
-    return restore
-
-
-def kill_modbus(plant: EmulatedHardwarePlant) -> Callable[[], None]:
-    # The emulator has no public stop: its server starts again on the next connection.
-    plant.emulated_buses["rs485"]._stop_server()  # type: ignore[attr-defined]
-    return lambda: None
-
-
 CASES = {
     "canopen_send_error": ("canopen", "send failed"),
     "canopen_bus_off": ("canopen", "bus-off"),
@@ -194,7 +116,7 @@ CASES = {
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_lost_transport_faults_only_its_robots_and_clear_fault_restores_them(
-    case: str, plant: EmulatedHardwarePlant, switch: Switch, monkeypatch: pytest.MonkeyPatch
+    case: str, plant: EmulatedHardwarePlant, switch: Switch
 ) -> None:
     bus, cause_part = CASES[case]
     robot = BUS_OF_ROBOT.index(bus)
@@ -203,7 +125,7 @@ def test_a_lost_transport_faults_only_its_robots_and_clear_fault_restores_them(
     if bus == "canopen":
         restore = kill_canopen(case.removeprefix("canopen_").replace("send_", ""), switch)
     elif bus == "odrive":
-        restore = kill_odrive(plant, monkeypatch)
+        restore = kill_odrive(plant)
     else:
         restore = kill_modbus(plant)
 
