@@ -89,12 +89,13 @@ def _write(stream: TextIO, text: str) -> None:
 
     A closed pipe (``herdsman run … | head -1``) makes every later write fail, and Python's
     final flush at exit too; as the Python documentation on SIGPIPE recommends, the stream's
-    descriptor is pointed at ``/dev/null`` so the run carries on and exits quietly.
+    descriptor is pointed at ``/dev/null`` so the run carries on and exits quietly. A
+    terminal that hung up (the SIGHUP case) fails writes with EIO, and is treated alike.
     """
     try:
         stream.write(text)
         stream.flush()
-    except BrokenPipeError:
+    except OSError:  # BrokenPipeError, or EIO from a terminal that is gone
         _silence(stream)
 
 

@@ -34,7 +34,7 @@ from herdsman.controller.runtime.status import MAX_STATUS_ROWS, STATUS_ROW_BYTES
 
 PROCESS_BYTES: Final = 300_000_000
 """The process before any robot: the interpreter and the libraries a run loads."""
-PER_ROBOT_BYTES: Final = 20_000
+PER_ROBOT_BYTES: Final = 24_000
 """The plant's, controllers' and metrics' arrays and one telemetry message, per robot."""
 SERIES_BYTES_PER_NAVIGATION: Final = 13 * 36
 """Thirteen Python floats (object and list slot) in the metrics' series per update."""
@@ -178,10 +178,10 @@ def check_memory(config: TeamConfig, *, limit_bytes: float | None = None) -> Mem
 
 def format_bytes(count: float) -> str:
     """``count`` bytes in the largest unit that keeps a number of at least 1 (SI units)."""
-    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+    for unit, size in (("EB", 1e18), ("PB", 1e15), ("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
         if count >= size:
             return f"{count / size:.3g} {unit}"
-    return f"{count:.0f} B"
+    return f"{count / 1e3:.3g} kB" if count >= 1e3 else f"{count:.0f} B"
 
 
 def parse_bytes(text: str) -> float:

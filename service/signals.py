@@ -34,7 +34,7 @@ from collections.abc import Callable
 from types import FrameType, TracebackType
 from typing import Final, Protocol, Self, TextIO
 
-STOP_REASONS: Final = {
+STOP_REASONS: Final[dict[int, str]] = {
     signal.SIGINT: "interrupted by the user (Ctrl-C)",
     signal.SIGTERM: "SIGTERM (asked to terminate)",
     signal.SIGHUP: "SIGHUP (the terminal hung up)",

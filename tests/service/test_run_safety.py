@@ -24,6 +24,7 @@ from mcap.reader import make_reader
 from herdsman.service.cli import (
     EXIT_BAD_INPUT,
     EXIT_EMERGENCY_STOP,
+    EXIT_FAULTED,
     EXIT_INTERRUPTED,
     EXIT_OK,
     main,
@@ -326,3 +327,27 @@ def test_a_million_robots_do_not_fit_in_half_of_this_machines_memory(
     team = _huge_team(tmp_path, count=1_000_000, duration_s=10.0)
     assert main(["check", str(team)]) == EXIT_BAD_INPUT
     assert "(50% of the available)" in capsys.readouterr().err
+
+
+def test_a_run_that_ends_with_a_faulted_robot_exits_3(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    team = tmp_path / "faulty.toml"
+    team.write_text(
+        'name = "faulty"\n'
+        "duration_s = 2.0\n"
+        'course = { file = "oval" }\n'
+        "[[groups]]\n"
+        'name = "pair"\n'
+        'type = "diff_drive"\n'
+        "count = 2\n"
+        "[[faults]]\n"
+        'robot = "pair-01"\n'
+        "at_s = 0.5\n"
+        'reason = "drive failed"\n'
+    )
+    out = tmp_path / "run"
+    assert main(["run", str(team), "--out", str(out)]) == EXIT_FAULTED
+    assert "pair-01: fault: drive failed" in capsys.readouterr().out
+    metrics = _assert_outputs_readable(out)
+    assert metrics["robots_faulted"] == 1
