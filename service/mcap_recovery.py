@@ -17,14 +17,16 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
-from mcap.records import Channel, McapRecord, Message, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
+if TYPE_CHECKING:
+    from mcap.writer import Writer
 
+# mcap is imported where a file is read or written, so that building the CLI's parser
+# (add_arguments) stays cheap.
+_MAGIC = b"\x89MCAP0\r\n"
+_DATA_END_OPCODE = 0x0F
+_FOOTER_OPCODE = 0x02
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, content length
 _CHUNK_SIZE_BYTES = 1024 * 1024
 
@@ -53,6 +55,9 @@ class Recovery:
 
 
 def _has_summary(path: Path) -> bool:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
     try:
         with path.open("rb") as stream:
             return make_reader(stream).get_summary() is not None
@@ -63,7 +68,7 @@ def _has_summary(path: Path) -> bool:
 def _complete_records(data: bytes) -> tuple[list[bytes], str]:
     """Top-level records of the data section that are whole, up to DataEnd or the cut."""
     records: list[bytes] = []
-    offset = len(MCAP0_MAGIC)
+    offset = len(_MAGIC)
     while offset < len(data):
         if offset + _RECORD_HEADER.size > len(data):
             return records, f"record header cut off at byte {offset}"
@@ -71,7 +76,7 @@ def _complete_records(data: bytes) -> tuple[list[bytes], str]:
         end = offset + _RECORD_HEADER.size + length
         if end > len(data):
             return records, f"record (opcode {opcode:#04x}) cut off at byte {offset}"
-        if opcode in (Opcode.DATA_END, Opcode.FOOTER):
+        if opcode in (_DATA_END_OPCODE, _FOOTER_OPCODE):
             return records, ""
         records.append(data[offset:end])
         offset = end
@@ -94,13 +99,15 @@ def recover(path: Path, output: Path | None = None) -> Recovery:
         RecoveryError: ``path`` does not start with the MCAP magic.
         OSError: ``path`` cannot be read or ``output`` written.
     """
+    from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+
     target = path if output is None else output
     result = Recovery(output=target)
     if output is None and _has_summary(path):
         result.already_complete = True
         return result
     data = path.read_bytes()
-    if not data.startswith(MCAP0_MAGIC):
+    if not data.startswith(_MAGIC):
         raise RecoveryError(f"{path} is not an MCAP file (no magic at its start)")
     records, result.stopped = _complete_records(data)
     part = target.with_name(target.name + ".recovering")
@@ -118,6 +125,10 @@ def recover(path: Path, output: Path | None = None) -> Recovery:
 
 def _copy(records: list[bytes], writer: Writer, result: Recovery) -> str:
     """Copy schemas, channels and messages; returns why it stopped early, or ""."""
+    from mcap.exceptions import EndOfFile
+    from mcap.records import Channel, McapRecord, Message, Schema
+    from mcap.stream_reader import StreamReader
+
     schema_ids: dict[int, int] = {}
     channels: dict[int, tuple[int, str]] = {}
     for raw in records:
