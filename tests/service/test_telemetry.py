@@ -128,6 +128,16 @@ def _write_file(path: Path, recorder: _Recorder, *, batches: int) -> list[tuple[
     return logged
 
 
+def _written(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *, batches: int
+) -> tuple[Path, list[tuple[str, bytes]]]:
+    """A closed file of ``batches`` commits, and every message it holds."""
+    path = tmp_path / "t.mcap"
+    logged = _write_file(path, _Recorder(monkeypatch), batches=batches)
+    monkeypatch.undo()
+    return path, logged
+
+
 def test_a_kill_at_any_write_leaves_a_file_the_standard_reader_reads_in_full(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -162,9 +172,7 @@ def test_a_kill_at_any_write_leaves_a_file_the_standard_reader_reads_in_full(
 def test_a_closed_file_is_complete_and_indexed(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    path = tmp_path / "t.mcap"
-    logged = _write_file(path, _Recorder(monkeypatch), batches=12)
-    monkeypatch.undo()
+    path, logged = _written(tmp_path, monkeypatch, batches=12)
     with path.open("rb") as stream:
         reader = make_reader(stream)
         summary = reader.get_summary()
@@ -184,9 +192,7 @@ def test_a_closed_file_is_complete_and_indexed(
 def test_recover_rewrites_a_file_cut_anywhere_into_a_complete_one(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    path = tmp_path / "t.mcap"
-    logged = _write_file(path, _Recorder(monkeypatch), batches=8)
-    monkeypatch.undo()
+    path, logged = _written(tmp_path, monkeypatch, batches=8)
     whole = path.read_bytes()
     previous = 0
     for cut in range(64, len(whole), max(1, len(whole) // 23)):
@@ -207,9 +213,7 @@ def test_recover_rewrites_a_file_cut_anywhere_into_a_complete_one(
 def test_recover_command_reports_what_it_kept_and_refuses_what_is_not_mcap(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    path = tmp_path / "t.mcap"
-    logged = _write_file(path, _Recorder(monkeypatch), batches=3)
-    monkeypatch.undo()
+    path, logged = _written(tmp_path, monkeypatch, batches=3)
     assert mcap_recovery.run(argparse.Namespace(file=path, out=None)) == 0
     assert "already complete" in capsys.readouterr().out
     out = tmp_path / "copy.mcap"
