@@ -16,10 +16,13 @@ topic                       encoding  content
 ``/herdsman/events``        JSON      whenever a robot's health changes, with the reason
 ==========================  ========  ==================================================
 
-Crash safety. The file is a valid MCAP file at every instant, so a run killed at any
-moment (``kill -9``, power to the process cut) leaves a file that the standard reader,
+Crash safety. The file is a valid MCAP file at every instant, so a process killed at any
+moment (``kill -9``, a crash of the interpreter) leaves a file that the standard reader,
 ``mcap.reader.make_reader(f).iter_messages()``, reads in full up to the last commit, at
-most :data:`COMMIT_INTERVAL_S` of wall time (plus one telemetry tick) before the kill.
+most :data:`COMMIT_INTERVAL_S` of wall time (plus one control cycle) before the kill.
+Nothing is forced to disk (no fsync): a power loss of the machine is not covered. A reader
+that opens the file while a run still writes it may catch it between two writes and
+should try again.
 A file that merely stops mid-record is not enough: that reader looks for a footer at the
 end of the file first and raises when it finds none. :class:`CrashSafeMcapStream` keeps
 this layout on disk::
@@ -331,11 +334,17 @@ class McapTelemetry:
 
     def on_cycle(self, record: CycleRecord) -> None:
         """Log health changes every cycle and a full sample every ``cycles_per_sample``."""
-        state = record.state
         log_time = _nanoseconds(record.time_s)
         self._log_health_changes(record, log_time)
-        if record.index % self._every:
-            return
+        if record.index % self._every == 0:
+            self._log_sample(record, log_time)
+        now_s = time.monotonic()
+        if now_s - self._last_commit_s >= COMMIT_INTERVAL_S:
+            self._writer.flush()  # type: ignore[no-untyped-call]
+            self._last_commit_s = now_s
+
+    def _log_sample(self, record: CycleRecord, log_time: int) -> None:
+        state = record.state
         desired = record.desired
         self._robots.log(
             {
@@ -364,10 +373,6 @@ class McapTelemetry:
             log_time=log_time,
         )
         self._log_poses(record, log_time)
-        now_s = time.monotonic()
-        if now_s - self._last_commit_s >= COMMIT_INTERVAL_S:
-            self._writer.flush()  # type: ignore[no-untyped-call]
-            self._last_commit_s = now_s
 
     def _log_health_changes(self, record: CycleRecord, log_time: int) -> None:
         health = record.state.health
