@@ -12,6 +12,7 @@ virtual bus, since this kernel has no CAN; a real stopped pymodbus server).
 
 from __future__ import annotations
 
+import itertools
 import time
 import tomllib
 from collections.abc import Callable, Iterator
@@ -24,6 +25,7 @@ import pytest
 from herdsman.config import shipped_teams, team_from_dict
 from herdsman.controller.hal.types import CommandMode, Health, JointCommands, PlantState
 from herdsman.drivers.errors import BusLostError
+from herdsman.drivers.hardware_plant import RECONNECT_MAX_S
 from herdsman.service.assembly import assemble
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.drivers.transport_faults import (
@@ -154,3 +156,32 @@ def test_a_lost_transport_faults_only_its_robots_and_clear_fault_restores_them(
     assert travel_rad(plant, back[5:], robot) > 0.3
     assert all(back[-1].health[other] == Health.OK for other in others)
     assert plant.bus_status()[bus].losses == 1
+
+
+def test_reconnect_attempts_back_off_exponentially_up_to_the_cap(
+    plant: EmulatedHardwarePlant, switch: Switch
+) -> None:
+    cycle_until(plant, lambda s: s.time_s > 0.2)
+    kill_canopen("error", switch)
+    lost = cycle_until(plant, lambda s: s.health[1] == Health.FAULT)[-1].time_s
+    waits: list[float] = []
+    attempts_seen = 0
+
+    def record(state: PlantState) -> bool:
+        nonlocal attempts_seen
+        status = plant.bus_status()["canopen"]
+        if status.reconnect_attempts > attempts_seen:
+            attempts_seen = status.reconnect_attempts
+            waits.append(status.next_attempt_s - state.time_s)
+        return state.time_s > lost + 16.0
+
+    states = cycle_until(plant, record, within_s=20.0)
+    # 0.1 s doubling: 0.2, 0.4, … after the failed attempts, never above the cap.
+    assert len(waits) >= 6
+    assert waits[0] == pytest.approx(0.2, abs=0.02)
+    for before, after in itertools.pairwise(waits):
+        assert after == pytest.approx(min(2 * before, RECONNECT_MAX_S), abs=0.02)
+    assert max(waits) <= RECONNECT_MAX_S + 1e-9
+    assert waits[-1] == pytest.approx(RECONNECT_MAX_S, abs=0.02)
+    assert all(s.health[1] == Health.FAULT for s in states)
+    assert all(s.health[0] == s.health[2] == s.health[3] == Health.OK for s in states)
