@@ -17,9 +17,14 @@
 | ``--can CHANNEL --interface NAME [--protocol canopen|odrive_can]``
     Find Dynamixel servos on a port across baud rates and print their settings; Modbus
     units that answer a probe register; CAN nodes (CANopen device types, ODrive axes).
-``herdsman emulate TEAM.toml [--pty]``
-    Serve emulated devices for every Dynamixel and Modbus bus of a team (TCP on 127.0.0.1,
-    or pseudo-terminals) and print where they listen, until Ctrl-C.
+``herdsman emulate TEAM.toml [--pty] [--listen BUS=HOST:PORT …] [--port-base N]
+[--reset-on-connect]``
+    Serve emulated devices for every bus of a team (Dynamixel and Modbus TCP on
+    127.0.0.1, or pseudo-terminals; CAN buses as slcan adapters on pseudo-terminals) to one
+    client run after another, and print where they listen and when clients come and go,
+    until Ctrl-C.
+``herdsman recover TELEMETRY.mcap [--out OUT]``
+    Rewrite a telemetry file cut off by a crash into a complete, indexed MCAP file.
 
 Memory: ``check`` and ``run`` estimate what the run will hold (robots, and the history its
 metrics and plot keep per navigation update, control cycle and telemetry tick) and refuse
@@ -316,12 +321,19 @@ def _parser() -> argparse.ArgumentParser:
         help="the USB adapter's latency timer in ms (default 16, the FTDI default)",
     )
 
-    emulate = commands.add_parser(
-        "emulate", help="serve emulated devices for a team's buses until Ctrl-C"
+    # Both modules import only the standard library until their command runs.
+    from herdsman.service import emulate, mcap_recovery
+
+    emulate.add_arguments(
+        commands.add_parser(
+            "emulate", help="serve emulated devices for a team's buses, run after run, until Ctrl-C"
+        )
     )
-    emulate.add_argument("team", type=Path, help="team file, or the name of a shipped team")
-    emulate.add_argument(
-        "--pty", action="store_true", help="serve on pseudo-terminals instead of TCP"
+    mcap_recovery.add_arguments(
+        commands.add_parser(
+            "recover",
+            help="rewrite a telemetry file cut off by a crash into a complete, indexed MCAP file",
+        )
     )
     return parser
 
@@ -759,52 +771,6 @@ def _command_scan_can(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _command_emulate(args: argparse.Namespace) -> int:
-    import signal
-    import threading
-    from types import FrameType
-
-    from herdsman.config import ConfigError, load_team
-    from herdsman.controller.hal.errors import HalError
-    from herdsman.service.assembly import assemble
-
-    try:
-        config = load_team(_team_path(args.team))
-        if not config.buses:
-            raise ConfigError.single(
-                config.source_path or args.team,
-                "",
-                "buses",
-                "the team has no [[buses]]: there are no devices to emulate",
-            )
-        team = assemble(config)
-    except _input_errors() as err:
-        return _error(str(err))
-    emulation = importlib.import_module("herdsman.sim_backend.emulated_hardware")
-    stop = threading.Event()
-
-    def on_sigint(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        with emulation.serve_team_devices(team, transport="pty" if args.pty else "tcp") as served:
-            for bus, endpoint in served.endpoints.items():
-                print(f"bus '{bus}': listening on {endpoint}")
-            hint = " ".join(
-                f"--port {bus}={endpoint}" for bus, endpoint in served.endpoints.items()
-            )
-            print(f"connect with: herdsman run {args.team} {hint}")
-            print("Ctrl-C stops the devices.", flush=True)
-            while not stop.wait(0.2):
-                pass
-    except (HalError, OSError) as err:
-        return _error(str(err))
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    return EXIT_OK
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``herdsman`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -821,7 +787,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "scan":
         return _command_scan(args)
     if args.command == "emulate":
-        return _command_emulate(args)
+        from herdsman.service import emulate
+
+        return emulate.run(args)
+    if args.command == "recover":
+        from herdsman.service import mcap_recovery
+
+        return mcap_recovery.run(args)
     return _command_run(args)
 
 

@@ -171,10 +171,3 @@ def test_emulate_serves_modbus_rtu_drives_on_a_pseudo_terminal(tmp_path: Path) -
                 server.kill()
                 server.wait()
     assert server.returncode == EXIT_OK
-
-
-def test_emulate_refuses_can_buses_with_what_to_do_instead(
-    capsys: pytest.CaptureFixture[str],
-) -> None:
-    assert main(["emulate", "canopen_pair"]) == EXIT_BAD_INPUT
-    assert "run the team with --emulate instead" in capsys.readouterr().err
