@@ -1,0 +1,1 @@
+"""Fidelity of the emulated devices, checked only through independent client libraries."""
