@@ -30,6 +30,7 @@ import itertools
 import math
 import queue
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -41,7 +42,6 @@ from herdsman.config.hardware import BusConfig
 from herdsman.drivers.odrive.protocol import (
     MESSAGES,
     Command,
-    ControlMode,
     arbitration_id,
     decode,
     encode,
@@ -54,13 +54,25 @@ from herdsman.sim_backend.devices.odrive.axis import (
     EmulatedAxis,
 )
 
-__all__ = ["DC_BUS_OVER_VOLTAGE", "MOTOR_OVER_TEMP", "ODriveEmulatedBus", "TrackedVirtualBus"]
+__all__ = [
+    "DC_BUS_OVER_VOLTAGE",
+    "MOTOR_OVER_TEMP",
+    "ODriveEmulatedBus",
+    "TrackedVirtualBus",
+    "frame_time_s",
+    "rig_heartbeat_period_s",
+]
 
 _SUBSTEP_S: Final = 0.001
 _DRAIN_TIMEOUT_S: Final = 2.0
 _EPS_S: Final = 1e-9
 _FIRMWARE: Final = (0, 6, 11, 0)  # reported by Get_Version: the table's firmware series
 _HARDWARE: Final = (5, 2, 0)  # product line, version, variant (an S1-like board)
+_BUS_VOLTAGE_V: Final = 24.0
+_FIRMWARE_HEARTBEAT_MS: Final = 100
+_CYCLIC: Final = (Command.HEARTBEAT, Command.GET_ENCODER_ESTIMATES, Command.GET_TORQUES)
+_OPTIONAL_PAYLOAD: Final = frozenset({Command.CLEAR_ERRORS, Command.REBOOT})
+_REBOOT, _SAVE_CONFIGURATION, _ERASE_CONFIGURATION = 0, 1, 2  # Reboot's Action byte
 _channel_numbers = itertools.count()
 
 
@@ -154,9 +166,11 @@ class ODriveEmulatedBus:
         devices: The axes to emulate (one per :class:`EmulatedDevice`; node = device id).
         clock: The emulated time.
         seed: Seed of the frame-loss and corruption draws.
-        wire_time: Accepted for the interface; the virtual bus has no wire time.
-        heartbeat_period_s: ``heartbeat_msg_rate_ms``; default a quarter of the bus's
-            heartbeat timeout, at most the firmware's 100 ms.
+        wire_time: Every frame takes its time on the wire at the bus's bit rate
+            (:func:`frame_time_s`, wall clock) before the other side sees it.
+        heartbeat_period_s: The axes' ``config.can.heartbeat_msg_rate_ms``; default
+            :func:`rig_heartbeat_period_s` of the bus (100 ms, the firmware default, unless
+            the bus's heartbeat timeout says the rig was configured faster).
         encoder_period_s: ``encoder_msg_rate_ms`` (firmware default 10 ms).
         torques_period_s: ``torques_msg_rate_ms`` (0 = off, the firmware default).
     """
@@ -177,18 +191,19 @@ class ODriveEmulatedBus:
         self._bus = bus.model_copy(update={"interface": "virtual", "port": channel})
         self._clock = clock
         self._rng = np.random.default_rng(seed)
+        self._wire_time = wire_time
+        self._bit_rate = bus.baud_rate
         if heartbeat_period_s is None:
-            heartbeat_period_s = max(0.001, math.floor(bus.heartbeat_timeout_s / 4 * 1000) / 1000)
-            heartbeat_period_s = min(0.1, heartbeat_period_s)
-        self._periods = {
-            Command.HEARTBEAT: heartbeat_period_s,
-            Command.GET_ENCODER_ESTIMATES: encoder_period_s,
-            Command.GET_TORQUES: torques_period_s,
-        }
+            heartbeat_period_s = rig_heartbeat_period_s(bus)
         self.axes: dict[int, EmulatedAxis] = {}
         for item in devices:
             node = int(item.device.id)
-            settings = AxisSettings(velocity_time_constant_s=item.robot.motor_time_constant_s)
+            settings = AxisSettings(
+                velocity_time_constant_s=item.robot.motor_time_constant_s,
+                heartbeat_period_s=heartbeat_period_s,
+                encoder_period_s=encoder_period_s,
+                torques_period_s=torques_period_s,
+            )
             self.axes[node] = EmulatedAxis(node, settings)
         self._faults = {node: _NodeFaults() for node in self.axes}
         self._lock = threading.RLock()
@@ -202,10 +217,7 @@ class ODriveEmulatedBus:
         for axis in self.axes.values():
             axis.time_s = start_s
         # Boot: every axis announces itself at once, then at its rates.
-        self._due = {
-            node: {command: start_s for command, period in self._periods.items() if period > 0}
-            for node in self.axes
-        }
+        self._due: dict[int, dict[Command, float]] = {node: {} for node in self.axes}
         with self._lock:
             self._send_due(start_s)
 
@@ -238,8 +250,7 @@ class ODriveEmulatedBus:
                     axis.step(dt_s)
                     if was_silent and not axis.silent:
                         # Back from a reboot: it announces itself at once.
-                        for command in self._due[axis.node_id]:
-                            self._due[axis.node_id][command] = axis.time_s
+                        self._due[axis.node_id].clear()
                 self._time_s = target
                 self._send_due(target)
             self._time_s = max(self._time_s, until_s)
@@ -316,10 +327,14 @@ class ODriveEmulatedBus:
         """Send every cyclic frame due by ``now_s`` (lock held)."""
         for node, dues in self._due.items():
             axis = self.axes[node]
-            for command, due_s in dues.items():
+            for command in _CYCLIC:
+                period = _period_s(axis, command)
+                if period <= 0:
+                    dues.pop(command, None)
+                    continue
+                due_s = dues.setdefault(command, now_s)
                 if due_s > now_s + _EPS_S:
                     continue
-                period = self._periods[command]
                 # Catch up without a burst, on the period's grid.
                 dues[command] = due_s + period * max(1, math.floor((now_s - due_s) / period) + 1)
                 if axis.silent:
@@ -330,27 +345,23 @@ class ODriveEmulatedBus:
 
     def _values(self, axis: EmulatedAxis, command: Command) -> tuple[float, ...]:
         if command is Command.HEARTBEAT:
-            return (axis.active_errors, int(axis.state), int(axis.procedure_result), 1)
+            done = int(axis.trajectory_done)
+            return (axis.active_errors, int(axis.state), int(axis.procedure_result), done)
         if command is Command.GET_ENCODER_ESTIMATES:
             return (axis.pos_estimate_turns, axis.vel_estimate_turns_s)
         if command is Command.GET_TORQUES:
-            torque_target = (
-                axis.input_torque_n_m
-                if axis.control_mode == ControlMode.TORQUE_CONTROL
-                else axis.torque_n_m
-            )
-            return (torque_target, axis.torque_n_m)
+            return (axis.torque_target_n_m, axis.torque_n_m)
         if command is Command.GET_ERROR:
             return (axis.active_errors, axis.disarm_reason)
         if command is Command.GET_IQ:
-            return (axis.iq_measured_a, axis.iq_measured_a)
+            return (axis.iq_setpoint_a, axis.iq_measured_a)
         if command is Command.GET_VERSION:
             return (2, *_HARDWARE, *_FIRMWARE)
         if command is Command.GET_TEMPERATURE:
             return (40.0, 40.0)
         if command is Command.GET_BUS_VOLTAGE_CURRENT:
-            return (24.0, 0.0)
-        return (0.0, 0.0)  # Get_Powers
+            return (_BUS_VOLTAGE_V, axis.mechanical_power_w / _BUS_VOLTAGE_V)
+        return (axis.mechanical_power_w, axis.mechanical_power_w)  # Get_Powers, no losses
 
     def _transmit(self, node: int, command: Command, values: tuple[float, ...]) -> None:
         """Send one frame from a node, through its injected losses and corruption."""
@@ -368,6 +379,8 @@ class ODriveEmulatedBus:
         message = can.Message(
             arbitration_id=arbitration_id(node, command), is_extended_id=False, data=data
         )
+        if self._wire_time:
+            time.sleep(frame_time_s(len(data), self._bit_rate))
         with contextlib.suppress(can.CanError):
             self._devices_end.send(message)
             self.frames_sent += 1
@@ -382,6 +395,11 @@ class ODriveEmulatedBus:
                     return
                 if message is None:
                     return
+                if self._wire_time:
+                    # The driver's frame is on the wire for its frame time before any axis
+                    # has it (a remote frame carries no data field whatever its DLC).
+                    data_bytes = 0 if message.is_remote_frame else len(message.data)
+                    time.sleep(frame_time_s(data_bytes, self._bit_rate))
                 try:
                     self._handle(message)
                 except Exception:  # a bad frame must never reach the driver as an error
@@ -399,38 +417,125 @@ class ODriveEmulatedBus:
         try:
             command = Command(command_id)
         except ValueError:
-            return
+            return  # ids the firmware does not use (0x08, 0x0A, 0x10, 0x1E): ignored
         spec = MESSAGES.get(command)
         if spec is None:
-            return
-        if message.is_remote_frame:
-            if spec.sender == "axis" and spec.rtr:
+            return  # RxSdo/TxSdo/Address: not modelled, ignored
+        data = bytes(message.data)
+        if spec.sender == "axis":
+            # A request is a remote frame, or a data frame without payload for interfaces
+            # that cannot send remote frames; a data frame with payload is another node's.
+            if spec.rtr and (message.is_remote_frame or not data):
                 self._transmit(node, command, self._values(axis, command))
             return
-        if spec.sender != "master":
+        if message.is_remote_frame:
             return
-        values = decode(command, bytes(message.data), exact_length=False)
+        if command in _OPTIONAL_PAYLOAD and not data:
+            data = b"\x00"  # sent without payload by older masters: action / identify 0
+        values = decode(command, data, exact_length=False)
         if values is None:
             return
+        self._command(axis, command, values)
+
+    def _command(self, axis: EmulatedAxis, command: Command, values: tuple[float, ...]) -> None:
+        """Apply one decoded command frame to an axis (lock held)."""
         if command is Command.SET_AXIS_STATE:
             axis.request_state(int(values[0]))
         elif command is Command.SET_CONTROLLER_MODE:
             axis.set_controller_mode(int(values[0]), int(values[1]))
         elif command is Command.SET_INPUT_POS:
-            axis.input_pos_turns = float(values[0])
+            axis.set_input_pos(float(values[0]), values[1] * 0.001, values[2] * 0.001)
         elif command is Command.SET_INPUT_VEL:
-            axis.input_vel_turns_s = float(values[0])
+            axis.set_input_vel(float(values[0]), float(values[1]))
         elif command is Command.SET_INPUT_TORQUE:
             axis.input_torque_n_m = float(values[0])
         elif command is Command.SET_LIMITS:
             axis.velocity_limit_turns_s = float(values[0])
             axis.current_limit_a = float(values[1])
+        elif command is Command.SET_TRAJ_VEL_LIMIT:
+            axis.traj_vel_limit_turns_s = float(values[0])
+        elif command is Command.SET_TRAJ_ACCEL_LIMITS:
+            axis.traj_accel_limit_turns_s2 = float(values[0])
+            axis.traj_decel_limit_turns_s2 = float(values[1])
+        elif command is Command.SET_TRAJ_INERTIA:
+            axis.traj_inertia = float(values[0])
+        elif command is Command.SET_ABSOLUTE_POSITION:
+            axis.set_absolute_position(float(values[0]))
+        elif command is Command.SET_POS_GAIN:
+            axis.pos_gain = float(values[0])
+        elif command is Command.SET_VEL_GAINS:
+            axis.vel_gain, axis.vel_integrator_gain = float(values[0]), float(values[1])
         elif command is Command.CLEAR_ERRORS:
             axis.clear_errors()
         elif command is Command.ESTOP:
             axis.raise_error(ESTOP_REQUESTED)
         elif command is Command.REBOOT:
-            axis.reboot()
+            action = int(values[0])
+            if action == _REBOOT:
+                axis.reboot()
+            elif action == _SAVE_CONFIGURATION:
+                axis.save_configuration()
+            elif action == _ERASE_CONFIGURATION:
+                axis.erase_configuration()
+        elif command is Command.ENTER_DFU_MODE:
+            axis.in_dfu = True
+
+    def configure_can_rates(
+        self,
+        device_id: int,
+        *,
+        heartbeat_period_s: float | None = None,
+        encoder_period_s: float | None = None,
+        torques_period_s: float | None = None,
+    ) -> None:
+        """Save ``config.can.*_msg_rate_ms`` of an axis (0 = off), as odrivetool would."""
+        with self._lock:
+            axis = self.axes[device_id]
+            changes = {
+                name: float(value)
+                for name, value in (
+                    ("heartbeat_period_s", heartbeat_period_s),
+                    ("encoder_period_s", encoder_period_s),
+                    ("torques_period_s", torques_period_s),
+                )
+                if value is not None
+            }
+            axis.settings = dataclasses.replace(axis.settings, **changes)
+            self._due[device_id].clear()
+
+
+def frame_time_s(data_bytes: int, bit_rate: int) -> float:
+    """Worst-case time of one standard (11-bit id) CAN data or remote frame on the wire.
+
+    Bits: 47 + 8·n for ``n`` data bytes (SOF 1, id 11, RTR 1, IDE 1, r0 1, DLC 4, data 8·n,
+    CRC 15, CRC delimiter 1, ACK 2, EOF 7, interframe space 3), plus the worst-case stuff
+    bits ``floor((34 + 8·n − 1) / 4)`` over the 34 + 8·n bits from SOF to the CRC, where a
+    stuff bit can follow every 4 bits after the first 5. A remote frame has ``n = 0``.
+    Eight data bytes: 135 bits, 135 µs at 1 Mbit/s.
+    """
+    stuffed = 34 + 8 * data_bytes
+    return (47 + 8 * data_bytes + (stuffed - 1) // 4) / bit_rate
+
+
+def rig_heartbeat_period_s(bus: BusConfig) -> float:
+    """The heartbeat rate the axes of a bus are configured with, in s.
+
+    The team file has no key for the axes' ``heartbeat_msg_rate_ms``; it states the rig's
+    rate through the bus's ``heartbeat_timeout_s``, which the team files set to four
+    heartbeats (``odrive_pair``: 50 ms heartbeats, 0.2 s timeout). A rig that needs no
+    faster rate keeps the firmware default, 100 ms, so that is the longest rate used.
+    """
+    quarter_ms = math.floor(bus.heartbeat_timeout_s / 4.0 * 1000.0 + 1e-9)
+    return max(1, min(_FIRMWARE_HEARTBEAT_MS, quarter_ms)) / 1000.0
+
+
+def _period_s(axis: EmulatedAxis, command: Command) -> float:
+    settings = axis.settings
+    if command is Command.HEARTBEAT:
+        return settings.heartbeat_period_s
+    if command is Command.GET_ENCODER_ESTIMATES:
+        return settings.encoder_period_s
+    return settings.torques_period_s
 
 
 def _replace_watchdog(settings: AxisSettings, timeout_s: float) -> AxisSettings:
