@@ -69,6 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="rebuild a Dynamixel chain at power-on defaults whenever a client connects "
         "(default: device state persists from one client to the next)",
     )
+    parser.add_argument(
+        "--wire-time",
+        action="store_true",
+        help="answer after the time the bytes take on the real bus (Dynamixel: packets at "
+        "the bus baud rate plus each servo's Return Delay Time), for timing benchmarks",
+    )
 
 
 def parse_listen(entries: list[str]) -> dict[str, tuple[str, int]]:
@@ -157,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
             reset_on_connect=args.reset_on_connect,
             serve_can=True,
             announce=say,
+            wire_time=args.wire_time,
         ) as served:
             hints = []
             for bus, endpoint in served.endpoints.items():

@@ -253,6 +253,14 @@ class ModelInfo:
         supports_fast_sync_read: Whether the model implements FAST SYNC READ at all.
         fast_sync_read_min_firmware: Oldest firmware that implements it.
         watchdog_min_firmware: Oldest firmware with the Bus Watchdog (98).
+        backup_ready_address: Backup Ready (read only, 1 byte: 1 when a Control Table
+            Backup is stored), after the present-state items.
+        indirect_count: Indirect Address / Indirect Data pairs of the first indirect block.
+        indirect_address_start: Indirect Address 1 (2 bytes each; initial value of
+            Indirect Address ``n`` is the address of Indirect Data ``n``).
+        indirect_data_start: Indirect Data 1 (1 byte each).
+        indirect_address_max: Largest address an Indirect Address accepts (the device's
+            last indirect data address); they accept 64 (the RAM area) upwards.
     """
 
     name: str
@@ -271,6 +279,11 @@ class ModelInfo:
     supports_fast_sync_read: bool
     fast_sync_read_min_firmware: int
     watchdog_min_firmware: int = 38
+    backup_ready_address: int = 147
+    indirect_count: int = 28
+    indirect_address_start: int = 168
+    indirect_data_start: int = 224
+    indirect_address_max: int = 661
     position_rad_per_tick: float = 2.0 * math.pi / POSITION_TICKS_PER_TURN
     velocity_rad_s_per_unit: float = 0.229 * _RPM_TO_RAD_S
     pwm_fraction_per_unit: float = 1.0 / 885.0
@@ -303,6 +316,11 @@ class ModelInfo:
     def table_size(self) -> int:
         """Bytes from address 0 to the end of the last item described here."""
         return max(field.end for field in self.fields.values())
+
+    @property
+    def device_table_size(self) -> int:
+        """Bytes from address 0 to the end of the first indirect block (what a device holds)."""
+        return max(self.table_size, self.indirect_data_start + self.indirect_count)
 
     @property
     def torque_n_m_per_a(self) -> float:
@@ -458,6 +476,7 @@ def _model(
     no_load_speed_rpm: float,
     default_firmware_version: int,
     fast_sync_read_min_firmware: int,
+    indirect: tuple[int, int, int, int] = (28, 168, 224, 661),
 ) -> ModelInfo:
     fields = {**_COMMON_FIELDS, **extra_fields}
     if Item.CURRENT_LIMIT not in fields:
@@ -481,6 +500,10 @@ def _model(
         default_firmware_version=default_firmware_version,
         supports_fast_sync_read=True,
         fast_sync_read_min_firmware=fast_sync_read_min_firmware,
+        indirect_count=indirect[0],
+        indirect_address_start=indirect[1],
+        indirect_data_start=indirect[2],
+        indirect_address_max=indirect[3],
     )
 
 
@@ -620,6 +643,8 @@ _XL330_M288: Final = _model(
     no_load_speed_rpm=103.0,
     default_firmware_version=47,
     fast_sync_read_min_firmware=46,
+    # Indirect Address 1–20 at 168–206, Indirect Data 1–20 at 208–227.
+    indirect=(20, 168, 208, 227),
 )
 
 MODELS: Final[Mapping[int, ModelInfo]] = MappingProxyType(

@@ -220,15 +220,29 @@ class EmulatedServo:
         )
         self._fields: Mapping[Item, Field] = model.fields
         # Byte → the field that owns it, to check writes without scanning every field.
-        self._owner: list[Field | None] = [None] * model.table_size
+        self._owner: list[Field | None] = [None] * model.device_table_size
         for field in model.fields.values():
             for address in range(field.address, field.end):
                 self._owner[address] = field
+        self._owner[model.backup_ready_address] = Field(
+            model.backup_ready_address, 1, False, "R", False
+        )
+        # Indirect Address n (2 bytes) → its initial value, the address of Indirect Data n.
+        self._indirect_defaults: dict[int, int] = {}
+        for n in range(model.indirect_count):
+            address_field = Field(model.indirect_address_start + 2 * n, 2, False, "RW", False)
+            data_address = model.indirect_data_start + n
+            self._owner[address_field.address] = self._owner[address_field.address + 1] = (
+                address_field
+            )
+            self._owner[data_address] = Field(data_address, 1, False, "RW", False)
+            self._indirect_defaults[address_field.address] = data_address
+        self._backup: bytes | None = None
         for item, address, size in _PRESENT_ITEMS:
             field = model.field(item)
             if (field.address, field.size) != (address, size):
                 raise ValueError(f"{model.name}: {item.name} is not at {address} ({size} bytes)")
-        self._memory = bytearray(model.table_size)
+        self._memory = bytearray(model.device_table_size)
         self._item_of: dict[int, Item] = {}
         for item, field in model.fields.items():
             self._item_of.setdefault(field.address, item)
@@ -385,17 +399,66 @@ class EmulatedServo:
         """
         if length <= 0:
             return ErrorCode.DATA_LENGTH, b""
-        if address < 0 or address + length > len(self._memory):
+        end = address + length
+        if address < 0 or end > len(self._memory):
             return ErrorCode.ACCESS, b""
-        if address + length > _PRESENT_ITEMS_START:
+        mapped = {a: self._indirect_target(a) for a in self._indirect_data_in(address, end)}
+        if end > _PRESENT_ITEMS_START or any(
+            _PRESENT_ITEMS_START <= target < self.model.table_size for target in mapped.values()
+        ):
             self._refresh_present()
-        return ErrorCode.NONE, bytes(self._memory[address : address + length])
+        data = bytearray(self._memory[address:end])
+        # Indirect Data n reads the byte Indirect Address n names (e-manual, Indirect Address).
+        for source, target in mapped.items():
+            data[source - address] = self._memory[target]
+        return ErrorCode.NONE, bytes(data)
 
     def check_write(self, address: int, data: bytes) -> int:
         """The error a WRITE of ``data`` at ``address`` would get (0 if it would succeed)."""
-        end = address + len(data)
+        return self._plan_write(address, data)[0]
+
+    def _plan_write(self, address: int, data: bytes) -> tuple[int, list[tuple[int, bytes]]]:
+        """The error of a WRITE and, if none, the direct writes it makes, in order.
+
+        Bytes written to Indirect Data go to the address their Indirect Address names;
+        consecutive targets form one write, which must obey every rule of a direct write.
+        """
         if not data:
-            return ErrorCode.DATA_LENGTH
+            return ErrorCode.DATA_LENGTH, []
+        end = address + len(data)
+        if address < 0 or end > len(self._memory):
+            return ErrorCode.ACCESS, []
+        indirect = set(self._indirect_data_in(address, end))
+        runs: list[tuple[int, bytearray]] = []
+        for offset, byte in enumerate(data):
+            source = address + offset
+            target = self._indirect_target(source) if source in indirect else source
+            if runs and runs[-1][0] + len(runs[-1][1]) == target:
+                runs[-1][1].append(byte)
+            else:
+                runs.append((target, bytearray((byte,))))
+        plan = [(start, bytes(run)) for start, run in runs]
+        for start, run in plan:
+            error = self._check_direct_write(start, run)
+            if error:
+                return error, []
+        return ErrorCode.NONE, plan
+
+    def _indirect_data_in(self, address: int, end: int) -> range:
+        """The Indirect Data addresses inside ``[address, end)``."""
+        first = self.model.indirect_data_start
+        last = first + self.model.indirect_count
+        return range(max(address, first), min(end, last))
+
+    def _indirect_target(self, data_address: int) -> int:
+        """The address Indirect Data at ``data_address`` stands for."""
+        n = data_address - self.model.indirect_data_start
+        start = self.model.indirect_address_start + 2 * n
+        return int.from_bytes(self._memory[start : start + 2], "little")
+
+    def _check_direct_write(self, address: int, data: bytes) -> int:
+        """The error of a write that goes to ``address`` itself (no indirection)."""
+        end = address + len(data)
         if address < 0 or end > len(self._memory):
             return ErrorCode.ACCESS
         fields: list[Field] = []
@@ -412,17 +475,26 @@ class EmulatedServo:
             return ErrorCode.ACCESS
         for field in fields:
             value = field.decode(data, field.address - address)
-            error = self._check_value(self._item_at(field), value)
+            if field.address in self._indirect_defaults:
+                # Indirect Address: the RAM area up to the last indirect data address.
+                top = min(self.model.indirect_address_max, len(self._memory) - 1)
+                error = ErrorCode.NONE if 64 <= value <= top else ErrorCode.DATA_RANGE
+            elif field.address in self._item_of:
+                error = self._check_value(self._item_at(field), value)
+            else:
+                error = ErrorCode.NONE  # Indirect Data standing for itself
             if error:
                 return error
         return ErrorCode.NONE
 
     def write(self, address: int, data: bytes) -> int:
         """WRITE: store ``data`` at ``address`` if every rule allows it; the error number."""
-        error = self.check_write(address, data)
+        error, plan = self._plan_write(address, data)
         if error:
             return error
-        self._apply_write(address, data)
+        for start, run in plan:
+            self._apply_write(start, run)
+        self._detect_limit_errors()
         return ErrorCode.NONE
 
     def reg_write(self, address: int, data: bytes) -> int:
@@ -471,7 +543,8 @@ class EmulatedServo:
         """Raise hardware error ``bits``; torque goes off if Shutdown (63) enables one of them."""
         self._memory[70] |= bits & 0xFF
         if bits & HardwareError.OVERHEATING:
-            self._temperature_c = float(self._get(Item.TEMPERATURE_LIMIT) + 1)
+            limit_c = float(self._get(Item.TEMPERATURE_LIMIT) + 1)
+            self._temperature_c = max(self._temperature_c, limit_c)
         if bits & self._memory[63]:
             self._memory[64] = 0
 
@@ -579,8 +652,30 @@ class EmulatedServo:
         self._temperature_c = self.motor.temperature_c
         self._boot_s = now_s
         self.last_instruction_s = None
+        for address, value in self._indirect_defaults.items():
+            self._memory[address : address + 2] = value.to_bytes(2, "little")
+        self._memory[self.model.backup_ready_address] = int(self._backup is not None)
         self._reset_origin()
         self._set(Item.GOAL_POSITION, self._present_position_register())
+        self._detect_limit_errors()
+
+    def _detect_limit_errors(self) -> None:
+        """Latch the hardware errors the limit items and the present state call for.
+
+        Present Temperature above Temperature Limit (31) is an overheating error, Present
+        Input Voltage outside Min/Max Voltage Limit (34/32) an input voltage error; a servo
+        detects only the errors Shutdown (63) enables (e-manual, Shutdown).
+        """
+        detected = 0
+        if round(self._temperature_c) > self._get(Item.TEMPERATURE_LIMIT):
+            detected |= HardwareError.OVERHEATING
+        volts = self.motor.input_voltage_v or self.model.nominal_voltage_v
+        units = round(volts / self.model.voltage_v_per_unit)
+        if not self._get(Item.MIN_VOLTAGE_LIMIT) <= units <= self._get(Item.MAX_VOLTAGE_LIMIT):
+            detected |= HardwareError.INPUT_VOLTAGE
+        detected &= self._memory[63]
+        if detected & ~self._memory[70]:
+            self.inject_hardware_error(detected)
 
     def _reset_origin(self) -> None:
         raw = self._direction() * self._angle_rad / self.model.position_rad_per_tick
@@ -592,15 +687,23 @@ class EmulatedServo:
     def _present_position_ticks(self) -> float:
         raw = self._direction() * self._angle_rad / self.model.position_rad_per_tick
         ticks = raw - self._origin_ticks + self._get(Item.HOMING_OFFSET)
-        if self.operating_mode == OperatingMode.POSITION:
+        if self._single_turn():
             return ticks % POSITION_TICKS_PER_TURN
         return ticks
 
     def _present_position_register(self) -> int:
         ticks = round(self._present_position_ticks())
-        if self.operating_mode == OperatingMode.POSITION:
+        if self._single_turn():
             return ticks % POSITION_TICKS_PER_TURN
         return ticks
+
+    def _single_turn(self) -> bool:
+        """Present Position is one turn (0–4095) only in Position Control Mode, torque on.
+
+        With the torque off it is the multi-turn value in every mode (e-manual, Present
+        Position (132)).
+        """
+        return self._memory[11] == OperatingMode.POSITION and self._memory[64] == 1
 
     def _refresh_present(self) -> None:
         """Recompute the present-state items (120–146) from the motor, in one pack."""
@@ -674,7 +777,16 @@ class EmulatedServo:
         end = address + len(data)
         mode_before = self.operating_mode
         drive_before = self._memory[10]
+        torque_before = self._memory[64]
         self._memory[address:end] = data
+        if (
+            address <= 64 < end
+            and torque_before == 0
+            and self._memory[64] == 1
+            and self.operating_mode == OperatingMode.POSITION
+        ):
+            # Torque on in Position Control Mode brings Present Position back inside one turn.
+            self._reset_origin()
         if address <= 11 < end and self.operating_mode != mode_before:
             self._reset_origin()
         if address <= 10 < end and self._memory[10] != drive_before:
