@@ -516,6 +516,7 @@ def serve_team_devices(
     reset_on_connect: bool = False,
     serve_can: bool = False,
     announce: Callable[[str], None] | None = None,
+    wire_time: bool = False,
 ) -> Iterator[ServedDevices]:
     """Serve the emulated devices of a team's hardware robots until the block ends.
 
@@ -543,6 +544,9 @@ def serve_team_devices(
         serve_can: Serve CAN buses over slcan; ``False`` refuses them (SpecError).
         announce: Called with one line when a client connects or leaves (from a serving
             thread).
+        wire_time: Every emulated bus answers after the time its bytes take on the wire
+            (Dynamixel: the request and status packets at the bus baud rate plus Return
+            Delay Time; the other families as their emulated bus models it).
 
     Yields:
         Where each bus listens.
@@ -598,7 +602,7 @@ def serve_team_devices(
                     per_bus[name],
                     clock=wall_clock,
                     seed=team.config.seed,
-                    wire_time=False,
+                    wire_time=wire_time,
                     **options,
                 )
         for name, chain in served.chains.items():
@@ -623,6 +627,7 @@ def serve_team_devices(
                     host,
                     port,
                     baud_rate=layout.bus(name).baud_rate,
+                    wire_time=wire_time,
                     on_connect=on_connect,
                     on_leave=on_leave,
                 )
@@ -630,7 +635,7 @@ def serve_team_devices(
                 served.endpoints[name] = tcp_server.url
                 served.kinds[name] = "tcp"
             else:
-                server = PtyServer(chain)
+                server = PtyServer(chain, wire_time=wire_time)
                 served.endpoints[name] = server.path
                 served.kinds[name] = "pty"
             servers_by_name[name] = server
