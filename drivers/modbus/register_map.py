@@ -7,8 +7,14 @@ fault register's codes and the communication-loss watchdog register. See
 ``config/data/modbus/zlac8015d.toml`` for the format, documented key by key.
 
 Units the maps may name, and what one device unit is in SI: ``rpm`` (2π/60 rad/s),
-``counts`` (2π / counts_per_turn rad), ``ms`` (0.001 s), ``A`` (1 A), ``none`` (1). A
-register's ``scale`` multiplies its raw value into device units (0.1 for "0.1 rpm").
+``counts`` (2π / counts_per_turn rad), ``ms`` (0.001 s), ``A`` (1 A), ``V`` (1 V), ``degC``
+(1 °C, a temperature on the Celsius scale), ``none`` (1). A register's ``scale`` multiplies its
+raw value into device units (0.1 for "0.1 rpm", 0.01 for "0.01 V").
+
+Optional per-register keys: ``access`` (``"ro"``: the drive refuses writes; ``"rw"``: it takes
+them; absent: writable exactly when the map gives the register a role a master writes —
+mode, control word, targets, watchdog) and ``default`` (the raw value at power-on, 0 if
+absent).
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ _SI_PER_UNIT: Final = {
     "rpm": 2.0 * math.pi / 60.0,
     "ms": 1e-3,
     "A": 1.0,
+    "V": 1.0,
+    "degC": 1.0,
     "none": 1.0,
 }
 
@@ -120,6 +128,8 @@ class Register:
         si_per_raw: SI value of one raw count (unit × scale), e.g. 0.1 rpm → rad/s.
         raw_min: Lowest raw value the drive accepts (writes are clamped to it).
         raw_max: Highest raw value the drive accepts.
+        access: ``"ro"``, ``"rw"``, or ``None`` (writable by its role in the map).
+        default: Raw value at power-on.
     """
 
     name: str
@@ -129,6 +139,8 @@ class Register:
     si_per_raw: float
     raw_min: int
     raw_max: int
+    access: str | None = None
+    default: int = 0
 
     @property
     def words(self) -> int:
@@ -461,6 +473,12 @@ def _register(name: str, spec: Any, axes: int, counts_per_turn: int) -> Register
     raw_max = int(spec.get("max", high))
     if not low <= raw_min <= raw_max <= high:
         raise ValueError(f"{where}: min/max outside the {kind} range")
+    access = spec.get("access")
+    if access not in (None, "ro", "rw"):
+        raise ValueError(f"{where}.access: must be 'ro' or 'rw', got {access!r}")
+    default = spec.get("default", 0)
+    if not isinstance(default, int) or not low <= default <= high:
+        raise ValueError(f"{where}.default: must be an integer in the {kind} range")
     return Register(
         name=name,
         addresses=addresses,
@@ -469,4 +487,6 @@ def _register(name: str, spec: Any, axes: int, counts_per_turn: int) -> Register
         si_per_raw=si * scale,
         raw_min=raw_min,
         raw_max=raw_max,
+        access=access,
+        default=default,
     )

@@ -13,7 +13,23 @@ the ZLAC8015D's) the way the real one behaves as far as a driver can tell:
 - Communication-loss watchdog: with a non-zero timeout, if no frame reaches the drive for
   that long (emulated time) while it is enabled, it stops itself: disabled, targets zero.
 - A restart (:meth:`EmulatedDrive.restart`) resets every register to its power-on value:
-  no mode, disabled, watchdog off, targets zero, encoder counts zero.
+  no mode, disabled, watchdog off, targets zero, encoder counts zero, ramp times back to the
+  map's defaults.
+- Writes: a register the map marks ``access = "ro"`` (or, without ``access``, one with no
+  role a master writes) is refused with exception 2 (illegal data address), as the
+  ZLAC8015D does for its status objects; a value outside the register's ``min..max`` with
+  exception 3; a write that starts or ends inside a 32-bit value (half of it) with
+  exception 2 and changes nothing. A multi-register write is all or nothing.
+- Acceleration / deceleration times (``accel_time`` / ``decel_time``, per axis, ms from 0 to
+  3000 rpm, ZLAC8015D manual 2080h–2083h): while enabled in velocity mode the speed
+  reference ramps towards the target at ``3000 rpm / time`` (the acceleration time when the
+  speed's magnitude grows, the deceleration time when it shrinks; 0 = a step), and the motor
+  lags the ramped reference. A disabled drive lets its motors coast (no ramp).
+- Bus voltage, motor and driver temperatures (read-only): a steady 24.00 V bus (the usual
+  AGV battery); temperatures rise from 25 °C ambient with a 600 s thermal lag towards
+  ``25 + 15·|ω|/ω_max`` °C (ω_max = the velocity target's range). An injected over-voltage,
+  under-voltage or motor over-temperature fault reads as 60 V, 16 V or 95 °C, so the
+  measurement agrees with the fault code.
 
 Motor model, per axis (``τ`` = the robot type's motor time constant, ``ω*`` the target
 while enabled in velocity mode, 0 otherwise — a freewheeling hub motor coasts down with the
@@ -23,7 +39,9 @@ same lag), integrated exactly over each step ``dt``::
     θ ← θ + ω* dt + (ω − ω*) τ (1 − e^(−dt/τ))
 
 which is the reduced-order plant's first-order velocity lag (and the Dynamixel emulator's),
-so a team drives alike on both.
+so a team drives alike on both. While the reference ramps, ``ω*`` over a step is the ramp's
+mean over that step (a step is split where the ramp reaches its target), which is exact for
+the position and close for the speed over control-period steps.
 """
 
 from __future__ import annotations
@@ -51,6 +69,8 @@ class AxisMotor:
     time_constant_s: float
     velocity_rad_s: float = 0.0
     position_rad: float = 0.0
+    reference_rad_s: float = 0.0
+    temperature_c: float = 25.0
 
     def step(self, target_rad_s: float, dt_s: float) -> None:
         """Advance ``dt_s`` towards ``target_rad_s`` (exact first-order lag)."""
@@ -60,6 +80,35 @@ class AxisMotor:
         error = self.velocity_rad_s - target_rad_s
         self.position_rad += target_rad_s * dt_s + error * self.time_constant_s * (1 - decay)
         self.velocity_rad_s = target_rad_s + error * decay
+
+    def ramp(self, target_rad_s: float, rates_rad_s2: tuple[float, float], dt_s: float) -> None:
+        """Advance ``dt_s`` with the reference ramping towards ``target_rad_s``.
+
+        Args:
+            target_rad_s: Where the reference goes.
+            rates_rad_s2: (acceleration, deceleration) ramp rates; ``inf`` = a step.
+            dt_s: Step length.
+        """
+        while dt_s > 0:
+            reference = self.reference_rad_s
+            if target_rad_s * reference < 0:
+                # Reversing: slow to rest first, at the deceleration rate.
+                span, rate = -reference, rates_rad_s2[1]
+            else:
+                span = target_rad_s - reference
+                rate = rates_rad_s2[0] if abs(target_rad_s) > abs(reference) else rates_rad_s2[1]
+            if span == 0 or math.isinf(rate):
+                self.reference_rad_s = target_rad_s
+                self.step(target_rad_s, dt_s)
+                return
+            reach_s = abs(span) / rate
+            run_s = min(dt_s, reach_s)
+            end = self.reference_rad_s + math.copysign(rate * run_s, span)
+            if run_s == reach_s:
+                end = self.reference_rad_s + span
+            self.step(0.5 * (self.reference_rad_s + end), run_s)
+            self.reference_rad_s = end
+            dt_s -= run_s
 
 
 @dataclass
@@ -126,6 +175,11 @@ class EmulatedDrive:
 
     def _power_on(self) -> None:
         axes = self.drive_map.axes
+        registers = self.drive_map.registers
+        self.ramp_ms = {
+            name: [registers[name].default if name in registers else 0] * axes
+            for name in ("accel_time", "decel_time")
+        }
         self.mode = 0
         self.control = 0
         self.enabled = False
@@ -189,6 +243,11 @@ class EmulatedDrive:
                 self._apply(register, axis, value)
             return 0
 
+    def hear(self) -> None:
+        """A frame addressed to the drive reached it (feeds the communication watchdog)."""
+        with self.lock:
+            self._heard()
+
     def _heard(self) -> None:
         self.requests += 1
         self._check_watchdog(self._time_s)
@@ -229,11 +288,40 @@ class EmulatedDrive:
             return raw
         if name == "actual_velocity":
             return round(self.motors[axis].velocity_rad_s / register.si_per_raw)
+        if name in self.ramp_ms:
+            return self.ramp_ms[name][axis]
+        if name in ("bus_voltage", "motor_temperature", "driver_temperature"):
+            return self._measured(register)
         if any(mode.target is register for mode in drive_map.modes.values()):
             return self.targets_raw[axis]
         if {step.register.name for step in drive_map.enable} == {name}:
             return self.control
         return 0
+
+    def _faulted(self, name: str) -> bool:
+        bits = {meaning: bit for bit, meaning in self.drive_map.fault_bits.items()}
+        bit = bits.get(name, 0)
+        return any(code & bit for code in self.fault_codes)
+
+    def _measured(self, register: Register) -> int:
+        """Bus voltage and temperatures (see the module docstring), as raw counts."""
+        if register.name == "bus_voltage":
+            volts = 24.0
+            if self._faulted("over-voltage"):
+                volts = 60.0
+            elif self._faulted("under-voltage"):
+                volts = 16.0
+            return round(volts / register.si_per_raw)
+        temperatures = [motor.temperature_c for motor in self.motors]
+        if self._faulted("motor over-temperature"):
+            temperatures = [max(t, 95.0) for t in temperatures]
+        if register.name == "driver_temperature":
+            return round(max(motor.temperature_c for motor in self.motors) / register.si_per_raw)
+        # Packed: one byte per motor, 1 °C, the first axis in the high byte.
+        packed = 0
+        for value in temperatures[:2]:
+            packed = (packed << 8) | max(0, min(255, round(value)))
+        return packed
 
     def _check(self, register: Register, value: int) -> int:
         drive_map = self.drive_map
@@ -242,7 +330,7 @@ class EmulatedDrive:
         writable |= {mode.target.name for mode in drive_map.modes.values()}
         if drive_map.watchdog is not None:
             writable.add(drive_map.watchdog.name)
-        if register.name not in writable:
+        if register.access == "ro" or (register.access is None and register.name not in writable):
             return 2  # read-only: the drive answers illegal data address
         if not register.raw_min <= value <= register.raw_max:
             return 3
@@ -269,6 +357,8 @@ class EmulatedDrive:
                 self.enabled = not any(self.fault_codes)
             else:  # disable, emergency stop
                 self.enabled = False
+        elif register.name in self.ramp_ms:
+            self.ramp_ms[register.name][axis] = value
         else:
             self.targets_raw[axis] = value
 
@@ -301,8 +391,37 @@ class EmulatedDrive:
         if dt_s <= 0:
             return
         for axis, motor in enumerate(self.motors):
-            motor.step(self._target_rad_s(axis), dt_s)
+            target = self._target_rad_s(axis)
+            if self._ramping():
+                motor.ramp(target, self._ramp_rates(axis), dt_s)
+            else:
+                # Disabled: the motor coasts, no ramp; the reference restarts from rest.
+                motor.reference_rad_s = 0.0
+                motor.step(target, dt_s)
+            self._heat(motor, dt_s)
         self._time_s = until_s
+
+    def _ramping(self) -> bool:
+        velocity = self.drive_map.modes.get("velocity")
+        return self.enabled and velocity is not None and self.mode == velocity.value
+
+    def _ramp_rates(self, axis: int) -> tuple[float, float]:
+        """(acceleration, deceleration) in rad/s²: 3000 rpm per ramp time; inf for 0 ms."""
+        full_rad_s = 3000.0 * 2.0 * math.pi / 60.0
+        rates = []
+        for name in ("accel_time", "decel_time"):
+            time_ms = self.ramp_ms[name][axis]
+            rates.append(math.inf if time_ms <= 0 else full_rad_s / (time_ms * 1e-3))
+        return rates[0], rates[1]
+
+    def _heat(self, motor: AxisMotor, dt_s: float) -> None:
+        velocity = self.drive_map.modes.get("velocity")
+        top_rad_s = 1.0
+        if velocity is not None:
+            target = velocity.target
+            top_rad_s = max(abs(target.raw_min), abs(target.raw_max)) * target.si_per_raw
+        steady_c = 25.0 + 15.0 * min(1.0, abs(motor.velocity_rad_s) / top_rad_s)
+        motor.temperature_c = steady_c + (motor.temperature_c - steady_c) * math.exp(-dt_s / 600.0)
 
     def _target_rad_s(self, axis: int) -> float:
         velocity = self.drive_map.modes.get("velocity")

@@ -2,9 +2,9 @@
 
 :class:`ModbusEmulatedBus` is the :class:`~herdsman.sim_backend.emulated_hardware.EmulatedBus` of
 ``modbus_tcp`` and ``modbus_rtu`` buses: one :class:`~herdsman.sim_backend.devices.modbus.drive.
-EmulatedDrive` per unit id of the team file, served by a pymodbus server (the current
-``SimDevice`` datastore, whose action hook hands every request to the drive) that runs in a
-background thread with its own event loop:
+EmulatedDrive` per unit id of the team file, served by a pymodbus server whose request
+handler hands every decoded request to :meth:`ModbusEmulatedBus.answer`, in a background
+thread with its own event loop:
 
 * ``modbus_tcp``: the server listens on 127.0.0.1 at a free port and the bus table the
   driver sees is rewritten to ``127.0.0.1:PORT``;
@@ -16,9 +16,8 @@ background thread with its own event loop:
 Fault injection, per unit (``bus.drive(unit).injection`` and the drive's methods):
 
 * silent unit: the server answers nothing for it — a real timeout at the client, on RTU
-  and TCP (pymodbus would answer a missing id with exception 4; the action hook raises the
-  server's "no such device" instead, which it drops with ``ignore_missing_devices``; unit
-  ids the team file does not name are silent the same way, as on a real RS-485 line);
+  and TCP; unit ids the team file does not name are silent the same way, as on a real
+  RS-485 line;
 * exception codes on chosen registers; delayed answers (wall-clock, past the client's
   timeout: timeouts);
 * a drive fault (:meth:`ModbusEmulatedBus.hardware_fault`: the map's ``hardware_fault``,
@@ -28,15 +27,61 @@ Fault injection, per unit (``bus.drive(unit).injection`` and the drive's methods
   (:meth:`~herdsman.sim_backend.devices.modbus.drive.EmulatedDrive.restart`).
 
 The drives' motors and communication-loss watchdogs run on the emulated clock
-(:meth:`advance`); ``wire_time`` is accepted for the interface but not modelled (the
-bench computes RTU wire time from the frame sizes instead).
+(:meth:`advance`).
+
+Requests are answered by :meth:`ModbusEmulatedBus.answer` (pymodbus decodes and frames;
+the emulator decides who answers and what). Wire time: with ``wire_time=True`` on a
+``modbus_rtu`` bus every transaction holds the line (one at a time) for
+:func:`rtu_wire_time_s` — ``(request + reply bytes) × 11 bits / baud + 2 × t3.5``, t3.5 =
+1.75 ms above 19200 baud — before the reply goes out, so a run shows the loop rate the real
+line allows (115200 baud, 10 registers read: ≈ 6.65 ms a transaction). The delays are kept
+in ``wire_delays_s``.
+
+Fidelity (Modbus Application Protocol V1.1b3 = "AP", Modbus over Serial Line V1.02 = "SL",
+the ZLAC8015D manual's RS-485 chapter = "manual"):
+
+====================================================  ===================================
+Feature                                               Status
+====================================================  ===================================
+03h / 06h / 10h on the map's registers (AP §6.3,      modelled
+§6.6, §6.12; manual)
+Any other function (01h 02h 04h 05h 08h 0Fh 11h 16h   refused like the device: exception 01
+17h 2Bh; AP §7)
+03h quantity outside 1..125, 10h outside 1..123 or    refused like the device: exception 03
+byte count ≠ 2 × quantity (AP §6.3, §6.12)
+Address the drive lacks, run into a gap (AP §7)       refused like the device: exception 02
+Write to a read-only register (manual: R objects)     refused: exception 02 (the drive's
+                                                      answer for status objects; AP §7
+                                                      leaves 02 or 04 to the device)
+Value outside min..max, unknown mode or control word  refused like the device: exception 03
+Half of a 32-bit value written                        refused: exception 02, nothing changes
+Multi-register write with one bad value               refused whole, nothing changes
+Broadcast, unit 0 (SL §2.1): 06h / 10h                modelled: applied by every drive, no
+                                                      reply (also through TCP: a gateway)
+Broadcast read or other function                      no reply (SL §2.1: writes only)
+Unit id nobody on the line has                        no reply
+Frame with a bad CRC (SL §2.5.1.2)                    no reply (pymodbus' RTU framer drops
+                                                      it; it does not reach the drives)
+3.5-character silence between frames (SL §2.5.1.1)    not modelled on the pty (no baud
+                                                      rate); counted in the wire time
+Inter-character timeout t1.5                          not modelled
+MBAP header (AP/TCP §4.1): transaction id echoed,     modelled (pymodbus' TCP framer)
+protocol id 0, length
+Communication-loss watchdog 2000h (manual)            modelled, emulated time
+Accel / decel time 2080h–2083h                        modelled: speed reference ramps
+Bus voltage 20A1h, temperatures 20A4h / 20B0h         modelled: plausible, consistent with
+                                                      injected faults (see drive module)
+Actual current 20ADh/20AEh, position mode, torque     not modelled (not in the map)
+mode, parameter save to EEPROM
+Exception 06 (busy) / 05 (acknowledge)                not modelled (the drive answers at
+                                                      once); inject with register_exceptions
+====================================================  ===================================
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import functools
 import os
 import socket
 import threading
@@ -50,66 +95,117 @@ from herdsman.drivers.errors import UnknownModelError
 from herdsman.drivers.modbus.register_map import DriveMap, load_map
 from herdsman.sim_backend.devices.modbus.drive import EmulatedDrive
 
-__all__ = ["ModbusEmulatedBus"]
+__all__ = ["ModbusEmulatedBus", "rtu_gap_s", "rtu_wire_time_s"]
 
 _START_TIMEOUT_S: Final = 10.0
 _READ_SIZE: Final = 4096
+_RTU_BITS_PER_CHAR: Final = 11
+_BROADCAST_FUNCTIONS: Final = frozenset({6, 16})
 
 
-def _blocks(drive_map: DriveMap) -> list[tuple[int, int]]:
-    """(start, count) runs of the register words a drive of this map implements."""
-    words = sorted(
-        {
-            register.address(axis) + k
-            for register in drive_map.registers.values()
-            for axis in range(drive_map.axes if register.per_axis else 1)
-            for k in range(register.words)
-        }
+def rtu_gap_s(baud_rate: int) -> float:
+    """The 3.5-character silence that delimits an RTU frame, in s.
+
+    Modbus over serial line v1.02 §2.5.1.1: 3.5 characters of 11 bits; above 19200 baud a
+    fixed 1.750 ms.
+    """
+    if baud_rate > 19200:
+        return 1.750e-3
+    return 3.5 * _RTU_BITS_PER_CHAR / baud_rate
+
+
+def rtu_wire_time_s(request_bytes: int, reply_bytes: int, baud_rate: int) -> float:
+    """Time one RTU transaction holds the line, in s.
+
+    ``(request_bytes + reply_bytes) × 11 / baud + 2 × t3.5``: every character is 11 bits
+    (start, 8 data, parity or a second stop bit, stop; serial line v1.02 §2.5.1) and each
+    frame is followed by a 3.5-character silence (:func:`rtu_gap_s`). A broadcast has no
+    reply: ``reply_bytes = 0`` and one gap. At 115200 baud, reading 10 registers (8-byte
+    request, 25-byte reply) takes 33 × 11 / 115200 + 2 × 1.75 ms ≈ 6.65 ms.
+
+    Args:
+        request_bytes: RTU frame of the request (address, PDU, CRC).
+        reply_bytes: RTU frame of the reply, 0 for none.
+        baud_rate: The line's baud rate.
+    """
+    gaps = 2 if reply_bytes else 1
+    return (request_bytes + reply_bytes) * _RTU_BITS_PER_CHAR / baud_rate + gaps * rtu_gap_s(
+        baud_rate
     )
-    runs: list[tuple[int, int]] = []
-    for word in words:
-        if runs and runs[-1][0] + runs[-1][1] == word:
-            runs[-1] = (runs[-1][0], runs[-1][1] + 1)
-        else:
-            runs.append((word, 1))
-    return runs
 
 
-async def _drive_action(
-    drive: EmulatedDrive,
-    function_code: int,
-    start_address: int,
-    address: int,
-    count: int,
-    registers: list[int],
-    values: list[int] | list[bool] | None,
-) -> Any:
-    """Answer one request as the drive would (SimDevice action), or stay silent, or wait."""
-    from pymodbus.constants import ExcCodes
-    from pymodbus.exceptions import NoSuchIdException
+def _rtu_frame_bytes(pdu: Any) -> int:
+    """Size of a PDU's RTU frame: address + function code + data + CRC."""
+    from pymodbus.pdu import DecodePDU
 
-    del function_code
-    injection = drive.injection
-    if injection.silent:
-        # Dropped by the server (ignore_missing_devices): no reply at all.
-        raise NoSuchIdException(f"unit {drive.unit_id} is silent")
-    if injection.delay_s > 0:
-        await asyncio.sleep(injection.delay_s)
-    if values is None:
-        result = drive.read(address, count)
-        if isinstance(result, int):
-            return ExcCodes(result)
-        registers[address - start_address : address - start_address + count] = result
-        return None
-    code = drive.write(address, [int(v) for v in values])
-    return ExcCodes(code) if code else None
+    return 1 + 1 + len(DecodePDU(False).encode(pdu)) + 2
 
 
-async def _nobody(*_args: Any) -> Any:
-    """Action of the catch-all device: unit ids nobody has stay silent, as on RS-485."""
-    from pymodbus.exceptions import NoSuchIdException
+class _DriveContext:
+    """The server's datastore: every register request goes to the drive of its unit."""
 
-    raise NoSuchIdException("no such unit")
+    def __init__(self, drives: dict[int, EmulatedDrive]) -> None:
+        self._drives = drives
+
+    def device_ids(self) -> list[int]:
+        """Unit ids served."""
+        return list(self._drives)
+
+    async def async_getValues(  # noqa: N802 - pymodbus' datastore interface
+        self, device_id: int, function_code: int, address: int, count: int = 1
+    ) -> Any:
+        """Registers of one drive, or its exception code."""
+        from pymodbus.constants import ExcCodes
+
+        del function_code
+        result = self._drives[device_id].read(address, count)
+        return ExcCodes(result) if isinstance(result, int) else result
+
+    async def async_setValues(  # noqa: N802 - pymodbus' datastore interface
+        self, device_id: int, function_code: int, address: int, values: list[int]
+    ) -> Any:
+        """Write registers of one drive; ``None`` or its exception code."""
+        from pymodbus.constants import ExcCodes
+
+        del function_code
+        code = self._drives[device_id].write(address, [int(v) for v in values])
+        return ExcCodes(code) if code else None
+
+
+def _server_class(base: type) -> type:
+    """``base`` (a pymodbus server class) answering through :meth:`ModbusEmulatedBus.answer`."""
+    from pymodbus.server.requesthandler import ServerRequestHandler
+
+    class Handler(ServerRequestHandler):
+        """Hands every decoded request to the emulator; sends only what it answers."""
+
+        async def handle_request(self, pdu: Any, addr: tuple[Any, ...] | None = None) -> None:
+            """Answer one request as the line's drives would (or not at all)."""
+            emulator: ModbusEmulatedBus = self.server.emulator
+            reply = await emulator.answer(pdu)
+            if reply is not None:
+                reply.transaction_id = pdu.transaction_id
+                reply.dev_id = pdu.dev_id
+                self.pdu_send(reply, addr=addr)
+
+        def server_send(self, pdu: Any, addr: Any) -> None:
+            """Send pymodbus' own replies (undecodable requests) only from a unit on the line."""
+            emulator: ModbusEmulatedBus = self.server.emulator
+            if pdu and pdu.dev_id in emulator.drives:
+                emulator.drives[pdu.dev_id].hear()
+                self.pdu_send(pdu, addr=addr)
+
+    class Server(base):  # type: ignore[misc]
+        """The pymodbus server with the emulator's request handler."""
+
+        emulator: ModbusEmulatedBus
+
+        def callback_new_connection(self) -> Any:
+            """A request handler of this server for a new connection."""
+            handler: Any = Handler
+            return handler(self, self.trace_packet, self.trace_pdu, self.trace_connect)
+
+    return Server
 
 
 class ModbusEmulatedBus:
@@ -121,7 +217,8 @@ class ModbusEmulatedBus:
             EmulatedDevice`); axes with the same ``id`` are one drive.
         clock: The emulated time.
         seed: Unused (the drives have no random draws); accepted for the interface.
-        wire_time: Accepted for the interface; not modelled.
+        wire_time: On ``modbus_rtu``: every transaction takes its RTU wire time (see the
+            module docstring); ignored on ``modbus_tcp``.
         listen: ``(host, port)`` a ``modbus_tcp`` server listens on (default: a free port
             on 127.0.0.1).
         on_connection: Called with ``True`` when a TCP client connects, ``False`` when it
@@ -143,7 +240,10 @@ class ModbusEmulatedBus:
         listen: tuple[str, int] | None = None,
         on_connection: Callable[[bool], None] | None = None,
     ) -> None:
-        del seed, wire_time
+        del seed
+        self._wire_time = wire_time and bus.protocol == "modbus_rtu"
+        self._line_lock: asyncio.Lock | None = None
+        self.wire_delays_s: list[float] = []
         self._clock = clock
         self._on_connection = on_connection
         self.drives: dict[int, EmulatedDrive] = {}
@@ -164,6 +264,7 @@ class ModbusEmulatedBus:
             default = next(iter(lags[unit].values()))
             taus = [lags[unit].get(axis, default) for axis in range(drive_map.axes)]
             self.drives[unit] = EmulatedDrive(unit, drive_map, taus)
+        self._datastore = _DriveContext(self.drives)
         self._protocol = bus.protocol
         self._baud_rate = bus.baud_rate
         self._fds: list[int] = []
@@ -299,44 +400,61 @@ class ModbusEmulatedBus:
             if data:
                 os.write(sink, data)
 
-    def _context(self) -> list[Any]:
-        from pymodbus.simulator import DataType, SimData, SimDevice
+    async def answer(self, pdu: Any) -> Any:
+        """The reply to one decoded request, or ``None`` for silence (see the module docstring).
 
-        devices = []
-        runs: set[tuple[int, int]] = set()
-        for unit, drive in self.drives.items():
-            blocks = _blocks(drive.drive_map)
-            runs.update(blocks)
-            devices.append(
-                SimDevice(
-                    id=unit,
-                    simdata=[
-                        SimData(start, count=count, datatype=DataType.REGISTERS)
-                        for start, count in blocks
-                    ],
-                    action=functools.partial(_drive_action, drive),
-                )
-            )
-        merged = sorted(runs)
-        devices.append(
-            SimDevice(
-                id=0,
-                simdata=[
-                    SimData(start, count=count, datatype=DataType.REGISTERS)
-                    for start, count in _merge(merged)
-                ],
-                action=_nobody,
-            )
-        )
-        return devices
+        Args:
+            pdu: The request (pymodbus PDU).
+
+        Returns:
+            The reply PDU, or ``None``: a broadcast, a unit nobody has, a silent unit.
+        """
+        from pymodbus.constants import ExcCodes
+        from pymodbus.pdu import ExceptionResponse
+
+        if self._line_lock is None:
+            self._line_lock = asyncio.Lock()
+        async with self._line_lock:
+            unit, code = pdu.dev_id, pdu.function_code
+            reply: Any = None
+            if unit == 0:
+                # Broadcast (serial line v1.02 §2.1): writes only, applied by all, no reply.
+                for drive in self.drives.values():
+                    if drive.injection.silent:
+                        continue
+                    if code in _BROADCAST_FUNCTIONS & drive.drive_map.function_codes:
+                        await pdu.datastore_update(_DriveContext({0: drive}), 0)
+                    else:
+                        drive.hear()
+            elif unit in self.drives and not self.drives[unit].injection.silent:
+                drive = self.drives[unit]
+                if drive.injection.delay_s > 0:
+                    await asyncio.sleep(drive.injection.delay_s)
+                if code not in drive.drive_map.function_codes:
+                    drive.hear()
+                    reply = ExceptionResponse(code, ExcCodes.ILLEGAL_FUNCTION)
+                else:
+                    reply = await pdu.datastore_update(self._datastore, unit)
+            if self._wire_time:
+                delay_s = self.wire_delay_s(pdu, reply)
+                self.wire_delays_s.append(delay_s)
+                await asyncio.sleep(delay_s)
+            return reply
+
+    def wire_delay_s(self, request: Any, reply: Any) -> float:
+        """RTU wire time of a request and its reply (``None``: no reply) at this baud rate."""
+        reply_bytes = 0 if reply is None else _rtu_frame_bytes(reply)
+        return rtu_wire_time_s(_rtu_frame_bytes(request), reply_bytes, self._baud_rate)
 
     async def _serve(self) -> None:
         from pymodbus.framer import FramerType
         from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+        from pymodbus.simulator import DataType, SimData, SimDevice
 
-        context = self._context()
+        # pymodbus needs a datastore at construction; the handler never uses it.
+        context = [SimDevice(id=1, simdata=[SimData(0, datatype=DataType.REGISTERS)])]
         if self._protocol == "modbus_tcp":
-            self._server = ModbusTcpServer(
+            self._server = _server_class(ModbusTcpServer)(
                 context,
                 address=(self._tcp_host, self._tcp_port),
                 ignore_missing_devices=True,
@@ -347,13 +465,14 @@ class ModbusEmulatedBus:
             client_master, _, server_master, _ = self._fds
             loop.add_reader(client_master, self._relay, client_master, server_master)
             loop.add_reader(server_master, self._relay, server_master, client_master)
-            self._server = ModbusSerialServer(
+            self._server = _server_class(ModbusSerialServer)(
                 context,
                 framer=FramerType.RTU,
                 port=self._server_path,
                 baudrate=self._baud_rate,
                 ignore_missing_devices=True,
             )
+        self._server.emulator = self
         await self._server.serve_forever(background=True)
 
     async def _shutdown(self) -> None:

@@ -35,6 +35,7 @@ def test_registers_power_up_and_refuse_what_the_drive_refuses() -> None:
 
 def test_the_motor_follows_its_target_with_the_first_order_lag_only_while_enabled() -> None:
     drive = EmulatedDrive(1, ZLAC, [0.05, 0.05])
+    assert drive.write(0x2080, [0, 0, 0, 0]) == 0  # no acceleration/deceleration ramp
     drive.write(0x2088, [60, (-60) & 0xFFFF])  # stored while disabled
     drive.advance(0.5)
     assert drive.motors[0].velocity_rad_s == 0.0
