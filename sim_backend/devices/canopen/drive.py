@@ -23,17 +23,40 @@ zero and (option codes 5-8) holds it there energised; every other state leaves t
 stage off and the shaft coasts to rest. A fault that is still present refuses fault reset.
 
 Motor (output shaft; ``τ_v`` = ``velocity_time_constant_s``, ``τ_p = 2 τ_v``, the same model
-as the emulated Dynamixel servos so trajectories agree)::
+as the emulated Dynamixel servos so trajectories agree). The profile generator ramps the
+velocity demand ``d`` towards the set-point ``ω*`` (CiA 402 §12, profile velocity mode:
+profile acceleration 0x6083 while ``|d|`` grows, profile deceleration 0x6084 while it
+shrinks, quick stop deceleration 0x6085 on a quick stop; units/s² in the drive's units),
+and the velocity loop follows the demand with its lag::
 
-    profile velocity   ω ← ω* + (ω − ω*) e^(−dt/τ_v),  ω* = target clamped to max profile vel.
-    profile position   ω* = clamp(e / τ_p, ± profile velocity), e = target − position; as above
+    profile velocity   ω* = target 0x60FF clamped to max profile velocity 0x607F
+    profile position   ω* = clamp(e / τ_p, ± profile velocity 0x6081), e = target − position
+    velocity loop      ω ← d + (ω − d) e^(−dt/τ_v)
     profile torque     J dω/dt = τ*,  τ* = target torque clamped to max torque
-    quick stop         ω* = 0 (the lag stands in for the quick stop ramp)
+    halt (bit 8)       ω* = 0 on the profile deceleration (quick stop deceleration if 0x6084
+                       is 0); the state stays OPERATION ENABLED
+    quick stop         d → 0 on 0x6085 (option codes 2, 6), on 0x6084 (1, 5), at once
+                       (3, 4, 7, 8: current / voltage limit, the lag brakes); option 0
+                       switches the power stage off at once (SWITCH ON DISABLED)
     power off          ω ← ω e^(−dt/τ_v)   (friction stops the shaft)
+
+The EDS defaults (0x6083/0x6084 = 500 rev/s², 0x6085 = 1000 rev/s²) ramp within one
+emulation step at ordinary wheel speeds, so the trajectory is that of the lag alone.
 
 Profile position takes a new target on a rising edge of controlword bit 4 (new set-point);
 with bit 5 (change set immediately) it replaces the current one at once; statusword bit
 12 acknowledges it until bit 4 falls.
+
+Statusword (CiA 402 §6.2, 0x6041): state bits 0-3, 5, 6; bit 4 voltage enabled (from READY
+TO SWITCH ON up to QUICK STOP ACTIVE; the bus voltage is always present); bit 7 warning is
+never set (no warning condition is modelled); bit 9 remote (the controlword is always in
+control); bit 10 target reached (profile position within the window, profile velocity at
+the target; with halt or in QUICK STOP ACTIVE: the shaft stopped); bit 11 internal limit
+active (a target clamped by 0x607F or 0x6072); bit 12 set-point acknowledge (profile
+position).
+
+A fault reset (transition 15) calls ``error_reset``: the bus side sends the EMCY "error
+reset or no error" (CiA 301 §7.2.7).
 """
 
 from __future__ import annotations
@@ -44,6 +67,7 @@ from dataclasses import dataclass
 from typing import Final
 
 from herdsman.drivers.canopen.objects import (
+    CONTROL_HALT,
     CONTROL_NEW_SET_POINT,
     STATUS_REMOTE,
     STATUS_SET_POINT_ACKNOWLEDGE,
@@ -62,6 +86,8 @@ __all__ = ["Cia402Drive", "DriveMotor"]
 _TAU: Final = 2.0 * math.pi
 _POWERED: Final = frozenset({DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE})
 _TARGET_WINDOW_UNITS: Final = 20.0
+_STATUS_INTERNAL_LIMIT: Final = 0x0800
+_STOPPED_RAD_S: Final = 1e-3
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -90,6 +116,7 @@ class Cia402Drive:
         parameter: Reads a parameter object (index, subindex) as the drive holds it now
             (profile velocity, quick stop option code, units, …), in device units.
         motor: The motor model.
+        error_reset: Called after a fault reset (transition 15) cleared the error.
 
     Attributes:
         angle_rad: Output-shaft angle (continuous).
@@ -98,8 +125,16 @@ class Cia402Drive:
         persistent_fault: The cause of the fault is still there: fault reset is refused.
     """
 
-    def __init__(self, parameter: Callable[[int, int], int], *, motor: DriveMotor) -> None:
+    def __init__(
+        self,
+        parameter: Callable[[int, int], int],
+        *,
+        motor: DriveMotor,
+        error_reset: Callable[[], None] | None = None,
+    ) -> None:
         self._parameter = parameter
+        self._error_reset = error_reset
+        self._demand_rad_s = 0.0
         self.motor = motor
         self.angle_rad = 0.0
         self.velocity_rad_s = 0.0
@@ -162,14 +197,31 @@ class Cia402Drive:
             word |= STATUS_TARGET_REACHED
         if self._set_point_ack:
             word |= STATUS_SET_POINT_ACKNOWLEDGE
+        if self.state is DriveState.OPERATION_ENABLED and self._internal_limit():
+            word |= _STATUS_INTERNAL_LIMIT
         return word
 
+    def _internal_limit(self) -> bool:
+        if self.mode == OperationMode.PROFILE_VELOCITY:
+            limit = self._parameter(Obj.MAX_PROFILE_VELOCITY, 0)
+            return abs(self.target_velocity_units) > limit
+        if self.mode == OperationMode.PROFILE_TORQUE:
+            return abs(self.target_torque_permille) > self._parameter(Obj.MAX_TORQUE, 0)
+        return False
+
     def _target_reached(self) -> bool:
+        stopping = self.state is DriveState.QUICK_STOP_ACTIVE or (
+            self.state is DriveState.OPERATION_ENABLED and self.controlword & CONTROL_HALT
+        )
+        if stopping:
+            return abs(self.velocity_rad_s) < _STOPPED_RAD_S
         if self.mode == OperationMode.PROFILE_POSITION:
             error = self._position_goal_units - self.angle_rad * self.units_per_rad
             return abs(error) < _TARGET_WINDOW_UNITS
         if self.mode == OperationMode.PROFILE_VELOCITY:
-            goal = self.target_velocity_units / self.units_per_rad
+            limit = self._parameter(Obj.MAX_PROFILE_VELOCITY, 0)
+            target = max(-limit, min(limit, self.target_velocity_units))
+            goal = target / self.units_per_rad
             return abs(self.velocity_rad_s - goal) < 0.01 * max(1.0, abs(goal))
         return True
 
@@ -182,6 +234,8 @@ class Cia402Drive:
                 self.state = DriveState.SWITCH_ON_DISABLED  # 15
                 self.error_code = 0
                 self.error_register = 0
+                if self._error_reset is not None:
+                    self._error_reset()
             return
         if self.state is DriveState.FAULT_REACTION_ACTIVE:
             return
@@ -194,7 +248,11 @@ class Cia402Drive:
             self.state = DriveState.SWITCH_ON_DISABLED  # 7, 9, 10, 12
         elif command is Command.QUICK_STOP:
             if state is DriveState.OPERATION_ENABLED:
-                self.state = DriveState.QUICK_STOP_ACTIVE  # 11
+                # 11; option code 0 disables the drive function at once (11 + 12).
+                option = self._quick_stop_option()
+                self.state = (
+                    DriveState.QUICK_STOP_ACTIVE if option else DriveState.SWITCH_ON_DISABLED
+                )
             elif state in (DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON):
                 self.state = DriveState.SWITCH_ON_DISABLED  # 7, 10
         elif command is Command.SHUTDOWN:
@@ -216,6 +274,8 @@ class Cia402Drive:
                 self._enable()  # 16
 
     def _enable(self) -> None:
+        if self.state is not DriveState.QUICK_STOP_ACTIVE:
+            self._demand_rad_s = self.velocity_rad_s
         self.state = DriveState.OPERATION_ENABLED
         # A drive starts a profile position move from where it is, not from a stale target.
         self._position_goal_units = self.angle_rad * self.units_per_rad
@@ -254,6 +314,7 @@ class Cia402Drive:
         self.target_position_units = 0
         self.target_torque_permille = 0
         self._set_point_ack = False
+        self._demand_rad_s = 0.0
 
     # --- motor ---------------------------------------------------------------------------
 
@@ -271,15 +332,20 @@ class Cia402Drive:
             inertia = self._inertia_kg_m2()
             new_omega = omega + dt_s * torque / inertia
             self.torque_n_m = torque
+            self._demand_rad_s = new_omega
         else:
             if self.state is DriveState.OPERATION_ENABLED:
-                goal = self._velocity_command()
+                if self.controlword & CONTROL_HALT:
+                    goal = self._ramp(0.0, dt_s, self._halt_deceleration())
+                else:
+                    goal = self._ramp(self._velocity_command(), dt_s, None)
             elif self.state is DriveState.QUICK_STOP_ACTIVE:
-                goal = 0.0
-                if self._quick_stop_option() <= 4 and abs(omega) < 1e-3:
+                goal = self._ramp(0.0, dt_s, self._quick_stop_deceleration())
+                if self._quick_stop_option() <= 4 and abs(omega) < _STOPPED_RAD_S:
                     self.state = DriveState.SWITCH_ON_DISABLED  # 12, automatic
             else:
                 goal = 0.0
+                self._demand_rad_s = omega
             new_omega = goal + (omega - goal) * decay
             if self.state in _POWERED:
                 self.torque_n_m = self._inertia_kg_m2() * (new_omega - omega) / dt_s
@@ -287,6 +353,46 @@ class Cia402Drive:
                 self.torque_n_m = 0.0
         self.angle_rad += 0.5 * (omega + new_omega) * dt_s
         self.velocity_rad_s = new_omega
+
+    def _rad_s2(self, index: int) -> float:
+        """An acceleration object in rad/s² (0: no limit)."""
+        return self._parameter(index, 0) / self.units_per_rad
+
+    def _halt_deceleration(self) -> float:
+        return self._rad_s2(Obj.PROFILE_DECELERATION) or self._rad_s2(Obj.QUICK_STOP_DECELERATION)
+
+    def _quick_stop_deceleration(self) -> float:
+        option = self._quick_stop_option()
+        if option in (1, 5):
+            return self._rad_s2(Obj.PROFILE_DECELERATION)
+        if option in (2, 6):
+            return self._rad_s2(Obj.QUICK_STOP_DECELERATION)
+        return 0.0  # current or voltage limit: as hard as the velocity loop brakes
+
+    def _ramp(self, goal_rad_s: float, dt_s: float, deceleration: float | None) -> float:
+        """Move the velocity demand towards ``goal_rad_s`` on the profile ramps.
+
+        Args:
+            goal_rad_s: The set-point.
+            dt_s: The step.
+            deceleration: rad/s² for a stop (quick stop, halt); ``None``: profile
+                acceleration while ``|demand|`` grows, profile deceleration while it
+                shrinks. 0 means no limit.
+        """
+        demand = self._demand_rad_s
+        if deceleration is None:
+            speeding_up = abs(goal_rad_s) > abs(demand) and goal_rad_s * demand >= 0
+            index = Obj.PROFILE_ACCELERATION if speeding_up else Obj.PROFILE_DECELERATION
+            rate = self._rad_s2(index)
+        else:
+            rate = deceleration
+        if rate <= 0:
+            demand = goal_rad_s
+        else:
+            change = rate * dt_s
+            demand = max(demand - change, min(demand + change, goal_rad_s))
+        self._demand_rad_s = demand
+        return demand
 
     def _velocity_command(self) -> float:
         per_rad = self.units_per_rad

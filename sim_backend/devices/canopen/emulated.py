@@ -51,9 +51,11 @@ from typing import Any, Final
 import can
 import can.interfaces.virtual
 import canopen
+from canopen import objectdictionary
 from canopen.network import PeriodicMessageTask
 from canopen.objectdictionary import ODVariable
 from canopen.sdo.exceptions import SdoAbortedError
+from canopen.sdo.server import SdoServer
 
 from herdsman.config.hardware import BusConfig
 from herdsman.controller.hal.errors import SpecError
@@ -67,7 +69,6 @@ from herdsman.drivers.canopen.codec import (
 from herdsman.drivers.canopen.eds import object_dictionary, resolve_eds
 from herdsman.drivers.canopen.objects import (
     COB,
-    EMCY_BASE,
     MODE_OF_OPERATION,
     DriveState,
     NmtCommand,
@@ -97,6 +98,38 @@ _LIVE_OBJECTS: Final = frozenset(
     }
 )
 _SUPPORTED_MODES: Final = frozenset(int(mode) for mode in MODE_OF_OPERATION.values())
+_NOT_VALID: Final = 0x80000000
+_SDO_ENDS_SEGMENTS: Final = 0x01  # "c" bit of a segment: no more segments
+_SDO_EXPEDITED: Final = 0x02
+_SDO_SIZE_SPECIFIED: Final = 0x01
+_CCS_DOWNLOAD_SEGMENT: Final = 0x00
+_CCS_INITIATE_DOWNLOAD: Final = 0x20
+_CCS_INITIATE_UPLOAD: Final = 0x40
+_CCS_UPLOAD_SEGMENT: Final = 0x60
+_CCS_ABORT: Final = 0x80
+_CCS_BLOCK_UPLOAD: Final = 0xA0
+_CCS_BLOCK_DOWNLOAD: Final = 0xC0
+_ABORT_COMMAND: Final = 0x05040001
+_ABORT_LENGTH_TOO_HIGH: Final = 0x06070012
+_ABORT_LENGTH_TOO_LOW: Final = 0x06070013
+_ABORT_CANNOT_MAP: Final = 0x06040041
+_ABORT_MAP_TOO_LONG: Final = 0x06040042
+_ABORT_INCOMPATIBLE: Final = 0x06040043
+_ABORT_INVALID_VALUE: Final = 0x06090030
+_ABORT_VALUE_TOO_HIGH: Final = 0x06090031
+_ABORT_VALUE_TOO_LOW: Final = 0x06090032
+_ABORT_NO_OBJECT: Final = 0x06020000
+_ABORT_WRITE_READ_ONLY: Final = 0x06010002
+_MAX_PDO_BITS: Final = 64
+_MAX_MAPPED: Final = 8
+_PDO_ASYNC_TYPES: Final = frozenset({254, 255})
+_RPDO_TYPES: Final = frozenset({*range(241), 254, 255})
+_TPDO_TYPES: Final = frozenset({*range(241), 252, 253, 254, 255})
+_QUICK_STOP_OPTIONS: Final = range(9)
+_ABORT_CONNECTION_OPTIONS: Final = range(4)
+_ACCELERATIONS: Final = frozenset(
+    {Obj.PROFILE_ACCELERATION, Obj.PROFILE_DECELERATION, Obj.QUICK_STOP_DECELERATION}
+)
 
 
 @dataclass
@@ -192,6 +225,138 @@ class _EmulatorNetwork(canopen.Network):
         return _ClockedMessage(self._emulator.schedule, can_id, bytes(data), period, self.bus)
 
 
+class _DriveNode(canopen.LocalNode):
+    """canopen's ``LocalNode`` with CiA 301 length abort codes and a stricter SDO server."""
+
+    def __init__(self, node_id: int, od: objectdictionary.ObjectDictionary) -> None:
+        super().__init__(node_id, od)
+        self.sdo = _SdoServer(0x600 + node_id, 0x580 + node_id, self)
+
+    def set_data(
+        self, index: int, subindex: int, data: bytes, check_writable: bool = False
+    ) -> None:
+        """Store a value; a length that is not the object's: 0x06070012 / 0x06070013.
+
+        Raises:
+            SdoAbortedError: no such object, read-only, wrong length, or refused by a
+                write callback.
+        """
+        obj = self._find_object(index, subindex)  # type: ignore[no-untyped-call]
+        if obj.data_type in objectdictionary.NUMBER_TYPES:
+            bits = 8 * len(data)
+            if bits > len(obj):
+                raise SdoAbortedError(_ABORT_LENGTH_TOO_HIGH)
+            if bits < len(obj):
+                raise SdoAbortedError(_ABORT_LENGTH_TOO_LOW)
+        super().set_data(index, subindex, data, check_writable)
+
+
+class _SdoServer(SdoServer):
+    """The drive's SDO server (CiA 301 §7.2.4): expedited and segmented transfers.
+
+    Differences from canopen's server, as a device behaves: an abort names the request's
+    multiplexer (index, subindex), or 0 for a request that has none (a bad command
+    specifier, a segment with no transfer in progress); block transfers are refused with
+    0x05040001 (this drive implements none, CiA 301 allows a server without them); a
+    segmented download is checked (object exists, writable, indicated size) when it
+    starts; requests that are not 8 bytes are refused.
+    """
+
+    def __init__(self, rx_cobid: int, tx_cobid: int, node: canopen.LocalNode) -> None:
+        super().__init__(rx_cobid, tx_cobid, node)  # type: ignore[no-untyped-call]
+        self._transfer: str | None = None
+        self._aborted = False
+
+    def _refuse(self, code: int, index: int = 0, subindex: int = 0) -> None:
+        self._index, self._subindex = index, subindex
+        self.abort(code)
+
+    def abort(self, abort_code: int = 0x08000000) -> None:
+        """Send an SDO abort for the current request and end the transfer."""
+        self._transfer = None
+        self._buffer = None
+        self._aborted = True
+        if self._index is None:
+            self._index, self._subindex = 0, 0
+        super().abort(abort_code)  # type: ignore[no-untyped-call]
+
+    def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """Serve one SDO request (the caller ensures the node may answer SDOs)."""
+        if len(data) != 8:
+            self._refuse(_ABORT_COMMAND)
+            return
+        command = data[0]
+        ccs = command & 0xE0
+        index = int.from_bytes(data[1:3], "little")
+        subindex = data[3]
+        if ccs == _CCS_ABORT:
+            self._transfer = None
+            self._buffer = None
+            return
+        if ccs in (_CCS_BLOCK_UPLOAD, _CCS_BLOCK_DOWNLOAD):
+            self._refuse(_ABORT_COMMAND, index, subindex)
+            return
+        if ccs in (_CCS_INITIATE_UPLOAD, _CCS_INITIATE_DOWNLOAD):
+            self._transfer = None
+            self._buffer = None
+            self._index, self._subindex = index, subindex
+            segmented = ccs == _CCS_INITIATE_DOWNLOAD and not command & _SDO_EXPEDITED
+            if segmented and not self._start_download(command, data, index, subindex):
+                return
+        elif ccs == _CCS_UPLOAD_SEGMENT:
+            if self._transfer != "upload":
+                self._refuse(_ABORT_COMMAND)
+                return
+        elif ccs == _CCS_DOWNLOAD_SEGMENT:
+            if self._transfer != "download":
+                self._refuse(_ABORT_COMMAND)
+                return
+        else:
+            self._refuse(_ABORT_COMMAND)
+            return
+        self._aborted = False
+        super().on_request(can_id, data, timestamp)  # type: ignore[no-untyped-call]
+        self._after(ccs, command)
+
+    def _start_download(self, command: int, data: bytearray, index: int, subindex: int) -> bool:
+        try:
+            obj = self._node._find_object(index, subindex)
+        except SdoAbortedError as err:
+            self.abort(err.code)
+            return False
+        if not obj.writable:
+            self.abort(_ABORT_WRITE_READ_ONLY)
+            return False
+        if command & _SDO_SIZE_SPECIFIED and obj.data_type in objectdictionary.NUMBER_TYPES:
+            size = int.from_bytes(data[4:8], "little")
+            if 8 * size != len(obj):
+                self.abort(_ABORT_LENGTH_TOO_HIGH if 8 * size > len(obj) else _ABORT_LENGTH_TOO_LOW)
+                return False
+        return True
+
+    def _after(self, ccs: int, command: int) -> None:
+        """Track the segmented transfer in progress after a request was served."""
+        if self._aborted:
+            self._transfer = None
+        elif ccs == _CCS_INITIATE_UPLOAD:
+            self._transfer = "upload" if self._buffer else None
+        elif ccs == _CCS_INITIATE_DOWNLOAD:
+            self._transfer = None if command & _SDO_EXPEDITED else "download"
+        else:
+            upload_done = ccs == _CCS_UPLOAD_SEGMENT and not self._buffer
+            download_done = ccs == _CCS_DOWNLOAD_SEGMENT and command & _SDO_ENDS_SEGMENTS
+            if upload_done or download_done:
+                self._transfer = None
+
+
+@dataclass
+class _TpdoState:
+    """What an asynchronous TPDO last sent, and when (emulated seconds)."""
+
+    data: bytes | None = None
+    sent_s: float = -1e9
+
+
 class EmulatedCia402Node:
     """One emulated drive: a canopen ``LocalNode`` from the EDS and a CiA 402 drive model.
 
@@ -219,8 +384,8 @@ class EmulatedCia402Node:
         self.node_id = node_id
         self._network = network
         self._now_s = now_s
-        self.node = canopen.LocalNode(node_id, object_dictionary(eds_path, node_id))
-        self.drive = Cia402Drive(self._parameter, motor=motor)
+        self.node = _DriveNode(node_id, object_dictionary(eds_path, node_id))
+        self.drive = Cia402Drive(self._parameter, motor=motor, error_reset=self._error_reset)
         self.node.add_read_callback(self._on_read)  # type: ignore[no-untyped-call]
         self.node.add_write_callback(self._on_write)  # type: ignore[no-untyped-call]
         network.add_node(self.node)
@@ -229,7 +394,8 @@ class EmulatedCia402Node:
         network.unsubscribe(COB.NMT, self.node.nmt.on_command)
         self.last_rpdo_s = 0.0
         self.sync_count = 0
-        self._sent_async: dict[int, bytes] = {}
+        self._sent_async: dict[int, _TpdoState] = {}
+        self._tpdo_cache: list[tuple[int, int, int, int, int]] | None = None
         self.rpdo_deadline_trips = 0
         self.node.nmt.send_command(NmtCommand.RESET_NODE)  # boot-up on power-on
         self.node.nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)
@@ -273,20 +439,116 @@ class EmulatedCia402Node:
         return int(getters[index]())
 
     def _on_write(self, *, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
+        """A write by SDO or RPDO, before it is stored: checks, then the drive."""
+        value = int(od.decode_raw(data))
+        if 0x1000 <= index < 0x2000:
+            self._check_communication(index, subindex, value)
+            self._tpdo_cache = None
+            return
         drive = self.drive
         if index == Obj.CONTROLWORD:
-            drive.write_controlword(int(od.decode_raw(data)))
+            drive.write_controlword(value)
         elif index == Obj.MODES_OF_OPERATION:
-            mode = int(od.decode_raw(data))
-            if mode not in _SUPPORTED_MODES:
-                raise SdoAbortedError(0x06090030)  # invalid value for parameter
-            drive.mode = mode
+            if value not in _SUPPORTED_MODES:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)
+            drive.mode = value
         elif index == Obj.TARGET_VELOCITY:
-            drive.target_velocity_units = int(od.decode_raw(data))
+            drive.target_velocity_units = value
         elif index == Obj.TARGET_POSITION:
-            drive.target_position_units = int(od.decode_raw(data))
+            drive.target_position_units = value
         elif index == Obj.TARGET_TORQUE:
-            drive.target_torque_permille = int(od.decode_raw(data))
+            drive.target_torque_permille = value
+        elif index == Obj.QUICK_STOP_OPTION and value not in _QUICK_STOP_OPTIONS:
+            raise SdoAbortedError(_ABORT_INVALID_VALUE)  # CiA 402 §10.3.4: 0-8 defined
+        elif index == Obj.ABORT_CONNECTION_OPTION and value not in _ABORT_CONNECTION_OPTIONS:
+            raise SdoAbortedError(_ABORT_INVALID_VALUE)  # CiA 402 §10.3.1: 0-3 defined
+        elif index in _ACCELERATIONS and value == 0:
+            raise SdoAbortedError(_ABORT_VALUE_TOO_LOW)  # a ramp of 0 would never move
+
+    def _check_communication(self, index: int, subindex: int, value: int) -> None:
+        """CiA 301 §7.5.2 rules for the communication objects (raise the abort code).
+
+        Raises:
+            SdoAbortedError: the write is refused.
+        """
+        if index == Obj.COB_ID_SYNC:
+            # Bit 30: SYNC producer (this drive only consumes SYNC); bit 29: 29-bit id.
+            if value & 0x60000000:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)
+        elif index == Obj.COB_ID_EMCY:
+            current = self._parameter(index, 0)
+            if value & 0x20000000:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)
+            changed = (value ^ current) & 0x1FFFFFFF
+            if changed and not current & _NOT_VALID and not value & _NOT_VALID:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)  # id change while valid
+        elif Obj.RPDO1_COMMUNICATION <= index < 0x1A00:
+            if index >= Obj.RPDO1_MAPPING and index < Obj.TPDO1_COMMUNICATION:
+                self._check_mapping(index, subindex, value, receive=True)
+            elif index >= Obj.RPDO1_MAPPING + 0x200:
+                self._check_pdo_communication(index, subindex, value, receive=False)
+            else:
+                self._check_pdo_communication(index, subindex, value, receive=True)
+        elif Obj.TPDO1_MAPPING <= index < 0x1C00:
+            self._check_mapping(index, subindex, value, receive=False)
+
+    def _check_pdo_communication(
+        self, index: int, subindex: int, value: int, *, receive: bool
+    ) -> None:
+        valid = not self._parameter(index, 1) & _NOT_VALID
+        if subindex == 1:
+            if value & 0x20000000:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)  # no 29-bit ids here
+            changed = (value ^ self._parameter(index, 1)) & 0x1FFFFFFF
+            if valid and not value & _NOT_VALID and changed:
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)  # §7.5.2.35: id while valid
+            if not value & _NOT_VALID:
+                mapping = index + 0x200
+                bits = sum(entry.bits for entry in self._mapping(mapping))
+                if bits > _MAX_PDO_BITS:
+                    raise SdoAbortedError(_ABORT_MAP_TOO_LONG)
+        elif subindex == 2:
+            if value not in (_RPDO_TYPES if receive else _TPDO_TYPES):
+                raise SdoAbortedError(_ABORT_INVALID_VALUE)
+        elif subindex == 3 and valid:
+            raise SdoAbortedError(_ABORT_INVALID_VALUE)  # inhibit time only while invalid
+
+    def _check_mapping(self, index: int, subindex: int, value: int, *, receive: bool) -> None:
+        """CiA 301 §7.5.2.36: map only while the PDO is not valid and sub-index 0 is 0."""
+        communication = index - 0x200
+        if not self._parameter(communication, 1) & _NOT_VALID:
+            raise SdoAbortedError(_ABORT_INCOMPATIBLE)
+        if subindex == 0:
+            if value > _MAX_MAPPED:
+                raise SdoAbortedError(_ABORT_VALUE_TOO_HIGH)
+            bits = 0
+            for sub in range(1, value + 1):
+                entry = self._parameter(index, sub)
+                self._check_mapped_object(entry, receive=receive)
+                bits += entry & 0xFF
+            if bits > _MAX_PDO_BITS:
+                raise SdoAbortedError(_ABORT_MAP_TOO_LONG)
+            return
+        if self._parameter(index, 0):
+            raise SdoAbortedError(_ABORT_INCOMPATIBLE)  # sub-index 0 must be 0 first
+        self._check_mapped_object(value, receive=receive)
+
+    def _check_mapped_object(self, entry: int, *, receive: bool) -> None:
+        if entry == 0:
+            raise SdoAbortedError(_ABORT_CANNOT_MAP)
+        try:
+            variable = self._variable(entry >> 16, entry >> 8 & 0xFF)
+        except KeyError:
+            raise SdoAbortedError(_ABORT_NO_OBJECT) from None
+        allowed = variable.writable if receive else variable.readable
+        if not variable.pdo_mappable or not allowed:
+            raise SdoAbortedError(_ABORT_CANNOT_MAP)
+        if entry & 0xFF != len(variable):
+            raise SdoAbortedError(_ABORT_INCOMPATIBLE)
+
+    def _error_reset(self) -> None:
+        """Fault reset (CiA 301 §7.2.7): EMCY 0x0000 'error reset or no error'."""
+        self.send_emcy(EmcyMessage(0x0000, self.drive.error_register))
 
     # --- PDOs ----------------------------------------------------------------------------
 
@@ -343,32 +605,78 @@ class EmulatedCia402Node:
         if number == 0:
             self.last_rpdo_s = self._now_s()
 
-    def tpdo_frames(self, *, on_sync: bool) -> list[tuple[int, bytes]]:
-        """The TPDOs due now: synchronous ones on a SYNC, changed event-driven ones else."""
+    def _tpdos(self) -> list[tuple[int, int, int, int, int]]:
+        """Valid TPDOs: (number, COB-ID, transmission type, inhibit 100 µs, event timer ms)."""
+        if self._tpdo_cache is None:
+            found = []
+            for number in range(self._pdo_count(Obj.TPDO1_COMMUNICATION)):
+                communication = Obj.TPDO1_COMMUNICATION + number
+                cob_id = self._cob_id(communication)
+                if cob_id is None:
+                    continue
+                found.append(
+                    (
+                        number,
+                        cob_id,
+                        self._parameter(communication, 2),
+                        self._parameter(communication, 3),
+                        self._parameter(communication, 5),
+                    )
+                )
+            self._tpdo_cache = found
+        return self._tpdo_cache
+
+    def _tpdo_data(self, number: int) -> bytes:
+        entries = self._mapping(Obj.TPDO1_MAPPING + number)
+        return b"".join(self.node.get_data(e.index, e.subindex)[: e.bits // 8] for e in entries)
+
+    @property
+    def has_async_tpdo(self) -> bool:
+        """A valid TPDO of transmission type 254/255 exists (checked every emulation step)."""
+        return any(kind in _PDO_ASYNC_TYPES for _, _, kind, _, _ in self._tpdos())
+
+    def tpdo_frames(self, *, on_sync: bool, now_s: float = 0.0) -> list[tuple[int, bytes]]:
+        """The TPDOs due now (CiA 301 §7.2.2.4, transmission types; only OPERATIONAL).
+
+        On a SYNC: the synchronous ones (type 0 only when their data changed, 1-240 every
+        n-th SYNC). Otherwise the event-driven ones (254, 255): when their data changed
+        and the inhibit time (0x18xx:3, 100 µs) has passed since the last one, or when the
+        event timer (0x18xx:5, ms) has elapsed since the last one.
+        """
         if self.node.nmt.state != "OPERATIONAL":
             return []
         frames = []
-        for number in range(self._pdo_count(Obj.TPDO1_COMMUNICATION)):
-            communication = Obj.TPDO1_COMMUNICATION + number
-            cob_id = self._cob_id(communication)
-            if cob_id is None:
-                continue
-            kind = self._parameter(communication, 2)
+        for number, cob_id, kind, inhibit, timer_ms in self._tpdos():
             synchronous = kind <= 240
             if synchronous != on_sync:
                 continue
             if synchronous and kind > 1 and self.sync_count % kind:
                 continue
-            entries = self._mapping(Obj.TPDO1_MAPPING + number)
-            data = b"".join(
-                self.node.get_data(e.index, e.subindex)[: e.bits // 8] for e in entries
-            )
-            if not synchronous:
-                if self._sent_async.get(number) == data:
+            if not synchronous and kind not in _PDO_ASYNC_TYPES:
+                continue  # 252 / 253: on remote request only, not modelled
+            data = self._tpdo_data(number)
+            state = self._sent_async.setdefault(number, _TpdoState())
+            if synchronous:
+                if kind == 0 and state.data == data:
                     continue
-                self._sent_async[number] = data
+            else:
+                since_s = now_s - state.sent_s
+                changed = state.data != data and since_s >= inhibit * 1e-4 - 1e-9
+                timed = timer_ms > 0 and since_s >= timer_ms / 1000.0 - 1e-9
+                if not (changed or timed):
+                    continue
+            state.data, state.sent_s = data, now_s
             frames.append((cob_id, data))
         return frames
+
+    def sync_cob_id(self) -> int:
+        """The COB-ID this drive takes as SYNC (0x1005 bits 0-10)."""
+        return self._parameter(Obj.COB_ID_SYNC, 0) & 0x7FF
+
+    @property
+    def stopped(self) -> bool:
+        """NMT STOPPED: only NMT and heartbeat (CiA 301 §7.3.2.2, services per state)."""
+        return bool(self.node.nmt.state == "STOPPED")
 
     def check_deadline(self, now_s: float) -> None:
         """RPDO1 deadline monitoring (0x1400:5) while OPERATION ENABLED."""
@@ -402,6 +710,7 @@ class EmulatedCia402Node:
         if command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
             nmt.stop_heartbeat()  # type: ignore[no-untyped-call]
             self._sent_async.clear()
+            self._tpdo_cache = None
             nmt.send_command(command)  # INITIALISING: the boot-up message
             nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)
             return
@@ -410,8 +719,11 @@ class EmulatedCia402Node:
             self.last_rpdo_s = self._now_s()
 
     def send_emcy(self, message: EmcyMessage) -> None:
-        """Send an EMCY from this node."""
-        self._network.send_message(EMCY_BASE + self.node_id, encode_emcy(message))
+        """Send an EMCY on 0x1014's COB-ID (CiA 301 §7.2.7; none while STOPPED or not valid)."""
+        cob_id = self._parameter(Obj.COB_ID_EMCY, 0)
+        if self.stopped or cob_id & _NOT_VALID:
+            return
+        self._network.send_message(cob_id & 0x7FF, encode_emcy(message))
 
     def restart(self) -> None:
         """The drive resets itself (brown-out, watchdog): as a power-on."""
@@ -527,12 +839,22 @@ class CanOpenEmulatedBus:
                     emulated.drive.step(step_s)
                 self._time_s += step_s
                 self._send_due_periodic()
+                self._send_async_tpdos(every_step=True)
             self._time_s = max(self._time_s, until_s)
             for emulated in self.nodes.values():
                 if emulated.node_id not in self.faults.silent:
                     emulated.check_deadline(self._time_s)
-                    for cob_id, data in emulated.tpdo_frames(on_sync=False):
-                        self._network.send_message(cob_id, data)
+            self._send_async_tpdos(every_step=False)
+
+    def _send_async_tpdos(self, *, every_step: bool) -> None:
+        """Event-driven TPDOs; per step only for drives that have one (they are rare)."""
+        for emulated in self.nodes.values():
+            if emulated.node_id in self.faults.silent:
+                continue
+            if every_step and not emulated.has_async_tpdo:
+                continue
+            for cob_id, data in emulated.tpdo_frames(on_sync=False, now_s=self._time_s):
+                self._network.send_message(cob_id, data)
 
     def hardware_fault(self, device_id: int) -> None:
         """The drive overheats: EMCY 0x4310 and FAULT (fault reset works once it cooled)."""
@@ -643,17 +965,20 @@ class CanOpenEmulatedBus:
                 if target in (0, node_id) and node_id not in self.faults.silent:
                     emulated.on_nmt(command)
             return
-        if can_id == COB.SYNC:
-            for node_id, emulated in self.nodes.items():
-                if node_id in self.faults.silent:
-                    continue
+        synced = False
+        for node_id, emulated in self.nodes.items():
+            if node_id in self.faults.silent or emulated.stopped:
+                continue
+            if can_id == emulated.sync_cob_id() and len(data) <= 1:
+                synced = True
                 emulated.sync_count += 1
-                for cob_id, frame in emulated.tpdo_frames(on_sync=True):
+                for cob_id, frame in emulated.tpdo_frames(on_sync=True, now_s=self._time_s):
                     self._network.send_message(cob_id, frame)
+        if synced:
             return
         node_id = can_id & 0x7F
         emulated_node = self.nodes.get(node_id)
-        if emulated_node is None or node_id in self.faults.silent:
+        if emulated_node is None or node_id in self.faults.silent or emulated_node.stopped:
             return
         rpdos = emulated_node.rpdo_cob_ids()
         if can_id in rpdos:
