@@ -1,16 +1,19 @@
 """One emulated ODrive axis: its state machine, its controller settings, its motor.
 
-What it models (ODrive firmware 0.6.x behaviour as documented; see
-:mod:`herdsman.drivers.odrive.protocol`):
+What it models (ODrive firmware 0.6.x behaviour as documented; the CAN side and the table
+of what is modelled are in :mod:`herdsman.sim_backend.devices.odrive.emulated`):
 
-* States IDLE and CLOSED_LOOP_CONTROL. A request for closed loop with active errors is
-  refused (the axis stays IDLE, procedure result DISARMED); any other requested state is
-  refused with INVALID_STATE. An error disarms the axis (IDLE) and stays active until
-  Clear_Errors — unless it is *persistent* (the cause is still there), then Clear_Errors
-  cannot clear it.
-* Control modes velocity / position / torque with passthrough input; entering closed loop
-  sets the position input to the present position (as the firmware does, so arming never
-  jumps).
+* States IDLE, CLOSED_LOOP_CONTROL and FULL_CALIBRATION_SEQUENCE (BUSY for
+  ``calibration_s``, then IDLE, calibrated). Closed loop is refused with active errors
+  (the axis stays IDLE, procedure result DISARMED) and on an uncalibrated axis
+  (NOT_CALIBRATED); any other requested state is refused with INVALID_STATE. An error
+  disarms the axis (IDLE) and stays active until Clear_Errors — unless it is
+  *persistent* (the cause is still there), then Clear_Errors cannot clear it.
+* Control modes velocity / position / torque; input modes PASSTHROUGH, VEL_RAMP,
+  TORQUE_RAMP and TRAP_TRAJ (a trapezoidal move with the trajectory's velocity,
+  acceleration and deceleration limits; the heartbeat's trajectory-done flag is clear
+  while it runs). Entering closed loop sets the position input to the present position
+  (as the firmware does, so arming never jumps).
 * The watchdog (``config.watchdog_timeout`` with ``enable_watchdog``): any frame addressed
   to the axis feeds it; in closed loop, a gap longer than the timeout disarms the axis with
   WATCHDOG_TIMER_EXPIRED. Off by default, as on a new ODrive.
@@ -19,8 +22,9 @@ What it models (ODrive firmware 0.6.x behaviour as documented; see
   encoder count restarted at 0; the shaft keeps its physical angle.
 * The motor, like the emulated Dynamixel servo's: the velocity loop is a first-order lag
   with the robot type's ``motor_time_constant_s``; the position loop commands speed
-  ``error / (2 τ)``; torque control accelerates an inertia; an IDLE shaft coasts down with
-  the same time constant. Velocity is clamped to ``vel_limit``.
+  ``vel_ff + error / (2 τ)``; torque control accelerates an inertia; an IDLE shaft coasts
+  down with the same time constant. Velocity is clamped to ``vel_limit``, torque to
+  ``current_lim`` × torque constant; a torque feed-forward adds to the loop's torque.
 """
 
 from __future__ import annotations

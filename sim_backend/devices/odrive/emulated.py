@@ -5,10 +5,70 @@ protocol ``"odrive_can"``. It opens two endpoints of one virtual channel named u
 instance: its own (the axes) and the driver's, which it hands over as ``port`` (and points
 the bus table at, interface ``"virtual"``). Frames from the driver are handled by the axes
 as they are sent (the driver's endpoint hands every sent frame to the axes before
-``send`` returns, so no emulator thread exists): commands change the axis, RTR requests
-for ``Get_*`` messages are answered. Cyclic messages — heartbeat, encoder estimates, and
-Get_Torques if enabled — are sent at their rates in *emulated* time by :meth:`advance`,
-between sub-steps of at most 1 ms of the motors.
+``send`` returns, so no emulator thread exists); frames from any other endpoint of the
+channel are handled at the next :meth:`~ODriveEmulatedBus.advance`. Cyclic messages are
+sent at each axis's configured rates in *emulated* time by :meth:`advance`, between
+sub-steps of at most 1 ms of the motors.
+
+What follows the ODrive documentation, "CAN Protocol" (CAN Simple, firmware 0.6.x; ids
+``node_id << 5 | cmd_id``, little-endian, float32), and what does not:
+
+==============================  ===================================================
+Feature                         Emulated
+==============================  ===================================================
+Heartbeat 0x001, cyclic         modelled: Axis_Error, Axis_State, Procedure_Result,
+                                Trajectory_Done_Flag (byte 6 bit 0) at
+                                ``heartbeat_msg_rate_ms`` (default 100 ms)
+Encoder estimates 0x009         modelled: cyclic at ``encoder_msg_rate_ms`` (default
+                                10 ms) and on request; float32 turns, turns/s
+Get_Torques 0x01C               modelled: cyclic if ``torques_msg_rate_ms`` > 0, and
+                                on request (target, estimate)
+Get_* requests                  modelled: a remote frame, or a data frame with no
+                                payload, is answered with one data frame (DLC 8)
+Get_Version 0x000               modelled (firmware 0.6.11, an S1-like board)
+Get_Error 0x003                 modelled: Active_Errors, Disarm_Reason
+Get_Iq 0x014                    modelled: setpoint and measured current (torque / Kt)
+Get_Temperature 0x015           modelled as constant 40 °C (FET, motor)
+Get_Bus_Voltage_Current 0x017   modelled: 24 V, current = shaft power / 24 V (lossless)
+Get_Powers 0x01D                modelled: electrical = mechanical power (lossless)
+Estop 0x002                     modelled: ESTOP_REQUESTED, axis IDLE until cleared
+Clear_Errors 0x018              modelled (payload optional); the identify LED is not
+Set_Axis_State 0x007            modelled: IDLE, CLOSED_LOOP_CONTROL,
+                                FULL_CALIBRATION_SEQUENCE (BUSY, then IDLE SUCCESS)
+Closed loop with errors         refused like the device: IDLE, result DISARMED
+Closed loop uncalibrated        refused like the device: IDLE, result NOT_CALIBRATED
+Other requested states          refused: result INVALID_STATE (not modelled)
+Set_Controller_Mode 0x00B       modelled: torque / velocity / position control with
+                                PASSTHROUGH, VEL_RAMP (``vel_ramp_rate``),
+                                TORQUE_RAMP (``torque_ramp_rate``), TRAP_TRAJ
+                                (position); voltage control and other input modes
+                                not modelled: the frame is ignored
+Set_Input_Pos 0x00C             modelled with Vel_FF and Torque_FF (int16, 0.001)
+Set_Input_Vel 0x00D             modelled with Torque_FF
+Set_Input_Torque 0x00E          modelled; torque clamped to current_lim × Kt
+Set_Limits 0x00F                modelled: velocity and current limits on the motor
+Set_Traj_Vel_Limit 0x011,       modelled: the trapezoidal trajectory's limits
+Set_Traj_Accel_Limits 0x012
+Set_Traj_Inertia 0x013          stored, not modelled (no effect on the motor)
+Set_Absolute_Position 0x019     modelled: the encoder reads the given position
+Set_Pos_Gain 0x01A,             stored, not modelled (the loop is a first-order lag
+Set_Vel_Gains 0x01B             with the robot type's time constant)
+Reboot 0x016                    modelled: Action 0 reboot, 1 save_configuration
+                                (then reboot), 2 erase_configuration (then reboot,
+                                uncalibrated); silent for ``reboot_s``
+Enter_DFU_Mode 0x01F            modelled: the node goes silent (until power cycle,
+                                :meth:`ODriveEmulatedBus.reboot`)
+Watchdog                        modelled (``watchdog_timeout``, any frame feeds it)
+RxSdo/TxSdo 0x004/0x005,        not modelled: ignored
+Address 0x006
+Unknown command ids             ignored like the device (0x008, 0x00A, 0x010, 0x01E)
+Command with a short payload    ignored (fewer bytes than its fields need); longer
+                                payloads up to 8 bytes are accepted
+NaN in a float command field    ignored (not modelled)
+Wire time (``wire_time=True``)  modelled: every frame takes :func:`frame_time_s`
+                                (worst-case stuffing) at the bus bit rate
+Bus arbitration, error frames   not modelled
+==============================  ===================================================
 
 Determinism: the driver reads its endpoint through a Notifier thread. Before it returns,
 :meth:`ODriveEmulatedBus.advance` waits until every frame the axes sent has been handled by
@@ -19,7 +79,7 @@ Fault injection (per node): :meth:`silence` (sends and hears nothing), :meth:`st
 error bits, e.g. motor over-temperature, DC bus over-voltage), :meth:`drop_frames` and
 :meth:`corrupt_frames` (a fraction of the node's frames lost, or arriving with a wrong data
 length or a NaN payload — what gets past the CAN controller's CRC, which discards bit
-errors on a real bus), :meth:`reboot` (comes back IDLE with default settings).
+errors on a real bus), :meth:`reboot` (comes back IDLE with its saved settings).
 """
 
 from __future__ import annotations
@@ -137,7 +197,12 @@ class TrackedVirtualBus(VirtualBus):
             # Short waits: a reader that stopped (its Notifier was stopped) sends no notice.
             for _ in range(max(1, int(timeout_s / 0.05))):
                 reader = self._reader
-                if reader is None or not reader.is_alive() or self._handled >= target:
+                if (
+                    reader is None
+                    or reader is threading.current_thread()  # its own frames: nothing to wait
+                    or not reader.is_alive()
+                    or self._handled >= target
+                ):
                     return True
                 self._cond.wait(0.05)
             return False
@@ -491,16 +556,13 @@ class ODriveEmulatedBus:
         """Save ``config.can.*_msg_rate_ms`` of an axis (0 = off), as odrivetool would."""
         with self._lock:
             axis = self.axes[device_id]
-            changes = {
-                name: float(value)
-                for name, value in (
-                    ("heartbeat_period_s", heartbeat_period_s),
-                    ("encoder_period_s", encoder_period_s),
-                    ("torques_period_s", torques_period_s),
-                )
-                if value is not None
-            }
-            axis.settings = dataclasses.replace(axis.settings, **changes)
+            settings = axis.settings
+            axis.settings = dataclasses.replace(
+                settings,
+                heartbeat_period_s=_given(heartbeat_period_s, settings.heartbeat_period_s),
+                encoder_period_s=_given(encoder_period_s, settings.encoder_period_s),
+                torques_period_s=_given(torques_period_s, settings.torques_period_s),
+            )
             self._due[device_id].clear()
 
 
@@ -527,6 +589,10 @@ def rig_heartbeat_period_s(bus: BusConfig) -> float:
     """
     quarter_ms = math.floor(bus.heartbeat_timeout_s / 4.0 * 1000.0 + 1e-9)
     return max(1, min(_FIRMWARE_HEARTBEAT_MS, quarter_ms)) / 1000.0
+
+
+def _given(value: float | None, default: float) -> float:
+    return default if value is None else float(value)
 
 
 def _period_s(axis: EmulatedAxis, command: Command) -> float:
