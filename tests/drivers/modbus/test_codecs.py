@@ -125,3 +125,20 @@ def test_a_broken_map_names_the_key() -> None:
         )
     with pytest.raises(UnknownModelError, match=r"no Modbus register map 'nope\.toml'"):
         load_map("nope.toml")
+
+
+def test_register_access_and_power_on_default_are_checked() -> None:
+    base = {"address": [1], "type": "u16"}
+    for extra, message in (
+        ({"access": "wo"}, r"registers\.fault\.access: must be 'ro' or 'rw'"),
+        ({"default": 70000}, r"registers\.fault\.default: must be an integer"),
+    ):
+        with pytest.raises(UnknownModelError, match=message):
+            parse_map(
+                {"axes": 1, "counts_per_turn": 4096, "registers": {"fault": base | extra}},
+                source="mine.toml",
+            )
+    zlac = load_map("ZLAC8015D")
+    assert zlac.registers["actual_velocity"].access == "ro"
+    assert zlac.registers["accel_time"].default == 500
+    assert zlac.registers["bus_voltage"].si_per_raw == pytest.approx(0.01)

@@ -105,3 +105,36 @@ def test_the_emulator_leaves_no_thread_behind(protocol: str, configure: bool) ->
         assert any(t.name == "modbus emulator line" for t in threading.enumerate())
     plant.shutdown()
     assert leaked_threads(before) == []
+
+
+def test_the_speed_reference_ramps_and_slows_to_rest_before_reversing() -> None:
+    drive = enabled_drive()
+    assert drive.write(0x2080, [1000, 1000, 500, 500]) == 0  # accel 1 s, decel 0.5 s per 3000 rpm
+    drive.write(0x2088, [300, 300])
+    drive.advance(0.05)
+    rpm = 60 / (2 * math.pi)
+    assert drive.motors[0].reference_rad_s * rpm == pytest.approx(150.0)
+    drive.advance(0.2)
+    assert drive.motors[0].reference_rad_s * rpm == pytest.approx(300.0)
+    drive.write(0x2088, [(-300) & 0xFFFF, 300])
+    drive.advance(0.225)  # 25 ms of deceleration: 150 rpm down
+    assert drive.motors[0].reference_rad_s * rpm == pytest.approx(150.0)
+    drive.advance(0.25 + 0.05 + 0.1)  # to rest (50 ms), then 100 ms of acceleration
+    assert drive.motors[0].reference_rad_s * rpm == pytest.approx(-300.0)
+    assert drive.motors[1].reference_rad_s * rpm == pytest.approx(300.0)
+
+
+def test_temperatures_rise_with_running_and_bus_voltage_matches_faults() -> None:
+    drive = enabled_drive()
+    words = drive.read(0x20A4, 1)
+    assert words == [(25 << 8) | 25]
+    assert drive.read(0x20B0, 1) == [250]
+    drive.write(0x2088, [3000, 0])
+    drive.advance(1800.0)
+    hot = drive.read(0x20A4, 1)
+    assert isinstance(hot, list)
+    assert 35 <= hot[0] >> 8 <= 40
+    assert hot[0] & 0xFF == 25
+    assert drive.read(0x20A1, 1) == [2400]
+    drive.inject_fault(1, "under-voltage")
+    assert drive.read(0x20A1, 1) == [1600]
