@@ -375,7 +375,7 @@ class ODriveEmulatedBus:
             self._faults[device_id].corrupt_probability = float(probability)
 
     def reboot(self, device_id: int) -> None:
-        """The axis reboots now and comes back IDLE with its default settings."""
+        """The axis reboots (or is power-cycled) now and comes back IDLE with its saved settings."""
         with self._lock:
             self.axes[device_id].reboot()
 
