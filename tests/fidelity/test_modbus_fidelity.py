@@ -332,6 +332,19 @@ def test_modbus_tcp_echoes_the_mbap_header() -> None:
         bus.close()
 
 
+def test_modbus_tcp_ignores_a_frame_whose_protocol_id_is_not_modbus() -> None:
+    """MBAP protocol id ≠ 0 is not Modbus: dropped, no reply — spec V1.1b3 §4.1."""
+    bus = _line("modbus_tcp")
+    host, port = bus.bus_config.port.rsplit(":", 1)
+    try:
+        with socket.create_connection((host, int(port)), timeout=TIMEOUT_S) as conn:
+            conn.sendall(struct.pack(">HHHBBHH", 7, 5, 6, 1, 3, 0x200D, 1))
+            with pytest.raises(TimeoutError):
+                conn.recv(64)
+    finally:
+        bus.close()
+
+
 def test_rtu_wire_time_follows_the_character_and_gap_times() -> None:
     """11 bits a character, t3.5 = 1.75 ms above 19200 baud — serial line v1.02 §2.5.1.1."""
     # Read 10 registers at 115200 baud: 8-byte request, 25-byte reply.

@@ -65,8 +65,8 @@ Frame with a bad CRC (SL §2.5.1.2)                    no reply (pymodbus' RTU f
 3.5-character silence between frames (SL §2.5.1.1)    not modelled on the pty (no baud
                                                       rate); counted in the wire time
 Inter-character timeout t1.5                          not modelled
-MBAP header (AP/TCP §4.1): transaction id echoed,     modelled (pymodbus' TCP framer)
-protocol id 0, length
+MBAP header (AP/TCP §4.1): transaction id echoed,     modelled (pymodbus' TCP framer; a
+protocol id 0, length                                 protocol id ≠ 0 is dropped)
 Communication-loss watchdog 2000h (manual)            modelled, emulated time
 Accel / decel time 2080h–2083h                        modelled: speed reference ramps
 Bus voltage 20A1h, temperatures 20A4h / 20B0h         modelled: plausible, consistent with
