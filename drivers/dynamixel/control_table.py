@@ -19,7 +19,9 @@ XL330-M288     1200    1 mA          0.52 N·m, 103 rpm 5 V   baud rate index 0.
 Common facts (all five): positions are 4096 ticks per turn (``2π/4096`` rad per tick),
 velocities are 0.229 rev/min per unit, Hardware Error Status is address 70 with the bits of
 :class:`HardwareError`, Bus Watchdog is address 98 in 20 ms units (firmware ≥ 38 on X430/540),
-EEPROM items (addresses < 64) can only be written with Torque Enable (64) cleared. FAST SYNC
+EEPROM items (addresses < 64) can only be written with Torque Enable (64) cleared, Backup
+Ready is address 147 and the first indirect block is Indirect Address 1–28 at 168–222 with
+Indirect Data 1–28 at 224–251 (XL330: 1–20 at 168–206 and 208–227). FAST SYNC
 READ (0x8A) exists on X430/X540 from firmware 45 and on X330 from firmware 46 (e-manual,
 Protocol 2.0 page, "Fast Sync Read (0x8A)"); 2XL/2XC dual servos never support it.
 

@@ -16,6 +16,8 @@ Protocol
   mute or whose firmware lacks the instruction, so the driver sees a truncated packet.
 - A servo hears a packet only if it is not mute, not rebooting and (when the transport
   tells the chain its baud rate) set to the same baud rate.
+- CONTROL TABLE BACKUP (0x20) is answered like WRITE (see
+  :meth:`~herdsman.sim_backend.devices.dynamixel.servo.EmulatedServo.backup`).
 - An instruction reaches a servo (and feeds its Bus Watchdog) when it is addressed to its
   ID, to the broadcast ID, or lists it (sync and bulk instructions).
 
@@ -71,6 +73,8 @@ _GROUP_INSTRUCTIONS: Final = _READ_INSTRUCTIONS - {Instruction.READ} | {
     Instruction.BULK_WRITE,
 }
 _FACTORY_RESET_ALL: Final = 0xFF
+CONTROL_TABLE_BACKUP: Final = 0x20
+"""Instruction byte of Control Table Backup (e-manual, Protocol 2.0)."""
 
 
 def wire_time_s(n_bytes: int, baud_rate: int, *, bits_per_byte: int = 10) -> float:
@@ -530,6 +534,8 @@ class ServoChain:
                 return reply if not error else self._status(servo, error)
             elif instruction == Instruction.CLEAR:
                 error = servo.clear(parameters)
+            elif instruction == CONTROL_TABLE_BACKUP:
+                error = servo.backup(parameters)
             else:
                 error = ErrorCode.INSTRUCTION
         except ValueError:

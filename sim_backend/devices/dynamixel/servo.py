@@ -22,10 +22,62 @@ state before every read. The rules a driver relies on (ROBOTIS e-manual, X serie
 - A hardware error (Hardware Error Status (70), see
   :class:`~herdsman.drivers.dynamixel.control_table.HardwareError`) clears Torque Enable when its
   bit is enabled in Shutdown (63), sets the alert bit of every status packet, and refuses
-  Torque Enable = 1 (result fail) until REBOOT.
+  Torque Enable = 1 (result fail) until REBOOT. The servo detects the errors its limit
+  items call for, if Shutdown enables them: Present Temperature above Temperature Limit
+  (31) is overheating, Present Input Voltage outside Min/Max Voltage Limit (34/32) an
+  input voltage error (checked after every write and at power-on / REBOOT, so a limit
+  still violated after REBOOT latches again).
 - REBOOT restores every RAM item to its initial value (torque off, watchdog 0, status
-  return level 2, goal position = present position), clears hardware errors and the
-  multi-turn count; EEPROM items are kept.
+  return level 2, goal position = present position, Indirect Address n = Indirect Data
+  n), clears hardware errors and the multi-turn count; EEPROM items are kept.
+- Indirect Address n (168 + 2n, 2 bytes) names the byte Indirect Data n (224 + n; 208 + n
+  on the XL330) reads and writes; a write through Indirect Data is checked by the rules of
+  the items it lands on (whole items, ranges, torque, watchdog).
+- Present Position (132) is one turn (0–4095) only in Position Control Mode with the
+  torque on; with the torque off it is the multi-turn value in every mode, and turning
+  the torque on in Position Control Mode brings it back inside one turn.
+- CONTROL TABLE BACKUP (0x20, option 1 store / 2 restore, key ``CTRL``) keeps a copy of
+  the EEPROM area that survives REBOOT and sets Backup Ready (147).
+
+Wire time (served chains and :class:`~.transports.InProcessSerial` with ``wire_time``): a
+status arrives ``10·(request bytes)/baud`` after the request started, plus, per answering
+servo in turn, its Return Delay Time (9) and ``10·(status bytes)/baud``. PING at 1 Mbps
+with the initial 500 µs return delay: ``10·(10 + 14)/10⁶ + 500 µs``; a SYNC READ of 4 bytes
+from N servos: ``10·(14 + N)/10⁶ + N·(500 µs + 10·15/10⁶)``.
+
+What is modelled (e-manual sections of the X-series control-table pages and Protocol 2.0):
+
+=============================================  ===========================================
+feature                                        here
+=============================================  ===========================================
+PING, READ, WRITE, REG_WRITE / ACTION          modelled
+SYNC / BULK READ and WRITE, FAST SYNC / BULK   modelled (fast reads from firmware 45/46)
+REBOOT, FACTORY RESET 0x01 / 0x02 / 0xFF       modelled; broadcast 0xFF refused (no status)
+CLEAR option 1 (multi-turn)                    modelled; result fail while moving
+CONTROL TABLE BACKUP store / restore           modelled (EEPROM area only)
+Status Return Level (68) 0 / 1 / 2             modelled
+EEPROM writes with torque on                   refused like the device (access error)
+read-only items, undefined addresses           refused like the device (access error)
+part of an item written                        refused like the device (data length)
+values outside an item's range                 refused like the device (data range)
+goals beyond their limit registers             refused like the device (data limit)
+Torque Enable = 1 with a hardware error        refused (result fail)
+Bus Watchdog (98) trip, goal writes refused    modelled (the shaft stops at once)
+Shutdown (63) / Hardware Error Status (70)     modelled: overheating, input voltage from
+                                               the limits; others by fault injection
+Indirect Address / Data, first block           modelled
+Indirect Address / Data 29–56 (578–661)        not modelled (refused as out of range)
+Present Position one turn / multi-turn         modelled
+Homing Offset, Drive Mode direction bit        modelled
+Drive Mode profile bit (time-based profile)    not modelled (velocity-based only)
+Profile Velocity / Acceleration                modelled as speed and acceleration bounds
+PID gains, feed-forward gains, PWM Slope       stored, not used by the motor model
+Secondary ID (12), Protocol Type (13)          stored; not answered as an ID, no Protocol 1
+LED, Startup Configuration (60)                stored; startup options not applied
+Realtime Tick, Moving, Moving Status           modelled (Moving Status: in-position bit,
+                                               profile-ongoing bit = moving)
+temperature rising with load                   not modelled (constant unless injected)
+=============================================  ===========================================
 
 Motor model (output shaft; ``ω`` speed, ``τ_v`` = ``velocity_time_constant_s``, ``τ_p`` =
 ``position_time_constant_s``, ``τ_s`` stall torque, ``ω₀`` no-load speed, ``J`` inertia,
@@ -44,8 +96,9 @@ Motor model (output shaft; ``ω`` speed, ``τ_v`` = ``velocity_time_constant_s``
 ``k_t = τ_s / i_stall`` and ``d_max`` is PWM Limit / 885. The velocity-loop modes are
 kinematic (the first-order lag the reduced-order plant uses too); their current is the torque
 their motion needs, ``J·Δω/dt + b ω − τ_ext``, divided by ``k_t``. Position Control Mode
-reports 0–4095 and wraps; Extended Position counts turns from the position at power-on,
-reboot or the last mode change. Drive Mode bit 0 reverses the direction of every goal and
+reports 0–4095 and wraps while the torque is on; Extended Position (and every mode with the
+torque off) counts turns from the position at power-on, reboot, CLEAR or the last mode
+change. Drive Mode bit 0 reverses the direction of every goal and
 present value; Homing Offset (20) is added to the present position.
 
 Example::
@@ -112,6 +165,10 @@ _PRESENT_ITEMS: Final = (
     (Item.PRESENT_TEMPERATURE, 146, 1),
 )
 _CLEAR_MULTI_TURN: Final = b"\x01\x44\x58\x4c\x22"  # CLEAR option 1 and its fixed key
+_BACKUP_KEY: Final = b"CTRL"  # Control Table Backup's fixed key after its option byte
+_BACKUP_STORE: Final = 0x01
+_BACKUP_RESTORE: Final = 0x02
+_EEPROM_END: Final = 64
 # While a closed form does not apply yet (the position loop still saturated), this many
 # sub-steps are integrated one by one before it is tried again.
 _STEPS_BETWEEN_JUMP_TRIES: Final = 16
@@ -475,6 +532,7 @@ class EmulatedServo:
             return ErrorCode.ACCESS
         for field in fields:
             value = field.decode(data, field.address - address)
+            error: int
             if field.address in self._indirect_defaults:
                 # Indirect Address: the RAM area up to the last indirect data address.
                 top = min(self.model.indirect_address_max, len(self._memory) - 1)
@@ -537,6 +595,30 @@ class EmulatedServo:
         if abs(self._velocity_rad_s) > self.model.velocity_rad_s_per_unit:
             return ErrorCode.RESULT_FAIL
         self._reset_origin()
+        return ErrorCode.NONE
+
+    def backup(self, parameters: bytes) -> int:
+        """CONTROL TABLE BACKUP (0x20): option 1 stores, option 2 restores, key ``CTRL``.
+
+        The stored copy is the EEPROM area (0–63); it survives REBOOT and FACTORY RESET and
+        sets Backup Ready (147) to 1. Refused with an access error while the torque is on
+        (the EEPROM is write-protected then), result fail when restoring without a backup.
+        """
+        if len(parameters) != 5 or parameters[1:] != _BACKUP_KEY:
+            return ErrorCode.DATA_RANGE
+        if parameters[0] not in (_BACKUP_STORE, _BACKUP_RESTORE):
+            return ErrorCode.DATA_RANGE
+        if self.torque_enabled:
+            return ErrorCode.ACCESS
+        if parameters[0] == _BACKUP_STORE:
+            self._backup = bytes(self._memory[:_EEPROM_END])
+            self._memory[self.model.backup_ready_address] = 1
+            return ErrorCode.NONE
+        if self._backup is None:
+            return ErrorCode.RESULT_FAIL
+        for field in self.model.fields.values():
+            if field.eeprom and field.access == "RW":
+                self._apply_write(field.address, self._backup[field.address : field.end])
         return ErrorCode.NONE
 
     def inject_hardware_error(self, bits: int) -> None:
