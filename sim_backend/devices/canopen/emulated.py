@@ -14,14 +14,60 @@ keeps RPDO data to itself):
 * RPDOs decoded with the mapping the driver wrote (0x1400/0x1600); targets are applied
   before the controlword so a profile-position set-point edge takes the new target; a PDO
   of the wrong length is not processed and answered with EMCY 0x8210 / 0x8220;
-* TPDOs (0x1800/0x1A00 as written) built from the mapped objects on every SYNC for
-  synchronous transmission types, at the end of an :meth:`advance` when their data changed
-  for event-driven ones; only in NMT OPERATIONAL;
+* TPDOs (0x1800/0x1A00 as written) built from the mapped objects on every SYNC (on the
+  COB-ID of 0x1005) for synchronous transmission types, and for event-driven ones (254,
+  255) when their data changed (no sooner than the inhibit time 0x18xx:3 after the last)
+  or when the event timer 0x18xx:5 elapsed, checked every emulation step; only in NMT
+  OPERATIONAL;
 * NMT: start, stop, pre-operational, reset communication (communication objects back to the
-  EDS defaults, boot-up message) and reset node (every object, the drive too);
+  EDS defaults, boot-up message) and reset node (every object, the drive too); in STOPPED
+  the node hears only NMT and sends only heartbeats;
+* EMCY on the COB-ID of 0x1014 (none while bit 31 is set), and EMCY 0x0000 after a fault
+  reset;
 * heartbeats on the emulated clock (0x1017 as written), sent from :meth:`advance`;
 * RPDO deadline monitoring: RPDO1's event timer (0x1400:5, ms) while OPERATION ENABLED; on
-  expiry EMCY 0x8250 and the reaction of 0x6007 (1 fault, 2 disable voltage, 3 quick stop).
+  expiry EMCY 0x8250 and the reaction of 0x6007 (1 fault, 2 disable voltage, 3 quick stop);
+* the SDO server and object checks of a device (abort codes below).
+
+Fidelity to CiA 301 v4.2 and CiA 402 (CiA 61800-7-201); "refused" is what a device that
+lacks the feature answers::
+
+    feature                                          status
+    NMT state machine, services per state (301 7.3.2)    modelled (STOPPED: NMT + heartbeat)
+    boot-up message, reset node / communication           modelled
+    heartbeat producer 0x1017 (301 7.2.8.3.2)             modelled, emulated clock
+    heartbeat consumer 0x1016                             not modelled (not in the EDS)
+    node guarding / life guarding (RTR on 0x700+n)        refused: no answer (no 0x100C/D)
+    SDO expedited / segmented upload and download         modelled
+    SDO block upload / download (301 7.2.4.3.9-16)        refused: abort 0x05040001
+    SDO abort multiplexer (301 7.2.4.3.17)                modelled: the request's, else 0
+    abort 0x06020000 / 0x06090011 object / subindex       modelled
+    abort 0x06010002 read-only, 0x06010001 write-only     modelled (no write-only object)
+    abort 0x06070012 / 0x06070013 length high / low       modelled
+    abort 0x06090030/31/32 value (modes, 0x605A, 0x6007,  modelled
+        transmission types, accelerations 0, COB-IDs)
+    abort 0x05030000 toggle bit, 0x05040000 SDO timeout   toggle modelled; timeout not
+    PDO mapping procedure (301 7.5.2.36), 0x0604004x      modelled: only while not valid and
+                                                          sub-index 0 = 0; mappable, length,
+                                                          direction, 64 bits checked
+    PDO COB-ID / inhibit time fixed while valid           modelled (abort 0x06090030)
+    TPDO types 0, 1-240, 254, 255; event timer; inhibit   modelled
+    TPDO types 252 / 253 (RTR only), RTR on PDOs          not modelled (accepted, never sent)
+    RPDO types (applied on receipt), wrong length EMCY    modelled (0x8210 / 0x8220)
+    SYNC consumer on 0x1005; producer (bit 30)            consumer modelled; producer refused
+    SYNC counter 0x1019, SYNC start value 0x18xx:6        not modelled
+    EMCY producer on 0x1014, inhibit 0x1015               producer modelled; 0x1015 absent
+    EMCY 0x0000 on error reset (301 7.2.7)                modelled
+    error register 0x1001, error code 0x603F              modelled
+    pre-defined error field 0x1003, store/restore 0x1010  not modelled (not in the EDS)
+    CiA 402 state machine, transitions 2-16               modelled
+    statusword bits 0-6, 9, 10, 11, 12                    modelled; bit 7 warning never set
+    modes 0x6060 / display 0x6061 / supported 0x6502      modelled (pp, pv, tq)
+    profile ramps 0x6083 / 0x6084 / 0x6085, halt bit 8    modelled
+    quick stop option codes 0x605A 0-8                    modelled (3, 4, 7, 8 as the lag)
+    abort connection option 0x6007                        modelled (RPDO1 deadline)
+    shutdown / disable / halt / fault reaction 0x605B-E   not modelled (not in the EDS)
+    homing, interpolated, cyclic synchronous modes        refused: 0x6060 abort 0x06090030
 
 No thread: the emulator's end of the virtual channel hands every frame the driver sends
 to the drives at once, inside the driver's ``send`` (as if the wire took no time), and

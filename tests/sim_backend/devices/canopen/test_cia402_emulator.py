@@ -63,7 +63,7 @@ def test_velocity_mode_follows_the_motor_lag_and_power_off_coasts() -> None:
     drive.target_velocity_units = 65536  # one turn per second
     for _ in range(50):
         drive.step(0.001)
-    assert drive.velocity_rad_s == pytest.approx(6.2832 * (1 - 2.718281828 ** -1), rel=1e-3)
+    assert drive.velocity_rad_s == pytest.approx(6.2832 * (1 - 2.718281828**-1), rel=1e-3)
     drive.write_controlword(Command.SHUTDOWN)
     before = drive.velocity_rad_s
     drive.step(0.05)
@@ -165,3 +165,34 @@ def test_heartbeats_tpdos_and_emcys_reach_the_bus(emulator: CanOpenEmulatedBus) 
     emcy = [decode_emcy(f.data) for f in frames if f.arbitration_id == 0x85]
     assert emcy[-1].code == 0x4310
     assert emulator.node(5).drive.state is DriveState.FAULT
+
+
+def test_profile_acceleration_limits_the_velocity_demand() -> None:
+    parameters = dict(_PARAMETERS)
+    parameters[(Obj.PROFILE_ACCELERATION, 0)] = 65536  # 1 rev/s²
+    drive = Cia402Drive(lambda i, s: parameters.get((i, s), 0), motor=DriveMotor())
+    drive.mode = 3
+    _enable(drive)
+    drive.target_velocity_units = 65536
+    for _ in range(1000):
+        drive.step(0.001)
+    # The ramp reached 1 rev/s at 1 s; the lag trails it by τ · a = 0.05 rev/s.
+    assert drive.velocity_rad_s / 6.283185 == pytest.approx(0.95, abs=0.01)
+
+
+def test_quick_stop_option_0_switches_off_at_once_and_fault_reset_calls_back() -> None:
+    parameters = dict(_PARAMETERS)
+    parameters[(Obj.QUICK_STOP_OPTION, 0)] = 0
+    resets: list[int] = []
+    drive = Cia402Drive(
+        lambda i, s: parameters.get((i, s), 0),
+        motor=DriveMotor(),
+        error_reset=lambda: resets.append(1),
+    )
+    _enable(drive)
+    drive.write_controlword(Command.QUICK_STOP)
+    assert drive.state is DriveState.SWITCH_ON_DISABLED
+    drive.fault(0x4310, register=0x09, persistent=False)
+    drive.write_controlword(Command.FAULT_RESET)
+    assert drive.state is DriveState.SWITCH_ON_DISABLED
+    assert resets == [1]
