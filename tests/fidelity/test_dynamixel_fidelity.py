@@ -273,15 +273,20 @@ def test_present_position_is_multi_turn_with_the_torque_off(make_line: MakeLine)
 def test_bus_watchdog_trip_refuses_goal_writes_until_cleared(make_line: MakeLine) -> None:
     """Bus Watchdog (98): no instruction for its time with torque on stops the servo.
 
-    The item then reads −1 and Goal writes get a data range error until 0 is written.
+    The item then reads −1, Profile Acceleration (108) and Profile Velocity (112) are
+    applied as 0 (the e-manual's Bus Watchdog example, step 4), and Goal writes get a data
+    range error until 0 is written.
     """
     line = make_line()
     assert line.write1(1, OPERATING_MODE, 1) == (OK, 0)
     assert line.write1(1, TORQUE_ENABLE, 1) == (OK, 0)
     assert line.write1(1, BUS_WATCHDOG, 5) == (OK, 0)  # 100 ms
+    assert line.write4(1, 108, 20) == (OK, 0)  # Profile Acceleration
+    assert line.write4(1, 112, 40) == (OK, 0)  # Profile Velocity
     assert line.write4(1, GOAL_VELOCITY, 50) == (OK, 0)
     line.run(0.5)
     assert line.read1(1, BUS_WATCHDOG)[0] == 0xFF  # −1
+    assert (line.read4(1, 108), line.read4(1, 112)) == (0, 0)
     line.run(0.5)
     assert line.read4(1, 128) == 0  # stopped
     assert line.write4(1, GOAL_VELOCITY, 60) == (OK, DATA_RANGE)

@@ -62,7 +62,8 @@ part of an item written                        refused like the device (data len
 values outside an item's range                 refused like the device (data range)
 goals beyond their limit registers             refused like the device (data limit)
 Torque Enable = 1 with a hardware error        refused (result fail)
-Bus Watchdog (98) trip, goal writes refused    modelled (the shaft stops at once)
+Bus Watchdog (98) trip, goal writes refused    modelled (the shaft stops at once, profile
+                                               items 108 / 112 set to 0)
 Shutdown (63) / Hardware Error Status (70)     modelled: overheating, input voltage from
                                                the limits; others by fault injection
 Indirect Address / Data, first block           modelled
@@ -876,7 +877,15 @@ class EmulatedServo:
 
     def _trip_watchdog(self) -> None:
         self._set(Item.BUS_WATCHDOG, -1)
-        for item in (Item.GOAL_PWM, Item.GOAL_CURRENT, Item.GOAL_VELOCITY):
+        # The e-manual's Bus Watchdog example: the servo stops with Profile Acceleration
+        # (108) and Profile Velocity (112) applied as 0, and they read 0 afterwards.
+        for item in (
+            Item.GOAL_PWM,
+            Item.GOAL_CURRENT,
+            Item.GOAL_VELOCITY,
+            Item.PROFILE_ACCELERATION,
+            Item.PROFILE_VELOCITY,
+        ):
             if item in self._fields:
                 self._set(item, 0)
         self._velocity_rad_s = 0.0
