@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import struct
+import time
 from collections.abc import Iterator
 from types import SimpleNamespace
 
@@ -443,3 +444,29 @@ def test_heartbeat_producer_follows_0x1017(client: Client) -> None:
     assert [bytes(f.data) for f in beats] == [b"\x05", b"\x05"]
     client.node.sdo[0x1017].raw = 0
     assert not [f for _, f in client.run(0.2, step_s=0.01) if f.arbitration_id == 0x700 + NODE]
+
+
+def test_with_wire_time_an_sdo_answer_follows_both_frames_on_the_wire() -> None:
+    """CiA 301 §7.2.4.3.3 (expedited upload: one request, one response frame of 8 bytes).
+
+    At 10 kbit/s each 8-byte frame holds the wire for 135 bits (ISO 11898-1 worst-case
+    stuffing), so the answer cannot come sooner than 27 ms after the request went out. A
+    lower bound only: a busy host makes it later, never earlier.
+    """
+    bus = BusConfig(
+        name="can", protocol="canopen", interface="socketcan", port="can0", baud_rate=10_000
+    )
+    robot = SimpleNamespace(motor_time_constant_s=0.05)
+    devices = [SimpleNamespace(robot=robot, device=DeviceConfig(bus="can", id=NODE))]
+    emulated = CanOpenEmulatedBus(bus, devices, clock=lambda: 0.0, wire_time=True)
+    made = Client(emulated)
+    try:
+        assert emulated.wire is not None
+        frames_before = emulated.wire.frames
+        started_s = time.perf_counter()
+        assert made.node.sdo[0x1000].raw == 0x00020192
+        assert time.perf_counter() - started_s >= 2 * 135 / 10_000
+        assert emulated.wire.frames - frames_before == 2
+    finally:
+        made.close()
+        emulated.close()

@@ -47,6 +47,7 @@ lacks the feature answers::
     abort 0x06090030/31/32 value (modes, 0x605A, 0x6007,  modelled
         transmission types, accelerations 0, COB-IDs)
     abort 0x05030000 toggle bit, 0x05040000 SDO timeout   toggle modelled; timeout not
+    frame time on the wire (wire_time=True)               modelled, worst-case bit stuffing
     PDO mapping procedure (301 7.5.2.36), 0x0604004x      modelled: only while not valid and
                                                           sub-index 0 = 0; mappable, length,
                                                           direction, 64 bits checked
@@ -70,8 +71,12 @@ lacks the feature answers::
     homing, interpolated, cyclic synchronous modes        refused: 0x6060 abort 0x06090030
 
 No thread: the emulator's end of the virtual channel hands every frame the driver sends
-to the drives at once, inside the driver's ``send`` (as if the wire took no time), and
-their replies go into the driver's receive queue. So by the time :meth:`advance` runs, the
+to the drives at once, inside the driver's ``send``, and their replies go into the driver's
+receive queue. Without wire time the wire takes no time; with ``wire_time=True`` every frame
+occupies the one wire for its worst-case frame time (:class:`~herdsman.sim_backend.devices.
+can_wire.CanWire`), and the driver's ``send`` returns when its frame and every answer to it
+have arrived (a transmit buffer of one frame: the driver's computing does not overlap the
+wire, so a cycle takes its CPU time plus its bus time). So by the time :meth:`advance` runs, the
 targets the driver wrote have taken effect, and runs are deterministic.
 
 Fault injection (:class:`CanOpenFaults`): a silent node (cut off the bus: hears and sends
@@ -121,7 +126,9 @@ from herdsman.drivers.canopen.objects import (
     Obj,
 )
 from herdsman.drivers.errors import UnknownModelError
+from herdsman.sim_backend.devices.can_wire import CanWire
 from herdsman.sim_backend.devices.canopen.drive import Cia402Drive, DriveMotor
+from herdsman.sim_backend.devices.pacing import wait_until
 
 __all__ = ["CanOpenEmulatedBus", "CanOpenFaults", "EmulatedCia402Node"]
 
@@ -261,6 +268,7 @@ class _EmulatorNetwork(canopen.Network):
         """Send a frame from a drive, unless a fault loses or corrupts it."""
         message = self._emulator.outgoing(can_id, bytes(data))
         if message is not None and self.bus is not None:
+            self._emulator.put_on_wire(message)
             with self.send_lock:
                 self.bus.send(message)
 
@@ -785,7 +793,9 @@ class CanOpenEmulatedBus:
         devices: The drives (``EmulatedDevice`` s: node id = device id, model = EDS).
         clock: The emulated time in seconds.
         seed: Seed of the bus-error draws.
-        wire_time: Unused: the virtual bus has no wire time (frames are delivered at once).
+        wire_time: Frames take their time on the wire at the bus's bit rate
+            (:func:`~herdsman.sim_backend.devices.can_wire.frame_time_s`): the driver's
+            ``send`` returns once its frame and the drives' answers to it have arrived.
 
     Attributes:
         faults: What to inject.
@@ -794,6 +804,7 @@ class CanOpenEmulatedBus:
         handler_errors: Frames whose handling raised (logged; the drive goes on).
         handling_cpu_s: CPU time spent handling the driver's frames (it runs inside the
             driver's ``send``; benchmarks take it out of the driver's figure).
+        wire: The wire's occupancy with wire time (``None`` without).
 
     Raises:
         SpecError: a model that is no EDS, or a node id used twice.
@@ -825,6 +836,9 @@ class CanOpenEmulatedBus:
         self.frames_sent = 0
         self.handler_errors = 0
         self.handling_cpu_s = 0.0
+        self.wire = CanWire(bus.baud_rate) if wire_time else None
+        self._delivering = False
+        self._answer_due_s = 0.0
         self._lock = threading.RLock()
         self._closed = False
         self.schedule = _Schedule(now_s=lambda: self._time_s)
@@ -986,17 +1000,43 @@ class CanOpenEmulatedBus:
                 task.next_s += task.period
                 self._network.send_message(task.msg.arbitration_id, bytes(task.msg.data))
 
+    def put_on_wire(self, message: can.Message) -> None:
+        """Count a drive's frame on the wire (with wire time): it follows what is on it.
+
+        An answer to the driver's frame starts once that frame has arrived; the driver's
+        ``send`` waits for the last of them (see :meth:`_deliver`).
+        """
+        if self.wire is None:
+            return
+        with self._lock:
+            data_bytes = 0 if message.is_remote_frame else len(message.data)
+            not_before_s = self._answer_due_s if self._delivering else None
+            arrival_s = self.wire.transmit(data_bytes, not_before_s=not_before_s)
+            if self._delivering:
+                self._answer_due_s = max(self._answer_due_s, arrival_s)
+
     def _deliver(self, message: can.Message) -> None:
         start_s = time.thread_time()
+        due_s = 0.0
         try:
             with self._lock:
                 if not self._closed:
-                    self._handle(message)
+                    if self.wire is not None:
+                        data_bytes = 0 if message.is_remote_frame else len(message.data)
+                        self._answer_due_s = self.wire.transmit(data_bytes)
+                        self._delivering = True
+                    try:
+                        self._handle(message)
+                    finally:
+                        self._delivering = False
+                        due_s = self._answer_due_s
         except Exception:  # a bad frame must not take the emulated drives down
             self.handler_errors += 1
             logger.exception("canopen emulator: handling %s failed", message)
         finally:
             self.handling_cpu_s += time.thread_time() - start_s
+        # Outside the lock: the emulated motors go on while the frames are on the wire.
+        wait_until(due_s)
 
     def _handle(self, message: can.Message) -> None:
         if message.is_error_frame or message.is_remote_frame or message.is_extended_id:

@@ -23,20 +23,9 @@ from types import TracebackType
 import serial
 
 from herdsman.sim_backend.devices.dynamixel.chain import ReplyChunk, ServoChain, wire_time_s
+from herdsman.sim_backend.devices.pacing import wait_until
 
 __all__ = ["InProcessSerial", "schedule_replies", "wait_until"]
-
-_SPIN_BELOW_S = 0.002  # closer than this to a deadline, spin instead of sleeping
-
-
-def wait_until(deadline_s: float) -> None:
-    """Return at ``time.perf_counter() >= deadline_s``: sleep while far, spin when close."""
-    while True:
-        remaining = deadline_s - time.perf_counter()
-        if remaining <= 0.0:
-            return
-        if remaining > _SPIN_BELOW_S:
-            time.sleep(remaining - _SPIN_BELOW_S)
 
 
 def schedule_replies(

@@ -90,7 +90,6 @@ import itertools
 import math
 import queue
 import threading
-import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -106,6 +105,7 @@ from herdsman.drivers.odrive.protocol import (
     decode,
     encode,
 )
+from herdsman.sim_backend.devices.can_wire import CanWire, frame_time_s
 from herdsman.sim_backend.devices.odrive.axis import (
     DC_BUS_OVER_VOLTAGE,
     ESTOP_REQUESTED,
@@ -113,6 +113,7 @@ from herdsman.sim_backend.devices.odrive.axis import (
     AxisSettings,
     EmulatedAxis,
 )
+from herdsman.sim_backend.devices.pacing import wait_until
 
 __all__ = [
     "DC_BUS_OVER_VOLTAGE",
@@ -238,6 +239,9 @@ class ODriveEmulatedBus:
             the bus's heartbeat timeout says the rig was configured faster).
         encoder_period_s: ``encoder_msg_rate_ms`` (firmware default 10 ms).
         torques_period_s: ``torques_msg_rate_ms`` (0 = off, the firmware default).
+
+    Attributes:
+        wire: The wire's occupancy with wire time (``None`` without).
     """
 
     def __init__(
@@ -256,8 +260,9 @@ class ODriveEmulatedBus:
         self._bus = bus.model_copy(update={"interface": "virtual", "port": channel})
         self._clock = clock
         self._rng = np.random.default_rng(seed)
-        self._wire_time = wire_time
-        self._bit_rate = bus.baud_rate
+        self.wire = CanWire(bus.baud_rate) if wire_time else None
+        self._answering = False
+        self._answer_due_s = 0.0
         if heartbeat_period_s is None:
             heartbeat_period_s = rig_heartbeat_period_s(bus)
         self.axes: dict[int, EmulatedAxis] = {}
@@ -444,31 +449,46 @@ class ODriveEmulatedBus:
         message = can.Message(
             arbitration_id=arbitration_id(node, command), is_extended_id=False, data=data
         )
-        if self._wire_time:
-            time.sleep(frame_time_s(len(data), self._bit_rate))
+        if self.wire is not None:
+            # A reply follows the request that caused it; a cyclic frame takes the wire
+            # when it is free (the driver's next frame queues behind it).
+            not_before_s = self._answer_due_s if self._answering else None
+            arrival_s = self.wire.transmit(len(data), not_before_s=not_before_s)
+            if self._answering:
+                self._answer_due_s = max(self._answer_due_s, arrival_s)
         with contextlib.suppress(can.CanError):
             self._devices_end.send(message)
             self.frames_sent += 1
 
     def _pump(self) -> None:
-        """Hand every frame waiting at the axes' endpoint to the axes (sender's thread)."""
+        """Hand every frame waiting at the axes' endpoint to the axes (sender's thread).
+
+        With wire time, return once the driver's frames and the axes' replies to them have
+        arrived (a transmit buffer of one frame, as the CANopen emulator models it).
+        """
+        due_s = 0.0
         with self._lock:
             while not self._closed:
                 try:
                     message = self._devices_end.recv(timeout=0.0)
                 except can.CanError:
-                    return
+                    break
                 if message is None:
-                    return
-                if self._wire_time:
+                    break
+                if self.wire is not None:
                     # The driver's frame is on the wire for its frame time before any axis
                     # has it (a remote frame carries no data field whatever its DLC).
                     data_bytes = 0 if message.is_remote_frame else len(message.data)
-                    time.sleep(frame_time_s(data_bytes, self._bit_rate))
+                    self._answer_due_s = self.wire.transmit(data_bytes)
+                    self._answering = True
                 try:
                     self._handle(message)
                 except Exception:  # a bad frame must never reach the driver as an error
                     continue
+                finally:
+                    self._answering = False
+                    due_s = max(due_s, self._answer_due_s)
+        wait_until(due_s)
 
     def _handle(self, message: can.Message) -> None:
         if message.is_error_frame or message.is_extended_id or message.arbitration_id > 0x7FF:
@@ -564,19 +584,6 @@ class ODriveEmulatedBus:
                 torques_period_s=_given(torques_period_s, settings.torques_period_s),
             )
             self._due[device_id].clear()
-
-
-def frame_time_s(data_bytes: int, bit_rate: int) -> float:
-    """Worst-case time of one standard (11-bit id) CAN data or remote frame on the wire.
-
-    Bits: 47 + 8·n for ``n`` data bytes (SOF 1, id 11, RTR 1, IDE 1, r0 1, DLC 4, data 8·n,
-    CRC 15, CRC delimiter 1, ACK 2, EOF 7, interframe space 3), plus the worst-case stuff
-    bits ``floor((34 + 8·n − 1) / 4)`` over the 34 + 8·n bits from SOF to the CRC, where a
-    stuff bit can follow every 4 bits after the first 5. A remote frame has ``n = 0``.
-    Eight data bytes: 135 bits, 135 µs at 1 Mbit/s.
-    """
-    stuffed = 34 + 8 * data_bytes
-    return (47 + 8 * data_bytes + (stuffed - 1) // 4) / bit_rate
 
 
 def rig_heartbeat_period_s(bus: BusConfig) -> float:
