@@ -21,7 +21,9 @@ apart by the emulator).
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any, Final
 
@@ -30,7 +32,13 @@ import numpy as np
 from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
 from herdsman.drivers.bus import GoalKind
 
-__all__ = ["FRAME_BITS_NOMINAL", "FRAME_BITS_WORST", "cycle_figures", "frame_bits"]
+__all__ = [
+    "FRAME_BITS_NOMINAL",
+    "FRAME_BITS_WORST",
+    "cycle_figures",
+    "driver_and_emulator",
+    "frame_bits",
+]
 
 FRAME_BITS_NOMINAL: Final = 111
 """Bits of an 8-byte classic standard frame without bit stuffing (incl. interframe space)."""
@@ -126,33 +134,52 @@ def cycle_figures(
     }
 
 
-def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+@contextlib.contextmanager
+def driver_and_emulator(
+    n_axes: int, *, wire_time: bool = False, bit_rate_bps: int = 1_000_000
+) -> Iterator[tuple[Any, Any, list[float]]]:
+    """The CANopen driver opened and activated on ``n_axes`` emulated drives.
+
+    Yields the driver, the emulator and the emulated clock (a one-element list, seconds);
+    stops and closes both at the end.
+    """
     # Imported here only: the benchmark is the one place the driver meets its emulator.
     from herdsman.drivers.canopen.bus import CanOpenBus
     from herdsman.drivers.hardware_plant import SlotSpec
     from herdsman.sim_backend.devices.canopen.emulated import CanOpenEmulatedBus
 
     robot = SimpleNamespace(motor_time_constant_s=0.05)
-    bus = BusConfig(name="bench", protocol="canopen", port="bench", interface="virtual")
+    bus = BusConfig(
+        name="bench", protocol="canopen", port="bench", interface="virtual", baud_rate=bit_rate_bps
+    )
     devices = [
         SimpleNamespace(robot=robot, device=DeviceConfig(bus="bench", id=k))
         for k in range(1, n_axes + 1)
     ]
     clock_s = [0.0]
-    emulator = CanOpenEmulatedBus(bus, devices, clock=lambda: clock_s[0])
+    emulator = CanOpenEmulatedBus(bus, devices, clock=lambda: clock_s[0], wire_time=wire_time)
     slots = [
         SlotSpec(device_id=k, mode="velocity", model=None, min_firmware=None, label=f"drive {k}")
         for k in range(1, n_axes + 1)
     ]
     driver = CanOpenBus(emulator.bus_config, slots, settings=HardwareConfig(), port=emulator.port)
-    kind = np.full(n_axes, GoalKind.VELOCITY, dtype=np.int8)
-    goal = np.full(n_axes, 3.0)
-    driver_samples: list[float] = []
-    process_samples: list[float] = []
     try:
         driver.open()
         driver.read(0.0)
         driver.activate(0.0)
+        yield driver, emulator, clock_s
+    finally:
+        driver.stop()
+        driver.close()
+        emulator.close()
+
+
+def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+    kind = np.full(n_axes, GoalKind.VELOCITY, dtype=np.int8)
+    goal = np.full(n_axes, 3.0)
+    driver_samples: list[float] = []
+    process_samples: list[float] = []
+    with driver_and_emulator(n_axes) as (driver, emulator, clock_s):
         for k in range(1, cycles + 1):
             now_s = k * period_s
             handled_before = emulator.handling_cpu_s
@@ -174,8 +201,4 @@ def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tup
             driver_samples.append(max(0.0, end - start - advance_s - emulator_s))
             if not sample.ok.all():
                 raise RuntimeError(f"cycle {k}: drives without fresh TPDOs")
-    finally:
-        driver.stop()
-        driver.close()
-        emulator.close()
     return float(np.median(driver_samples)), float(np.median(process_samples))

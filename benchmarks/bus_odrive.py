@@ -16,7 +16,9 @@ each send; it is timed here).
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 from types import SimpleNamespace
 from typing import Any, Final
 
@@ -25,7 +27,12 @@ import numpy as np
 from herdsman.config.hardware import BusConfig, DeviceConfig, HardwareConfig
 from herdsman.drivers.bus import GoalKind
 
-__all__ = ["FRAME_BITS_NOMINAL", "FRAME_BITS_WORST", "cycle_figures"]
+__all__ = [
+    "FRAME_BITS_NOMINAL",
+    "FRAME_BITS_WORST",
+    "cycle_figures",
+    "driver_and_emulator",
+]
 
 FRAME_BITS_NOMINAL: Final = 111
 """Bits of an 8-byte classic standard frame without bit stuffing (incl. interframe space)."""
@@ -90,20 +97,73 @@ def cycle_figures(
     }
 
 
-def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+@contextlib.contextmanager
+def driver_and_emulator(
+    n_axes: int, *, wire_time: bool = False, bit_rate_bps: int = 1_000_000
+) -> Iterator[tuple[Any, Any, list[float]]]:
+    """The ODrive driver opened and activated on ``n_axes`` emulated axes.
+
+    Yields the driver, the emulator and the emulated clock (a one-element list, seconds);
+    stops and closes both at the end.
+    """
+    with _emulator(n_axes, wire_time=wire_time, bit_rate_bps=bit_rate_bps) as (emulator, clock_s):
+        driver = _driver(emulator, n_axes)
+        try:
+            driver.open()
+            driver.read(0.0)
+            driver.activate(0.0)
+            yield driver, emulator, clock_s
+        finally:
+            driver.stop()
+            driver.close()
+
+
+@contextlib.contextmanager
+def _emulator(
+    n_axes: int, *, wire_time: bool, bit_rate_bps: int
+) -> Iterator[tuple[Any, list[float]]]:
     # Imported here only: the benchmark is the one place the driver meets its emulator.
-    from herdsman.drivers.hardware_plant import SlotSpec
-    from herdsman.drivers.odrive.bus import ODriveCanBus
     from herdsman.sim_backend.devices.odrive.emulated import ODriveEmulatedBus
 
     robot = SimpleNamespace(motor_time_constant_s=0.05)
-    bus = BusConfig(name="bench", protocol="odrive_can", port="bench", interface="virtual")
+    bus = BusConfig(
+        name="bench",
+        protocol="odrive_can",
+        port="bench",
+        interface="virtual",
+        baud_rate=bit_rate_bps,
+    )
     devices = [
         SimpleNamespace(robot=robot, device=DeviceConfig(bus="bench", id=k))
         for k in range(1, n_axes + 1)
     ]
     clock_s = [0.0]
-    emulator = ODriveEmulatedBus(bus, devices, clock=lambda: clock_s[0])
+    emulator = ODriveEmulatedBus(bus, devices, clock=lambda: clock_s[0], wire_time=wire_time)
+    try:
+        yield emulator, clock_s
+    finally:
+        emulator.close()
+
+
+def _driver(emulator: Any, n_axes: int) -> Any:
+    from herdsman.drivers.hardware_plant import SlotSpec
+    from herdsman.drivers.odrive.bus import ODriveCanBus
+
+    slots = [
+        SlotSpec(device_id=k, mode="velocity", model=None, min_firmware=None, label=f"axis {k}")
+        for k in range(1, n_axes + 1)
+    ]
+    return ODriveCanBus(emulator.bus_config, slots, settings=HardwareConfig(), port=emulator.port)
+
+
+def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+    with _emulator(n_axes, wire_time=False, bit_rate_bps=1_000_000) as (emulator, clock_s):
+        return _driver_cpu_against(emulator, clock_s, n_axes, period_s=period_s, cycles=cycles)
+
+
+def _driver_cpu_against(
+    emulator: Any, clock_s: list[float], n_axes: int, *, period_s: float, cycles: int
+) -> tuple[float, float]:
     # The emulated axes handle each frame the driver sends inside its send (the endpoint's
     # after-send hook); time that hook so it is taken out of the driver's figure. (Should
     # the emulator count it itself, as the CANopen one does, this wrapping can go.)
@@ -120,11 +180,7 @@ def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tup
                 handling_s[0] += time.thread_time() - start
 
         port._after_send = timed_handle
-    slots = [
-        SlotSpec(device_id=k, mode="velocity", model=None, min_firmware=None, label=f"axis {k}")
-        for k in range(1, n_axes + 1)
-    ]
-    driver = ODriveCanBus(emulator.bus_config, slots, settings=HardwareConfig(), port=emulator.port)
+    driver = _driver(emulator, n_axes)
     kind = np.full(n_axes, GoalKind.VELOCITY, dtype=np.int8)
     goal = np.full(n_axes, 3.0)
     driver_samples: list[float] = []
@@ -157,5 +213,4 @@ def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tup
     finally:
         driver.stop()
         driver.close()
-        emulator.close()
     return float(np.median(driver_samples)), float(np.median(process_samples))

@@ -72,8 +72,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--wire-time",
         action="store_true",
-        help="answer after the time the bytes take on the real bus (Dynamixel: packets at "
-        "the bus baud rate plus each servo's Return Delay Time), for timing benchmarks",
+        help="answer after the time the bytes take on the real bus, so a run shows the loop "
+        "rate the bus allows: Dynamixel packets at the baud rate plus each servo's Return "
+        "Delay Time, CAN frames at the bit rate (worst-case bit stuffing), Modbus RTU "
+        "frames with their 3.5-character gaps",
     )
 
 
