@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from herdsman.config import ConfigError, ResolvedRobot, TeamConfig
-from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, ScheduledFault
+from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, ScheduledFault, SimOptions
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
 from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
 from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
@@ -51,6 +51,9 @@ _SPAWN_YAW_JITTER_RAD = 0.15
 
 EMULATED_BACKEND = "emulated"
 """Backend that runs hardware robots through the real drivers against emulated devices."""
+
+SIM_BACKEND = "sim"
+"""The reduced-order simulated plant: the default backend and the one dry runs use."""
 
 
 @dataclass(frozen=True)
@@ -144,6 +147,24 @@ class Team:
         if len(parts) == 1:
             setup = dataclasses.replace(setup, options=parts[0].options)
         return dataclasses.replace(self, parts=parts, backend=backend, setup=setup)
+
+    def dry_run(self, position_world_m: FloatArray, yaw_rad: FloatArray) -> Team:
+        """This team with every robot on the simulated plant, starting from the given poses.
+
+        The pre-deployment gate runs this before robots on devices are armed: the same
+        robots, course, obstacles and navigation, with no scheduled faults.
+        """
+        options = SimOptions()
+        n = self.spec.n_robots
+        part = BackendPart(SIM_BACKEND, np.arange(n, dtype=np.intp), options, ())
+        setup = dataclasses.replace(
+            self.setup,
+            initial_position_world_m=np.array(position_world_m, dtype=np.float64),
+            initial_yaw_rad=np.array(yaw_rad, dtype=np.float64),
+            options=options,
+            scheduled_faults=(),
+        )
+        return dataclasses.replace(self, parts=(part,), backend=SIM_BACKEND, setup=setup)
 
     @property
     def has_hardware(self) -> bool:

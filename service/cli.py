@@ -321,8 +321,15 @@ def _parser() -> argparse.ArgumentParser:
         help="the USB adapter's latency timer in ms (default 16, the FTDI default)",
     )
 
-    # Both modules import only the standard library until their command runs.
-    from herdsman.service import emulate, mcap_recovery
+    # These modules import only the standard library until their command runs.
+    from herdsman.service import emulate, mcap_recovery, serve
+
+    serve_parser = commands.add_parser(
+        "serve",
+        help="hold a team disarmed and serve its HTTP API, live stream and operator console",
+    )
+    serve.add_arguments(serve_parser)
+    _add_hardware_arguments(serve_parser)
 
     emulate.add_arguments(
         commands.add_parser(
@@ -790,6 +797,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from herdsman.service import emulate
 
         return emulate.run(args)
+    if args.command == "serve":
+        from herdsman.service import serve
+
+        return serve.run(args)
     if args.command == "recover":
         from herdsman.service import mcap_recovery
 

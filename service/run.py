@@ -62,7 +62,8 @@ class RunOutputs:
     summary: dict[str, Any]
 
 
-def _team_description(team: Team) -> dict[str, Any]:
+def team_description(team: Team) -> dict[str, Any]:
+    """The team as telemetry records it once on ``/herdsman/team``: robots and course."""
     course = team.config.course
     return {
         "team": team.config.name,
@@ -143,7 +144,7 @@ def run_team(
             telemetry_path,
             team.spec,
             cycles_per_sample=cycles_per_sample,
-            team=_team_description(team),
+            team=team_description(team),
         ) as telemetry,
         team.create_plant() as plant,
     ):

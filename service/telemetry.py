@@ -343,6 +343,13 @@ class McapTelemetry:
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._last_commit_s = now_s
 
+    def log_event(self, event: dict[str, Any]) -> None:
+        """Log one event of the service (an operator's command) on ``/herdsman/events``.
+
+        ``event`` needs ``time_s`` (plant time); the other keys are logged as they are.
+        """
+        self._events.log(event, log_time=_nanoseconds(float(event["time_s"])))
+
     def _log_sample(self, record: CycleRecord, log_time: int) -> None:
         state = record.state
         desired = record.desired
