@@ -29,6 +29,7 @@ from importlib import resources
 from typing import Any, Final
 
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import HTMLResponse, JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -162,6 +163,26 @@ def create_app(session: ServiceSession, policy: AccessPolicy) -> Any:
         if isinstance(err, GateRefusedError):
             body["gate"] = err.report.as_dict()
         return JSONResponse(status_code=409, content=body)
+
+    @app.exception_handler(RequestValidationError)
+    async def bad_body(request: Request, err: RequestValidationError) -> JSONResponse:
+        # The default answer echoes the input, which may hold NaN (not JSON): name the key
+        # and the rule only.
+        problems = [
+            {
+                "key": ".".join(str(part) for part in error.get("loc", ()) if part != "body")
+                or "body",
+                "message": str(error.get("msg", "invalid")),
+            }
+            for error in err.errors()
+        ]
+        return JSONResponse(
+            status_code=422,
+            content={
+                "detail": "; ".join(f"{p['key']}: {p['message']}" for p in problems),
+                "problems": problems,
+            },
+        )
 
     @app.exception_handler(ParameterError)
     async def bad_parameters(request: Request, err: ParameterError) -> JSONResponse:
