@@ -162,6 +162,14 @@ class BusConfig(ConfigModel):
         default=True,
         description="use FAST_SYNC_READ when every servo on the bus supports it",
     )
+    cycle_overrun_margin_s: float = Field(
+        default=0.1,
+        gt=0,
+        le=10.0,
+        description="a control cycle whose transactions on this bus (read and write) take "
+        "longer than the control period plus this margin makes the bus's robots stale, "
+        "with the measured time as the reason, in s",
+    )
 
     @model_validator(mode="after")
     def _interface_matches_protocol(self) -> BusConfig:

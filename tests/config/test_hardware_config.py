@@ -115,6 +115,18 @@ def test_a_hardware_team_loads_and_assembles_a_layout(tmp_path: Path) -> None:
             "dynamixel",
         ),
         (("baud_rate = 1000000", "baud_rate = 10", 1), "bus 'chain'", "baud_rate", "9600"),
+        (
+            ("baud_rate = 1000000", "baud_rate = 1000000\ncycle_overrun_margin_s = 0.0", 1),
+            "bus 'chain'",
+            "cycle_overrun_margin_s",
+            "greater than 0",
+        ),
+        (
+            ("baud_rate = 1000000", "baud_rate = 1000000\ncycle_overrun_margin_s = nan", 1),
+            "bus 'chain'",
+            "cycle_overrun_margin_s",
+            "finite",
+        ),
     ],
 )
 def test_bad_hardware_entries_name_the_file_the_place_and_the_key(
