@@ -35,10 +35,12 @@ __all__ = [
     "MODE_GOAL_KIND",
     "BusBase",
     "BusSample",
+    "CycleBudget",
     "DeviceBus",
     "GoalKind",
     "ReceiveListener",
     "SlotSpec",
+    "StopFailures",
     "TimeSource",
     "WallTimeSource",
     "port_lock",
@@ -137,6 +139,66 @@ class BusSample:
     fault: tuple[str, ...]
 
 
+StopFailures = dict[int, str]
+"""What a stop could not do, per slot: ``{slot: "target write: unit 2: illegal data value
+(exception 3) writing 0x2088; disable: …"}``. Empty when every step went out."""
+
+
+class CycleBudget:
+    """Wall time one bus spends on its transactions in a control cycle, against the period.
+
+    The plant times each bus's :meth:`DeviceBus.write` and :meth:`DeviceBus.read` on the
+    wall clock (the devices answer in real time even when the plant's clock is emulated)
+    and asks, after each read, whether the write of the last cycle plus this read took
+    longer than the control period plus ``margin_s`` (the bus table's
+    ``cycle_overrun_margin_s``). Such a bus delivers goals and readings later than the
+    loop believes: its robots are STALE with :meth:`overrun_reason` as the reason, even
+    though every device answered.
+
+    Args:
+        bus_name: The bus, for the reason.
+        margin_s: How much longer than the period a cycle may take, s (> 0).
+
+    Raises:
+        ValueError: a margin that is not positive and finite.
+    """
+
+    def __init__(self, bus_name: str, *, margin_s: float) -> None:
+        if not (margin_s > 0 and np.isfinite(margin_s)):
+            raise ValueError(f"bus '{bus_name}': cycle overrun margin must be > 0, got {margin_s}")
+        self.bus_name = bus_name
+        self.margin_s = margin_s
+        self.write_s = 0.0
+        """Wall time of the bus's last write, s (0 once a read has counted it)."""
+        self.last_cycle_s = 0.0
+        """Wall time of the last complete cycle (last write + the read after it), s."""
+
+    def add_write(self, elapsed_s: float) -> None:
+        """The bus's write of this cycle took ``elapsed_s`` (wall clock)."""
+        self.write_s += elapsed_s
+
+    def close_cycle(self, read_s: float, period_s: float) -> str:
+        """Count the read that ends a cycle; the overrun reason, or ``""`` if within budget.
+
+        Args:
+            read_s: Wall time of the read, s.
+            period_s: The control period, s (``nan`` while unknown: never an overrun).
+        """
+        cycle_s = self.write_s + read_s
+        self.write_s = 0.0
+        self.last_cycle_s = cycle_s
+        if not np.isfinite(period_s) or cycle_s <= period_s + self.margin_s:
+            return ""
+        return self.overrun_reason(cycle_s, period_s)
+
+    def overrun_reason(self, cycle_s: float, period_s: float) -> str:
+        """``"bus 'line': cycle took 342 ms, period 50 ms"``."""
+        return (
+            f"bus '{self.bus_name}': cycle took {1000.0 * cycle_s:.0f} ms, "
+            f"period {1000.0 * period_s:.0f} ms"
+        )
+
+
 class DeviceBus(Protocol):
     """One bus and its devices, driven a cycle at a time.
 
@@ -195,11 +257,17 @@ class DeviceBus(Protocol):
         """
         ...
 
-    def stop(self) -> None:
-        """Leave every device stopped (torque off or zero goal, per the team file)."""
+    def stop(self) -> StopFailures | None:
+        """Leave every device stopped (torque off or zero goal, per the team file).
+
+        Every step of the stop is attempted for every device, whatever fails before it.
+
+        Returns:
+            What could not be done, per slot (empty or ``None``: everything went out).
+        """
         ...
 
-    def stop_slots(self, slots: np.ndarray) -> None:
+    def stop_slots(self, slots: np.ndarray) -> StopFailures | None:
         """Stop some devices only (a faulted robot's), as :meth:`stop` does."""
         ...
 
@@ -310,12 +378,16 @@ class BusBase(abc.ABC):
     def _release(self) -> None:
         """Give the port back; called by every :meth:`close`, so it must be idempotent."""
 
-    def stop(self) -> None:
-        """Leave every device stopped (torque off or zero goal, per ``[hardware] stop``)."""
-        self.stop_slots(np.arange(self.n_slots))
+    def stop(self) -> StopFailures | None:
+        """Leave every device stopped (torque off or zero goal, per ``[hardware] stop``).
+
+        Returns:
+            What could not be done, per slot (see :meth:`DeviceBus.stop`).
+        """
+        return self.stop_slots(np.arange(self.n_slots))
 
     @abc.abstractmethod
-    def stop_slots(self, slots: np.ndarray) -> None:
+    def stop_slots(self, slots: np.ndarray) -> StopFailures | None:
         """Stop some devices only (a faulted robot's); never raises."""
 
     def is_transport_error(self, err: BaseException) -> bool:

@@ -21,6 +21,19 @@ the id, its devices are stopped, and the rest of the group goes on. :meth:`clear
 re-arms it (reboots faulted devices) and restarts it from its measured state. The records
 are a :class:`~herdsman.controller.hal.health.RobotHealth`.
 
+Slow buses: the plant times each bus's ``write`` and ``read`` on the wall clock
+(:class:`~herdsman.drivers.bus.CycleBudget`). When a cycle's transactions on a bus take
+longer than the control period (the step ``advance`` moves by) plus the bus table's
+``cycle_overrun_margin_s``, every robot on that bus is STALE for that cycle with the measured
+time as the reason (``bus 'line': cycle took 342 ms, period 50 ms``), though every device
+answered: its goals and readings are older than the loop believes.
+
+Stops: a stop (``deactivate``, a faulted robot's isolation, the emergency stop) attempts
+every step for every device; steps a bus reports as failed
+(:data:`~herdsman.drivers.bus.StopFailures`) fault their robots with what failed (a robot
+already faulted keeps its first reason; the failure is logged and kept in
+:attr:`HardwarePlant.stop_failures`).
+
 Lost transports: a bus whose port, socket or CAN channel is gone (its ``read`` or ``write``
 raises :class:`~herdsman.drivers.errors.BusLostError`) faults every robot on it with the
 reason ``bus 'chain': connection lost (<cause>)``; its devices are sent the stop once (a
@@ -51,6 +64,7 @@ so the real driver stack can run faster than real time.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Final
@@ -79,9 +93,11 @@ from herdsman.controller.robot_models import (
 )
 from herdsman.drivers.bus import (
     MODE_GOAL_KIND,
+    CycleBudget,
     DeviceBus,
     GoalKind,
     SlotSpec,
+    StopFailures,
     TimeSource,
     WallTimeSource,
 )
@@ -184,6 +200,12 @@ class HardwarePlant(LifecyclePlant):
         self._open: list[DeviceBus] = []
         self._links: list[_Link] = []
         self._advanced_to_s = -np.inf
+        self._period_s = float("nan")
+        self._budgets: list[CycleBudget] = []
+        # Per open bus: why its last cycle overran the period ("" if it did not).
+        self._overrun: list[str] = []
+        # Robot name -> what its last stop could not do (kept for operators and tests).
+        self._stop_failures: dict[str, str] = {}
         self._now_s = 0.0
 
     # -- construction -------------------------------------------------------------------
@@ -305,6 +327,8 @@ class HardwarePlant(LifecyclePlant):
                 continue
             self._open.append(bus)
             self._links.append(_Link())
+            self._budgets.append(CycleBudget(config.name, margin_s=config.cycle_overrun_margin_s))
+            self._overrun.append("")
         if problems:
             self._close_all()
             raise DriverError("; ".join(problems))
@@ -333,16 +357,50 @@ class HardwarePlant(LifecyclePlant):
             bus.close()
         self._open = []
         self._links = []
+        self._budgets = []
+        self._overrun = []
 
     def _stop_buses(self, what: str) -> None:
-        """Stop every open bus, each on its own: one that raises is logged, the rest stop."""
-        for bus, link in zip(self._open, self._links, strict=True):
+        """Stop every open bus, each on its own: one that raises is logged, the rest stop.
+
+        Steps of a stop that did not go out fault the robots of those devices (see
+        :meth:`_record_stop_failures`).
+        """
+        for bus_index, (bus, link) in enumerate(zip(self._open, self._links, strict=True)):
             if not link.connected:
                 continue
             try:
-                bus.stop()
+                failures = bus.stop()
             except Exception:  # a stop must never raise; the next bus still has to stop
                 _LOG.exception("%s of bus '%s' failed", what, bus.name)
+                continue
+            self._record_stop_failures(bus_index, failures, what)
+
+    def _record_stop_failures(
+        self, bus_index: int, failures: StopFailures | None, what: str
+    ) -> None:
+        """Fault the robots whose devices a stop could not reach, with what failed.
+
+        A robot already faulted (by the emergency stop itself, or its own fault) keeps its
+        first reason; the failure is logged as an error and kept in :attr:`stop_failures`.
+        """
+        if not failures:
+            return
+        now_s = self._time.now_s()
+        joints = self._bus_joints[bus_index]
+        for slot, text in sorted(failures.items()):
+            joint = int(joints[slot])
+            robot = int(self.spec.joints[joint].robot_index)
+            reason = f"{self._joint_label[joint]}: {what} failed: {text}"
+            name = self.spec.robots[robot].name
+            self._stop_failures[name] = reason
+            _LOG.error("%s", reason)
+            self._health.fault(robot, reason, now_s)
+
+    @property
+    def stop_failures(self) -> dict[str, str]:
+        """Robot name → what its last failed stop could not do (never cleared by a stop)."""
+        return dict(self._stop_failures)
 
     # -- cycle --------------------------------------------------------------------------
 
@@ -359,6 +417,7 @@ class HardwarePlant(LifecyclePlant):
                     self._reconnect(bus_index, now_s)
                 self._misses[joints] += 1
                 continue
+            started = time.perf_counter()
             try:
                 sample = bus.read(now_s)
             except (BusLostError, OSError) as err:
@@ -367,6 +426,9 @@ class HardwarePlant(LifecyclePlant):
                 self._misses[joints] += 1
                 newly_faulted |= self._lose_bus(bus_index, err, now_s)
                 continue
+            self._overrun[bus_index] = self._budgets[bus_index].close_cycle(
+                time.perf_counter() - started, self._period_s
+            )
             ok = sample.ok
             good = joints[ok]
             fresh[good] = True
@@ -403,7 +465,8 @@ class HardwarePlant(LifecyclePlant):
         for bus_index, bus in enumerate(self._open):
             on_bus = joints[self._joint_bus[joints] == bus_index]
             if on_bus.size and self._links[bus_index].connected:
-                bus.stop_slots(self._joint_slot[on_bus])
+                failures = bus.stop_slots(self._joint_slot[on_bus])
+                self._record_stop_failures(bus_index, failures, "stop")
 
     # -- lost transports ----------------------------------------------------------------
 
@@ -422,6 +485,7 @@ class HardwarePlant(LifecyclePlant):
         reason = f"bus '{bus.name}': connection lost ({cause})"
         _LOG.warning("%s; its robots are faulted, reconnecting", reason)
         link.connected = False
+        self._overrun[bus_index] = ""
         link.cause = cause
         link.lost_at_s = now_s
         link.attempts = 0
@@ -522,12 +586,17 @@ class HardwarePlant(LifecyclePlant):
         fresh_robot = stale_joints == 0
         self._update_poses(fresh_robot)
         external_old = self._external & (now_s - self._external_time_s > self._stale_after_s)
+        overrun = self._overrun_reasons()
+        late = np.zeros(n, dtype=bool)
+        late[list(overrun)] = True
         health = self._health
         healthy = ~health.faulted
-        stale = healthy & (~fresh_robot | external_old)
+        stale = healthy & (~fresh_robot | external_old | late)
         health.mark_ok(healthy & ~stale, now_s)
         for robot in np.flatnonzero(stale).tolist():
             reason = self._stale_reason(robot, fresh, bool(external_old[robot]))
+            if robot in overrun:
+                reason = "; ".join(part for part in (reason, overrun[robot]) if part)
             health.mark_stale(robot, reason, now_s)
         snapshot = health.snapshot()
         attitude = np.zeros((n, 3))
@@ -547,6 +616,16 @@ class HardwarePlant(LifecyclePlant):
             health_reason=snapshot.health_reason,
             last_good_time_s=snapshot.last_good_time_s,
         )
+
+    def _overrun_reasons(self) -> dict[int, str]:
+        """Robot → why the cycle of a bus it is on overran the period (robots affected only)."""
+        reasons: dict[int, str] = {}
+        for bus_index, reason in enumerate(self._overrun):
+            if not reason:
+                continue
+            for robot in self._robots_on_bus(bus_index):
+                reasons[robot] = "; ".join(p for p in (reasons.get(robot, ""), reason) if p)
+        return reasons
 
     def _stale_reason(self, robot: int, fresh: np.ndarray, external_old: bool) -> str:
         missing = [
@@ -577,8 +656,10 @@ class HardwarePlant(LifecyclePlant):
             if not self._links[bus_index].connected:
                 continue
             joints = self._bus_joints[bus_index]
+            started = time.perf_counter()
             try:
                 bus.write(kind[joints], goal[joints], now_s)
+                self._budgets[bus_index].add_write(time.perf_counter() - started)
             except (BusLostError, OSError) as err:
                 if isinstance(err, DriverError) and not isinstance(err, BusLostError):
                     raise
@@ -592,6 +673,9 @@ class HardwarePlant(LifecyclePlant):
                 f"advance({until_s}) goes back in time; the plant was advanced to "
                 f"{self._advanced_to_s}"
             )
+        if np.isfinite(self._advanced_to_s) and until_s > self._advanced_to_s:
+            # The control period is the step the loop advances by.
+            self._period_s = until_s - self._advanced_to_s
         self._advanced_to_s = until_s
         self._time.advance(until_s)
 
