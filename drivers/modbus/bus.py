@@ -46,6 +46,8 @@ from __future__ import annotations
 
 import logging
 import math
+import statistics
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -54,7 +56,7 @@ import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import Int8Array
-from herdsman.drivers.bus import MODE_GOAL_KIND, BusBase, BusSample, SlotSpec
+from herdsman.drivers.bus import MODE_GOAL_KIND, BusBase, BusSample, SlotSpec, StopFailures
 from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
@@ -214,6 +216,8 @@ class _Unit:
     mode: str
     axis_slot: dict[int, int]
     enabled: bool = False
+    quiet: bool = False
+    """A stop did not reach it: it gets no more frames, so its own watchdog stops it."""
     read_plan: list[tuple[int, int]] = field(default_factory=list)
     write_plan: list[tuple[int, list[int]]] = field(default_factory=list)
 
@@ -278,6 +282,16 @@ class ModbusBus(BusBase):
         self._last_velocity = np.zeros(n)
         self._distrust = np.zeros(n, dtype=bool)
         self._last_write_s: float | None = None
+        # Plant time of the call in progress, and per unit id the plant time of the last
+        # transaction it answered (any answer, exception replies too: the drive heard the
+        # frame, which is what feeds its communication watchdog).
+        self._call_now_s = 0.0
+        self._call_started = time.perf_counter()
+        self._heard_s: dict[int, float] = {}
+        # Units that went at least the re-arm part of their watchdog without a frame.
+        self._gapped: set[int] = set()
+        # Slots whose target write of the last cycle got no reply: their next read is not ok.
+        self._write_missed = np.zeros(n, dtype=bool)
         self._supervise_next = 0
         self._units: list[_Unit] = []
         self._slot_unit: list[int] = [0] * n
@@ -286,6 +300,8 @@ class ModbusBus(BusBase):
         """Times a gap in the writes made the driver enable the drives again."""
         self.transactions = 0
         """Transactions sent since open (cycle and configuration)."""
+        self.reply_time_s = math.nan
+        """Median round trip of the transactions at :meth:`open`, s (wall clock)."""
         self.last_errors: list[str] = []
         """The transaction errors of the last cycle (for messages and tests)."""
         self._build_units()
@@ -415,12 +431,16 @@ class ModbusBus(BusBase):
             )
         missing: list[str] = []
         mismatched: list[str] = []
+        replies_s: list[float] = []
         with self._lock:
             for unit in self._units:
                 label = self._unit_label(unit)
                 drive_map = unit.drive_map
+                unit.quiet = False
                 try:
+                    started = time.perf_counter()
                     (value,) = self._read_values(unit, drive_map.probe, 0)
+                    replies_s.append(time.perf_counter() - started)
                 except ModbusTransactionError as err:
                     if err.exception_code is None:
                         missing.append(f"{label}: no reply to the probe read ({err})")
@@ -436,7 +456,9 @@ class ModbusBus(BusBase):
                     continue
                 for axis, slot in unit.axis_slot.items():
                     try:
+                        started = time.perf_counter()
                         (code,) = self._read_values(unit, drive_map.fault_register, axis)
+                        replies_s.append(time.perf_counter() - started)
                     except ModbusTransactionError as err:
                         mismatched.append(f"{label}: {err}")
                         break
@@ -448,6 +470,32 @@ class ModbusBus(BusBase):
             )
         if mismatched:
             raise self._bus_error(DeviceMismatchError, mismatched)
+        if replies_s:
+            self._check_reply_budget(statistics.median(replies_s))
+
+    def _check_reply_budget(self, reply_s: float) -> None:
+        """Refuse a line whose answered replies alone make a cycle outlast the watchdog.
+
+        The timeout check in :meth:`_open` covers replies that never come; this one covers
+        replies that come, but slowly (a long RS-485 line, a busy gateway, a slow drive):
+        a cycle of ``transactions_per_cycle`` such replies leaves every drive as long
+        without a frame, so each would trip its communication watchdog on every cycle.
+
+        Raises:
+            DriverError: ``transactions_per_cycle × reply_s`` is not less than
+                ``[hardware] watchdog_s``.
+        """
+        self.reply_time_s = reply_s
+        watchdog_s = self._settings.watchdog_s
+        answered_cycle_s = self.transactions_per_cycle * reply_s
+        if watchdog_s > 0 and answered_cycle_s >= watchdog_s:
+            raise DriverError(
+                f"bus '{self.name}': replies take {1000.0 * reply_s:.0f} ms (measured at "
+                f"open), so the {self.transactions_per_cycle} transactions of a cycle take "
+                f"{1000.0 * answered_cycle_s:.0f} ms, not less than [hardware] watchdog_s = "
+                f"{watchdog_s:.3f} s: every drive's communication watchdog would trip; raise "
+                "watchdog_s or the baud rate, or put fewer drives on the line"
+            )
 
     def _unit_label(self, unit: _Unit) -> str:
         labels = [self._slots[slot].label for slot in unit.axis_slot.values()]
@@ -461,6 +509,7 @@ class ModbusBus(BusBase):
             DriverError: a unit refused or did not confirm a write.
         """
         with self._lock:
+            self._begin(now_s)
             for unit in self._units:
                 for slot in unit.axis_slot.values():
                     if self._fault[slot]:
@@ -469,11 +518,13 @@ class ModbusBus(BusBase):
                         )
                 self._configure(unit)
         self._stopped[:] = False
+        self._write_missed[:] = False
         self._last_write_s = now_s
 
     def _configure(self, unit: _Unit) -> None:
         """Configure one unit from scratch and enable it, targets zero (lock held)."""
         drive_map = unit.drive_map
+        unit.quiet = False
         self._run_sequence(unit, drive_map.disable)
         unit.enabled = False
         self._write_value(unit, drive_map.mode_register, 0, drive_map.modes[unit.mode].value)
@@ -504,8 +555,20 @@ class ModbusBus(BusBase):
         from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
 
         self.transactions += 1
+        sent_s = self._call_now_s + (time.perf_counter() - self._call_started)
+        heard_s = self._heard_s.get(unit)
+        watchdog_s = self._settings.watchdog_s
+        if (
+            heard_s is not None
+            and watchdog_s > 0
+            and sent_s - heard_s >= _WATCHDOG_REARM_FRACTION * watchdog_s
+        ):
+            self._gapped.add(unit)
         try:
-            return function(*args, device_id=unit, **kwargs)
+            response = function(*args, device_id=unit, **kwargs)
+            # Any reply, an exception response too, means the drive heard the request.
+            self._heard_s[unit] = sent_s
+            return response
         except ConnectionException as err:
             raise self._lost_error(str(err) or "connection closed") from err
         except ModbusException as err:
@@ -600,7 +663,10 @@ class ModbusBus(BusBase):
         ok = np.zeros(n, dtype=bool)
         errors: list[str] = []
         with self._lock:
+            self._begin(now_s)
             for unit in self._units:
+                if unit.quiet:
+                    continue
                 try:
                     block = self._read_block(unit)
                 except ModbusTransactionError as err:
@@ -608,6 +674,9 @@ class ModbusBus(BusBase):
                     continue
                 self._decode_unit(unit, block, position, velocity, ok, now_s)
             restarted = self._supervise(errors)
+            # A goal that got no reply may not have arrived: the axis is not under control.
+            ok &= ~self._write_missed
+            self._write_missed[:] = False
         if restarted is not None:
             # Its readings this cycle may already be the restarted drive's (encoder at 0).
             for slot in restarted.axis_slot.values():
@@ -692,6 +761,7 @@ class ModbusBus(BusBase):
             unit
             for unit in self._units
             if unit.drive_map.supervise is not None
+            and not unit.quiet
             and any(not self._stopped[slot] for slot in unit.axis_slot.values())
         ]
         if not live:
@@ -721,12 +791,24 @@ class ModbusBus(BusBase):
         return None
 
     def write(self, kind: Int8Array, goal: np.ndarray, now_s: float) -> None:
-        """Write every unit's targets (one WRITE MULTIPLE REGISTERS each); never raises."""
+        """Write every unit's targets (one WRITE MULTIPLE REGISTERS each).
+
+        A unit that answers the target write with an exception response (it refuses the
+        goal: exception 3 for a value it will not take, 2 for an address, 4 for a drive
+        failure …) is latched faulted with the drive's reason, so the next read reports it
+        and the plant stops its robot; a write with no reply makes the unit's next read
+        ``ok = False`` (the goal may not have arrived). Never raises on a device error.
+
+        Raises:
+            BusLostError: the transport is gone.
+        """
         errors: list[str] = []
         with self._lock:
-            if self._watchdog_gap(now_s):
-                self._reenable_after_gap(errors)
+            self._begin(now_s)
+            self._reenable_after_gap(now_s, errors)
             for unit in self._units:
+                if unit.quiet:
+                    continue
                 drive_map = unit.drive_map
                 target = drive_map.modes[unit.mode].target
                 accepted = MODE_GOAL_KIND[unit.mode]
@@ -740,8 +822,17 @@ class ModbusBus(BusBase):
                     self._write_targets(unit)
                 except ModbusTransactionError as err:
                     errors.append(str(err))
+                    self._write_failed(unit, err)
         self.last_errors = errors
         self._last_write_s = now_s
+
+    def _write_failed(self, unit: _Unit, err: ModbusTransactionError) -> None:
+        """A refused target write faults the unit's axes; one with no reply is a miss."""
+        for slot in unit.axis_slot.values():
+            if err.exception_code is None:
+                self._write_missed[slot] = True
+            elif not self._fault[slot]:
+                self._latch(slot, f"the drive refused its target: {err}")
 
     def _write_targets(self, unit: _Unit) -> None:
         drive_map = unit.drive_map
@@ -756,15 +847,42 @@ class ModbusBus(BusBase):
                     words[address - start : address - start + target.words] = encoded
             self._transact_write(unit, start, words)
 
-    def _watchdog_gap(self, now_s: float) -> bool:
-        if self._settings.watchdog_s <= 0 or self._last_write_s is None:
-            return False
-        return now_s - self._last_write_s >= _WATCHDOG_REARM_FRACTION * self._settings.watchdog_s
+    def _begin(self, now_s: float) -> None:
+        """A call at plant time ``now_s`` starts: its transactions are stamped from here."""
+        self._call_now_s = now_s
+        self._call_started = time.perf_counter()
 
-    def _reenable_after_gap(self, errors: list[str]) -> None:
-        """The service stalled longer than the drives' watchdog: enable the live units again."""
+    def _watchdog_gap(self, unit: _Unit, now_s: float) -> bool:
+        """Whether ``unit`` may have gone without a frame for its watchdog's time.
+
+        The ZLAC8015D's communication-offline time (2000h) counts from the last frame the
+        drive received, read or write alike, so the gap is measured between transactions
+        the unit answered (stamped with the plant time of their call plus the wall time
+        since it began), not between target writes: on a slow line the reads between two
+        writes keep the drive enabled, and re-enabling it (zero targets first) would only
+        brake it every cycle. A little before the full watchdog
+        (``_WATCHDOG_REARM_FRACTION``) counts, as the stamps are taken when a request goes
+        out, not when the drive has it.
+        """
+        watchdog_s = self._settings.watchdog_s
+        heard_s = self._heard_s.get(unit.unit_id)
+        if watchdog_s <= 0 or heard_s is None:
+            return False
+        gapped = unit.unit_id in self._gapped
+        self._gapped.discard(unit.unit_id)
+        sent_s = now_s + (time.perf_counter() - self._call_started)
+        return gapped or sent_s - heard_s >= _WATCHDOG_REARM_FRACTION * watchdog_s
+
+    def _reenable_after_gap(self, now_s: float, errors: list[str]) -> None:
+        """Enable again the live units that may have tripped their watchdog in a stall.
+
+        Zero targets go first, so a drive that tripped does not jump to an old target;
+        this cycle's targets follow in the same write.
+        """
         rearmed = False
         for unit in self._units:
+            if unit.quiet or not self._watchdog_gap(unit, now_s):
+                continue
             if all(self._stopped[slot] or self._fault[slot] for slot in unit.axis_slot.values()):
                 continue
             try:
@@ -782,33 +900,68 @@ class ModbusBus(BusBase):
                 errors.append(str(err))
         self.watchdog_rearms += int(rearmed)
 
-    def stop_slots(self, slots: np.ndarray) -> None:
-        """Stop some axes; they get zero targets until re-armed. Never raises."""
+    def stop_slots(self, slots: np.ndarray) -> StopFailures:
+        """Stop some axes; they get zero targets until re-armed. Never raises.
+
+        Every step is attempted for every unit, whatever failed before it: the zero
+        targets, then (``torque_off``, every axis of the unit stopping) each step of the
+        map's disable sequence. A unit none of whose steps went out is made *quiet*: it
+        gets no more frames (reads included) until re-armed, so its own communication
+        watchdog stops it instead of being fed by the polling.
+
+        Returns:
+            Per slot, the steps that failed and why (empty: all went out).
+        """
         chosen = {int(s) for s in slots}
         for slot in chosen:
             self._stopped[slot] = True
             self._raw_target[slot] = 0
+        failures: StopFailures = {}
         if self._client is None:
-            return
+            return failures
         with self._lock:
             for unit in self._units:
                 mine = chosen & set(unit.axis_slot.values())
                 if not mine:
                     continue
-                everyone_stops = all(self._stopped[slot] for slot in unit.axis_slot.values())
-                try:
-                    self._write_targets(unit)
-                    if self._settings.stop == "torque_off" and everyone_stops:
-                        for step in unit.drive_map.disable:
-                            self._transact_write(
-                                unit,
-                                step.register.address(0),
-                                _encode(step.value, step.register, unit.drive_map.word_order),
-                            )
-                        unit.enabled = False
-                except (ModbusTransactionError, OSError):
-                    # Stopping must never raise: the drive's watchdog stops it anyway.
+                failed = self._stop_unit(unit)
+                if failed:
                     self.failed_stops += 1
+                    text = "; ".join(failed)
+                    _LOG.error("bus '%s': stop of %s: %s", self.name, self._unit_label(unit), text)
+                    for slot in mine:
+                        failures[slot] = text
+        return failures
+
+    def _stop_unit(self, unit: _Unit) -> list[str]:
+        """Every step of one unit's stop (lock held); what failed, as text."""
+        everyone_stops = all(self._stopped[slot] for slot in unit.axis_slot.values())
+        steps: list[tuple[str, Any]] = [("zero targets", lambda: self._write_targets(unit))]
+        if self._settings.stop == "torque_off" and everyone_stops:
+            for step in unit.drive_map.disable:
+                steps.append(
+                    (
+                        f"{step.register.name} = {step.value}",
+                        lambda step=step: self._transact_write(
+                            unit,
+                            step.register.address(0),
+                            _encode(step.value, step.register, unit.drive_map.word_order),
+                        ),
+                    )
+                )
+        failed: list[str] = []
+        for what, action in steps:
+            try:
+                action()
+            except (ModbusTransactionError, OSError) as err:
+                # A stop never raises (a lost transport included): the next step, and the
+                # next unit, still have to be tried.
+                failed.append(f"{what}: {err}")
+        if len(failed) == len(steps):
+            unit.quiet = everyone_stops
+        elif self._settings.stop == "torque_off" and everyone_stops:
+            unit.enabled = False
+        return failed
 
     def rearm(self, slots: np.ndarray, now_s: float) -> None:
         """Reset faults of the units of ``slots``, configure and enable them again.
@@ -824,6 +977,7 @@ class ModbusBus(BusBase):
         """
         chosen = {int(s) for s in slots}
         with self._lock:
+            self._begin(now_s)
             for unit in self._units:
                 mine = set(unit.axis_slot.values())
                 if not chosen & mine:
@@ -852,6 +1006,7 @@ class ModbusBus(BusBase):
                     self._last_good_s[slot] = np.nan
                     self._last_velocity[slot] = 0.0
                     self._distrust[slot] = False
+                    self._write_missed[slot] = False
         self._last_write_s = now_s
 
     def _fault_codes(self, unit: _Unit) -> dict[int, int]:
