@@ -1,0 +1,1 @@
+"""Independent device doubles: built only from third-party libraries and protocol documents."""

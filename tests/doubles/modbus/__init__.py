@@ -1,0 +1,1 @@
+"""A ZLAC8015D-like Modbus drive on pymodbus' own server and datastore."""

@@ -1,0 +1,1 @@
+"""An ODrive axis speaking CAN Simple on python-can's virtual bus."""
