@@ -219,3 +219,26 @@ def test_open_refuses_a_line_whose_answered_replies_outlast_the_watchdog(kind: s
         rig.drive(1).set_delay(0.08)
         with pytest.raises(DriverError, match=r"replies take \d+ ms .* watchdog_s"):
             rig.plant.configure()
+
+
+def test_reads_between_slow_writes_feed_the_watchdog_so_the_drive_is_not_re_enabled(
+    kind: str,
+) -> None:
+    # A slow cycle: 0.45 s between two target writes, a read in between. The drive's
+    # watchdog (0.5 s) counts from the last frame (the read), so it never tripped and must
+    # not get zero targets and an enable again.
+    settings = HardwareConfig(watchdog_s=0.5)
+    with modbus_rig(kind, n=1, settings=settings, timeout_s=0.05, retries=0) as rig:
+        plant = rig.plant
+        plant.configure()
+        plant.activate()
+        run(rig, 0.3)
+        for _ in range(3):
+            plant.write(forward(plant))
+            rig.stall(0.3)
+            plant.read()
+            rig.stall(0.15)
+        plant.write(forward(plant))
+        assert bus_of(rig).watchdog_rearms == 0
+        assert rig.drive(1).watchdog_trips == 0
+        assert rig.drive(1).speed_rad_s(0) > 0.95 * rpm_step_rad_s(WHEEL_RAD_S)
