@@ -23,6 +23,13 @@ Freshness is counted in the plant's time: a frame counts as received at the firs
 clock, behave as real ones). An estimate older than the bus's ``timeout_s``, or none, is
 ``ok = False``, never a value.
 
+Firmware: at :meth:`ODriveCanBus.open` every axis is asked for Get_Version (0x000, by RTR;
+payload: protocol version, hardware major/minor/variant, firmware major/minor/revision,
+unreleased flag, one byte each). Only firmware 0.6.x is driven: 0.5.x has no Get_Version
+(it does not answer) and other heartbeat bytes and error bits (its watchdog bit 0x800 is
+0.6.x's "DC bus over-regen current"), so it is refused with the bus, node and version
+named instead of being decoded with the wrong table.
+
 Health:
 
 * Heartbeat consumer (CAN Simple has no such timeout of its own): an axis whose heartbeat
@@ -83,6 +90,7 @@ from herdsman.drivers.errors import (
     DeviceMissingError,
 )
 from herdsman.drivers.odrive.protocol import (
+    FIRMWARE_VERSION,
     MAX_NODE_ID,
     MESSAGES,
     AxisState,
@@ -214,6 +222,7 @@ class ODriveCanBus(BusBase):
         self._deadline_s = [math.nan] * n
         self._hold_turns = [0.0] * n
         self._velocity_limit_turns_s = [math.inf] * n
+        self._firmware: list[tuple[int, int, int] | None] = [None] * n
         self._goal_kind_list: list[int] = self._goal_kind.tolist()
         # The listener's routes: arbitration id of a message our axes send -> (slot,
         # command, its decoder); any other id is not ours.
@@ -264,6 +273,8 @@ class ODriveCanBus(BusBase):
             BusOpenError: python-can cannot open the interface and channel.
             DeviceMissingError: axes that send no heartbeat or no encoder estimates within
                 :func:`confirm_budget_s` (all of them named).
+            DeviceMismatchError: axes whose firmware is not 0.6.x, or that do not answer
+                Get_Version (all of them named, with their version).
         """
         self._check_slots()
         # Frames from before a lost transport prove nothing about the axes now.
@@ -316,12 +327,62 @@ class ODriveCanBus(BusBase):
             raise self._bus_error(
                 DeviceMissingError, missing, f"{self._config.interface} {self._config.port}"
             )
+        self._check_firmware()
         # Configure: old errors cleared, each axis in its mode (it stays IDLE until activate).
         for slot in range(self.n_slots):
             self._send(slot, Command.CLEAR_ERRORS, 0)
             self._send(
                 slot, Command.SET_CONTROLLER_MODE, self._control[slot], InputMode.PASSTHROUGH
             )
+
+    def firmware_version(self, slot: int) -> tuple[int, int, int] | None:
+        """The axis's firmware (major, minor, revision) read at :meth:`open`, if it answered."""
+        return self._firmware[slot]
+
+    def _check_firmware(self) -> None:
+        """Ask every axis for Get_Version (0x000) and refuse firmware that is not 0.6.x.
+
+        Firmware 0.5.x (ODrive v3.x) has no Get_Version (its 0x000 is the CANopen NMT id)
+        and other axis error bits and heartbeat bytes: its watchdog bit 0x800 would read as
+        "DC bus over-regen current". So an axis that does not answer, or answers another
+        series, is refused at open rather than decoded with the wrong table.
+
+        Raises:
+            DeviceMismatchError: axes with no answer or another firmware series (all named,
+                with bus, node and version).
+        """
+        problems: list[str] = []
+        budget_s = _reply_budget_s(self._config)
+        for slot, spec in enumerate(self._slots):
+            node = self._ids[slot]
+            before = self._seq(slot, Command.GET_VERSION)
+            for _ in range(self._config.retries + 1):
+                self._send(slot, Command.GET_VERSION, rtr=True)
+                if self._wait(lambda s=slot, b=before: self._seq(s, Command.GET_VERSION) != b,
+                              budget_s):
+                    break
+            with self._rx_cond:
+                reply = self._rx[slot].get(Command.GET_VERSION)
+            if reply is None or reply[1] == before:
+                problems.append(
+                    f"{spec.label}: node {node} does not answer Get_Version (CAN Simple "
+                    f"0x000) within {budget_s:.2f} s: firmware older than 0.6 (0.5.x has no "
+                    f"Get_Version); this driver speaks ODrive firmware "
+                    f"{FIRMWARE_VERSION}.x, upgrade the firmware"
+                )
+                continue
+            values = [int(v) for v in reply[0]]
+            major, minor, revision = values[4], values[5], values[6]
+            self._firmware[slot] = (major, minor, revision)
+            version = f"{major}.{minor}.{revision}" + (" (unreleased)" if values[7] else "")
+            if f"{major}.{minor}" != FIRMWARE_VERSION:
+                problems.append(
+                    f"{spec.label}: node {node} runs ODrive firmware {version}; this driver "
+                    f"speaks firmware {FIRMWARE_VERSION}.x (its error bits and heartbeat "
+                    "differ), upgrade the firmware"
+                )
+        if problems:
+            raise self._bus_error(DeviceMismatchError, problems)
 
     def _check_slots(self) -> None:
         problems: list[str] = []
