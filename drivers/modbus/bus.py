@@ -36,9 +36,33 @@ does not fit the request (wrong function, count or address) makes the unit's slo
 codes and latched until :meth:`ModbusBus.rearm` (fault reset per the map, then the drive is
 configured and enabled again from its measured state).
 
+Refused writes: a target write answered with an exception response latches the unit's axes
+faulted with the drive's reason (``"the drive refused its target: unit 2: illegal data value
+(exception 3) writing 0x2088"``); the plant then stops the robot.
+
+Stalls, by phase of the loop (``[hardware] watchdog_s`` is the drives' communication-offline
+time, 2000h, which counts from the last frame a drive received, read or write):
+
+* read: a unit that does not answer within ``timeout_s × (retries + 1)`` is ``ok = False``
+  for that cycle (its robot STALE), FAULT after ``missed_reads_to_fault`` cycles; re-arm
+  (``clear_fault``) brings it back from its measured state.
+* compute (between ``read`` and ``write``) or advance (after ``write``) longer than the
+  watchdog: every drive stops by itself; the next call sees the gap since the unit last
+  answered, and that cycle's write sends zero targets, the enable sequence and the new
+  targets (counted in :attr:`ModbusBus.watchdog_rearms`): recovered, no fault.
+* write: a target write with no reply makes the unit's next read ``ok = False`` (STALE for a
+  cycle; the goal may not have arrived); it recovers with the next answered cycle.
+* slow but answered cycles do not re-enable anything (the reads feed the watchdog); the
+  plant marks the robots STALE when a cycle overruns the period by the bus's
+  ``cycle_overrun_margin_s``, and :meth:`open` refuses a line whose measured reply time alone
+  makes a cycle outlast the watchdog.
+
 Stop: ``torque_off`` writes the map's disable sequence when every configured axis of the unit
 stops (the control word is unit-wide); an axis whose unit-mate keeps driving gets a zero
-target instead. ``zero_goal`` writes zero targets. One lock per serial line (or TCP
+target instead. ``zero_goal`` writes zero targets. Every step is tried for every unit
+whatever failed before it, and what failed is returned per slot (the plant faults those
+robots with it); a unit none of whose stop steps went out gets no more frames until re-armed,
+so its own watchdog stops it. One lock per serial line (or TCP
 endpoint) serialises every transaction group in this process.
 """
 

@@ -64,6 +64,16 @@ web GUI) and save the configuration. The driver feeds it every cycle (one setpoi
 axis); after a stall longer than the watchdog the axis disarms and reports it in its
 heartbeat, which latches "watchdog timer expired" until re-arm.
 
+Stalls, by phase of the loop:
+
+* read: no estimate newer than ``timeout_s`` is ``ok = False`` (the robot STALE); no
+  heartbeat for ``heartbeat_timeout_s`` latches "no heartbeat from node N" (FAULT) until
+  re-arm, which needs a fresh heartbeat again.
+* compute, write or advance longer than the axis watchdog (no frame reaches the axis): the
+  axis disarms itself with WATCHDOG_TIMER_EXPIRED, its next heartbeat latches "watchdog
+  timer expired" (FAULT), and re-arm (Clear_Errors, closed loop from the measured state)
+  recovers it. Shorter stalls cost nothing: the next setpoint simply goes out late.
+
 Units: turns and turns/s on the wire, rad and rad/s at the :class:`~herdsman.drivers.bus.DeviceBus`
 interface; torques are N·m on both sides (the ODrive applies its torque constant).
 """

@@ -292,7 +292,9 @@ class ODriveDoubleBus:
         axis = self.axes.get(node)
         if axis is None or axis.silent:
             return
-        axis.fed_s = self._clock()
+        # A frame counts at the double's own time: the clock may already be past it when
+        # a frame sent before the caller's advance is handled.
+        axis.fed_s = self._time_s
         data = bytes(message.data)
         if message.is_remote_frame:
             if command == GET_VERSION and axis.series < 6:
@@ -310,7 +312,7 @@ class ODriveDoubleBus:
                     return
                 if axis.state != CLOSED_LOOP:
                     axis.input_pos_turns = axis.estimate_turns
-                    axis.fed_s = self._clock()
+                    axis.fed_s = self._time_s
                 axis.state = CLOSED_LOOP
                 axis.procedure_result = 0
             elif requested == IDLE:
