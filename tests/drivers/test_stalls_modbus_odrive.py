@@ -52,7 +52,8 @@ def test_modbus_compute_stall_trips_the_drives_and_the_next_write_re_enables(kin
         run(rig, 0.3)
         plant.read()
         rig.stall(0.3)  # between read() and write()
-        assert not rig.drive(1).enabled and rig.drive(1).watchdog_trips == 1
+        assert not rig.drive(1).enabled
+        assert rig.drive(1).watchdog_trips == 1
         plant.write(forward(plant))
         assert bus_of(rig).watchdog_rearms == 1
         end = run(rig, 0.5)[-1]
@@ -103,7 +104,8 @@ def test_odrive_read_stall_is_stale_then_fault_then_re_armed(kind: str) -> None:
         for _ in range(7):
             rig.cycle(WHEEL_RAD_S)
         sample = rig.bus.read(rig.now_s)
-        assert not sample.ok[0] and not sample.fault[0]  # stale: no fresh estimate yet
+        assert not sample.ok[0]
+        assert not sample.fault[0]
         rig.run(0.1, WHEEL_RAD_S)
         assert "no heartbeat from node 1" in rig.bus.read(rig.now_s).fault[0]
         rig.silence(1, False)

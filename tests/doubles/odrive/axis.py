@@ -299,9 +299,9 @@ class ODriveDoubleBus:
         if message.is_remote_frame:
             if command == GET_VERSION and axis.series < 6:
                 return  # 0.5.x: 0x000 is not Get_Version
-            if command in (GET_VERSION, GET_ENCODER_ESTIMATES, GET_ERROR, HEARTBEAT):
-                if command != HEARTBEAT:  # the heartbeat is cyclic only
-                    self._reply(axis, command)
+            # The heartbeat is cyclic only: a request for it is not answered.
+            if command in (GET_VERSION, GET_ENCODER_ESTIMATES, GET_ERROR):
+                self._reply(axis, command)
             return
         if command == SET_AXIS_STATE and len(data) >= 4:
             requested = struct.unpack_from("<I", data)[0]

@@ -163,7 +163,8 @@ def test_a_drive_that_refuses_its_targets_is_faulted_with_its_reason_and_stopped
         states = run(rig, 0.5)
         reason = states[-1].health_reason[1]
         assert states[-1].health[1] == Health.FAULT
-        assert "illegal data value (exception 3)" in reason and "0x2088" in reason
+        assert "illegal data value (exception 3)" in reason
+        assert "0x2088" in reason
         assert states[-1].health[0] == Health.OK
         # The zero targets are refused too, but the disable step still went out.
         assert not rig.drive(2).enabled
@@ -181,14 +182,16 @@ def test_a_drive_that_refuses_every_stop_step_is_left_to_its_watchdog(kind: str)
         states = run(rig, 0.5)
         assert states[-1].health[1] == Health.FAULT
         failure = plant.stop_failures["agv-1"]
-        assert "zero targets" in failure and "control = 7" in failure
+        assert "zero targets" in failure
+        assert "control = 7" in failure
         assert "server device failure (exception 4)" in failure
         # No frame reaches the drive any more, so its own watchdog (0.1 s) stopped it,
         # though the other drive's traffic goes on.
         assert rig.drive(2).watchdog_trips == 1
         assert not rig.drive(2).enabled
         assert abs(rig.drive(2).speed_rad_s(0)) < 0.05
-        assert rig.drive(1).enabled and states[-1].health[0] == Health.OK
+        assert rig.drive(1).enabled
+        assert states[-1].health[0] == Health.OK
 
 
 def test_slow_but_answered_replies_make_the_robots_stale_not_slower(kind: str) -> None:

@@ -28,7 +28,8 @@ def test_open_reads_the_firmware_and_a_velocity_round_trip(kind: str) -> None:
         assert [rig.bus.firmware_version(slot) for slot in (0, 1)] == [(0, 6, 11)] * 2
         rig.run(1.0, WHEEL_RAD_S)
         sample = rig.bus.read(rig.now_s)
-        assert sample.ok.all() and sample.fault == ("", "")
+        assert sample.ok.all()
+        assert sample.fault == ("", "")
         np.testing.assert_allclose(sample.velocity_rad_s, WHEEL_RAD_S, rtol=0.02)
         assert rig.velocity_rad_s(1) == pytest.approx(WHEEL_RAD_S, rel=0.02)
 
@@ -51,8 +52,10 @@ def test_a_lost_axis_is_faulted_and_comes_back_after_re_arm(kind: str) -> None:
         rig.silence(2)
         rig.run(0.3, WHEEL_RAD_S)
         sample = rig.bus.read(rig.now_s)
-        assert not sample.ok[1] and "no heartbeat from node 2" in sample.fault[1]
-        assert sample.ok[0] and not sample.fault[0]
+        assert not sample.ok[1]
+        assert "no heartbeat from node 2" in sample.fault[1]
+        assert sample.ok[0]
+        assert not sample.fault[0]
         rig.silence(2, False)
         rig.stall(0.05)
         rig.bus.read(rig.now_s)
@@ -93,5 +96,8 @@ def test_a_firmware_0_5_axis_is_refused_at_open_not_misread() -> None:
         with pytest.raises(DeviceMismatchError) as caught:
             rig.bus.open()
         text = str(caught.value)
-        assert "bus 'can'" in text and "node 1" in text and "node 2" in text
-        assert "does not answer Get_Version" in text and "0.6.x" in text
+        assert "bus 'can'" in text
+        assert "node 1" in text
+        assert "node 2" in text
+        assert "does not answer Get_Version" in text
+        assert "0.6.x" in text
