@@ -47,6 +47,7 @@ from herdsman.config._model import ConfigModel
 
 __all__ = [
     "CAN_PROTOCOLS",
+    "EMCY_ACTIONS",
     "DEVICE_ID_RANGES",
     "DEVICE_MODES",
     "HARDWARE_BACKEND",
@@ -55,6 +56,7 @@ __all__ = [
     "DeviceConfig",
     "HardwareConfig",
     "HardwareLayout",
+    "parse_emcy_codes",
 ]
 
 HARDWARE_BACKEND: Final = "hardware"
@@ -95,6 +97,37 @@ axis node ids, Modbus unit ids."""
 
 DEVICE_MODES: Final = ("velocity", "position", "extended_position", "current")
 """How a device is driven: its own velocity, position, multi-turn position or current loop."""
+
+EMCY_ACTIONS: Final = ("fault", "warning", "ignore")
+"""What a CANopen bus's ``emcy`` table may make of an EMCY error code."""
+
+_EMCY_CODE_MAX: Final = 0xFFFF
+
+
+def _emcy_code(text: str) -> int:
+    """One EMCY error code written as ``0x8120`` (or decimal); raises ``ValueError``."""
+    try:
+        value = int(text.strip(), 0)
+    except ValueError:
+        raise ValueError(f"{text.strip()!r} is not a number") from None
+    if not 0 <= value <= _EMCY_CODE_MAX:
+        raise ValueError(f"{text.strip()} is outside 0x0000-0xFFFF")
+    return value
+
+
+def parse_emcy_codes(key: str) -> tuple[int, int]:
+    """The codes an ``emcy`` key names: ``"0x8120"`` → (0x8120, 0x8120), ``"0xFF00-0xFFFF"``.
+
+    Raises:
+        ValueError: not a code, not a range of two codes, or a range whose ends are reversed.
+    """
+    low_text, dash, high_text = key.partition("-")
+    low = _emcy_code(low_text)
+    high = _emcy_code(high_text) if dash else low
+    if high < low:
+        raise ValueError(f"range {key} ends below its start")
+    return low, high
+
 
 # Dynamixel's Bus Watchdog counts in 20 ms units, 1 to 127 (ROBOTIS e-manual, X series,
 # address 98); other families accept at least this range.
@@ -162,6 +195,18 @@ class BusConfig(ConfigModel):
         default=True,
         description="use FAST_SYNC_READ when every servo on the bus supports it",
     )
+    emcy: dict[str, Literal["fault", "warning", "ignore"]] = Field(
+        default_factory=dict,
+        description="canopen: what an EMCY error code ('0x8120') or range of codes "
+        "('0xFF00-0xFFFF') is: 'fault' (latched: the robot stops until re-armed), 'warning' "
+        "(a health event; the robot goes on) or 'ignore'. A code not listed is a fault when "
+        "the drive's statusword shows FAULT, else a warning",
+    )
+    require_boot_up: bool = Field(
+        default=False,
+        description="canopen: refuse a node that answers SDO but sends no boot-up message "
+        "after NMT reset communication (by default it is accepted with a warning)",
+    )
 
     @model_validator(mode="after")
     def _interface_matches_protocol(self) -> BusConfig:
@@ -180,6 +225,47 @@ class BusConfig(ConfigModel):
         else:
             return self
         raise rule_error([(("interface",), message)])
+
+    @model_validator(mode="after")
+    def _check_canopen_keys(self) -> BusConfig:
+        """``emcy`` keys are codes or ranges that do not overlap; both keys only on canopen."""
+        problems: list[tuple[tuple[str, ...], str]] = []
+        if self.protocol is not BusProtocol.CANOPEN:
+            only = f"only for protocol 'canopen', not '{self.protocol}'; remove this "
+            if self.emcy:
+                problems.append((("emcy",), only + "table"))
+            if self.require_boot_up:
+                problems.append((("require_boot_up",), only + "key"))
+        ranges: list[tuple[int, int, str]] = []
+        for key in self.emcy:
+            try:
+                low, high = parse_emcy_codes(key)
+            except ValueError as err:
+                problems.append(
+                    (
+                        ("emcy", key),
+                        f"not an EMCY error code or range ({err}); write '0x8120' or "
+                        "'0xFF00-0xFFFF'",
+                    )
+                )
+                continue
+            if low == high:
+                continue  # a single code overrides any range around it
+            for other_low, other_high, other in ranges:
+                if low <= other_high and other_low <= high:
+                    problems.append(
+                        (("emcy", key), f"overlaps the range '{other}'; ranges must not overlap")
+                    )
+            ranges.append((low, high, key))
+        if problems:
+            raise rule_error(problems)
+        return self
+
+    def emcy_table(self) -> tuple[tuple[int, int, str], ...]:
+        """The ``emcy`` table as ``(low, high, action)``, single codes first (they win)."""
+        table = [(*parse_emcy_codes(key), action) for key, action in self.emcy.items()]
+        table.sort(key=lambda entry: (entry[0] != entry[1], entry[0]))
+        return tuple(table)
 
 
 class DeviceConfig(ConfigModel):
