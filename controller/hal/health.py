@@ -12,7 +12,10 @@ applies the rules every backend shares:
   plants whose state is exact up to the fault (simulated ones), at the fault itself
   (``last_good_at_fault=True``);
 * each change of code is recorded as a :class:`HealthEvent` (a bounded log, drained with
-  :meth:`RobotHealth.drain_events`), so telemetry and logs see transitions, not every tick.
+  :meth:`RobotHealth.drain_events`), so telemetry and logs see transitions, not every tick;
+* a warning (:meth:`RobotHealth.warn`: a device reports something worth knowing but keeps
+  working) is an event too, marked ``warning``, that changes neither the code nor the
+  reason.
 
 The code array is public and writable in place, because compiled passes of the simulated
 plants mark falls directly in it; such writes bypass the event log and the fault count, so
@@ -44,14 +47,16 @@ class HealthEvent:
     Attributes:
         robot_index: Which robot.
         health: Its new code.
-        reason: Why (empty when it became OK).
+        reason: Why (empty when it became OK); for a warning, what the device reported.
         time_s: Plant time of the change.
+        warning: A warning: ``health`` is the robot's code, which did not change.
     """
 
     robot_index: int
     health: Health
     reason: str
     time_s: float
+    warning: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -179,6 +184,24 @@ class RobotHealth:
             self._events.append(
                 HealthEvent(robot_index=index, health=Health.STALE, reason=reason, time_s=now_s)
             )
+
+    def warn(self, index: int, reason: str, now_s: float) -> None:
+        """Record a warning for a robot; its code, reason and last good time stay as they are.
+
+        Raises:
+            ValueError: an empty reason.
+        """
+        if not reason:
+            raise ValueError("a warning needs a non-empty reason")
+        self._events.append(
+            HealthEvent(
+                robot_index=index,
+                health=Health(int(self.codes[index])),
+                reason=reason,
+                time_s=now_s,
+                warning=True,
+            )
+        )
 
     def snapshot(self) -> HealthSnapshot:
         """Copies of the arrays, for a :class:`PlantState`."""

@@ -110,3 +110,32 @@ def test_the_event_log_is_bounded() -> None:
     events = health.drain_events()
     assert 0 < len(events) <= 1024
     assert events[-1].time_s == 2999.0
+
+
+def test_a_warning_is_an_event_that_changes_neither_code_nor_reason() -> None:
+    health = RobotHealth(2)
+    health.mark_stale(1, "no reply", 0.5)
+    health.drain_events()
+    health.warn(0, "EMCY 0x8120 (CAN in error passive mode)", 1.0)
+    health.warn(1, "EMCY 0xFF01 (device specific)", 1.5)
+    assert health.codes.tolist() == [Health.OK, Health.STALE]
+    assert health.reasons == ("", "no reply")
+    assert health.last_good_s.tolist() == [0.0, 0.0]
+    assert health.drain_events() == [
+        HealthEvent(
+            robot_index=0,
+            health=Health.OK,
+            reason="EMCY 0x8120 (CAN in error passive mode)",
+            time_s=1.0,
+            warning=True,
+        ),
+        HealthEvent(
+            robot_index=1,
+            health=Health.STALE,
+            reason="EMCY 0xFF01 (device specific)",
+            time_s=1.5,
+            warning=True,
+        ),
+    ]
+    with pytest.raises(ValueError, match="reason"):
+        health.warn(0, "", 2.0)
