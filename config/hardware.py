@@ -47,9 +47,9 @@ from herdsman.config._model import ConfigModel
 
 __all__ = [
     "CAN_PROTOCOLS",
-    "EMCY_ACTIONS",
     "DEVICE_ID_RANGES",
     "DEVICE_MODES",
+    "EMCY_ACTIONS",
     "HARDWARE_BACKEND",
     "BusConfig",
     "BusProtocol",

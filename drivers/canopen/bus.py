@@ -74,6 +74,7 @@ torque 0x6076. SI only at the :class:`~herdsman.drivers.bus.DeviceBus` interface
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 import time
@@ -111,6 +112,7 @@ from herdsman.drivers.canopen.objects import (
     EMCY_BASE,
     MODE_OF_OPERATION,
     NMT_STATE_NAMES,
+    STATUS_WARNING,
     Command,
     DriveState,
     NmtCommand,
@@ -129,6 +131,7 @@ from herdsman.drivers.canopen.setup import (
     mismatch,
     step_state,
 )
+from herdsman.drivers.canopen.supervision import RPDO_TIMEOUT, EmcyPolicy, RpdoGapMonitor
 from herdsman.drivers.errors import (
     BusOpenError,
     BusTimeoutError,
@@ -141,6 +144,8 @@ from herdsman.drivers.errors import (
 )
 
 __all__ = ["CanOpenBus", "DriveInfo"]
+
+_LOG = logging.getLogger(__name__)
 
 _TAU: Final = 2.0 * math.pi
 _OPERATIONAL: Final = 0x05
@@ -236,7 +241,16 @@ class CanOpenBus(BusBase):
         self._position_units = [0.0] * n
         self._last_raw_position: list[int | None] = [None] * n
         self._last_position_rad = [0.0] * n
-        self._last_write_s: float | None = None
+        self._gaps = RpdoGapMonitor(settings.watchdog_s)
+        self._emcy_policy = EmcyPolicy.from_config(config)
+        # EMCYs the bus table does not classify, waiting for a statusword to tell whether
+        # the drive stopped: (code, register, reads waited).
+        self._undecided: list[list[tuple[int, int, int]]] = [[] for _ in range(n)]
+        # A reason to fault a drive that only a stall of this driver would explain, held
+        # until the next write says whether there was one ("" if none).
+        self._held = [""] * n
+        self._warning_bit = [False] * n
+        self._warnings: list[tuple[int, str]] = []
         self._set_point_toggle = False
         # One can.Message per RPDO and one SYNC, built once (open): a cycle only rewrites
         # their data bytes (see _send_rpdos).
@@ -348,17 +362,30 @@ class CanOpenBus(BusBase):
         missing: list[str] = []
         mismatched: list[str] = []
         drives: list[DriveInfo] = []
+        no_boot_up: list[int] = []
         for slot, spec in enumerate(self._slots):
+            booted = self._boot_event[slot].is_set()
             try:
                 info = identify(self._ids[slot], infos[slot], partial(self._sdo_read, slot))
             except (BusTimeoutError, DeviceRefusedError) as err:
-                booted = self._boot_event[slot].is_set()
                 missing.append(f"{spec.label}: {err}" + ("" if booted else " (no boot-up)"))
                 continue
             problem = mismatch(spec, info)
             if problem:
                 mismatched.append(f"{spec.label}: {problem}")
+            if not booted:
+                no_boot_up.append(slot)
             drives.append(info)
+        silent_boot = (
+            f"answered SDO but sent no boot-up message within {self._boot_timeout_s():.2f} s "
+            "of NMT reset communication (CiA 301: a node sends one on entering "
+            "PRE-OPERATIONAL)"
+        )
+        if self._config.require_boot_up:
+            mismatched.extend(
+                f"{self._slots[slot].label}: {silent_boot} and require_boot_up is set"
+                for slot in no_boot_up
+            )
         if missing:
             raise self._bus_error(
                 DeviceMissingError, missing, f"{self._config.interface} {self._config.port}"
@@ -367,6 +394,9 @@ class CanOpenBus(BusBase):
             raise self._bus_error(DeviceMismatchError, mismatched)
         self._info = drives
         self._scale_arrays()
+        for slot in no_boot_up:
+            # It may not have reset: everything the cycle uses is written explicitly below.
+            self._warn(slot, f"{silent_boot}; accepted (set require_boot_up to refuse it)")
         for slot in range(self.n_slots):
             self._configure(slot)
 
@@ -605,13 +635,22 @@ class CanOpenBus(BusBase):
 
     # -- cycle ---------------------------------------------------------------------------------
 
-    def _stalled(self, now_s: float) -> bool:
-        watchdog_s = self._settings.watchdog_s
-        return (
-            watchdog_s > 0
-            and self._last_write_s is not None
-            and now_s - self._last_write_s >= 0.8 * watchdog_s
-        )
+    def drain_warnings(self) -> list[tuple[int, str]]:
+        """Warnings since the last drain, oldest first: ``(slot, text)``.
+
+        A warning is something a drive reported while it goes on working (an EMCY the
+        drive did not stop for, statusword bit 7, a missing boot-up message); it is logged
+        and never latched. The hardware plant records each as a health event of the slot's
+        robot (:meth:`~herdsman.controller.hal.health.RobotHealth.warn`).
+        """
+        with self._rx:
+            warnings, self._warnings = self._warnings, []
+        return warnings
+
+    def _warn(self, slot: int, text: str) -> None:
+        _LOG.warning("%s: %s", self._slots[slot].label, text)
+        with self._rx:
+            self._warnings.append((slot, text))
 
     def read(self, now_s: float) -> BusSample:
         """SYNC, then both TPDOs of every drive; missing or malformed ones are ``ok = False``.
@@ -666,13 +705,9 @@ class CanOpenBus(BusBase):
                 self._emcy = [[] for _ in range(n)]
             else:
                 emcys = [[]] * n  # none queued: nothing to take (the queues stay live)
-        stalled = self._stalled(now_s)
-        # EMCYs and heartbeats first: an EMCY names the cause of the FAULT a statusword shows.
-        for slot in range(n):
-            self._check_health(
-                slot, now_s, heartbeats[slot], bootups[slot], nmt_state[slot], emcys[slot], stalled
-            )
+        stalled = self._gaps.on_read(now_s)
         ok = [False] * n
+        statuswords: list[int | None] = [None] * n
         position_units = [0] * n
         velocity_units = [0] * n
         torque_permille = [0] * n
@@ -688,8 +723,15 @@ class CanOpenBus(BusBase):
                 self.bad_frames += 1
                 continue
             ok[slot] = True
-            self._check_statusword(slot, int(statusword), stalled)
+            statuswords[slot] = int(statusword)
+        # EMCYs and heartbeats first: an EMCY names the cause of the FAULT a statusword shows.
         for slot in range(n):
+            self._check_emcys(slot, emcys[slot], statuswords[slot], stalled)
+            self._check_health(slot, now_s, heartbeats[slot], bootups[slot], nmt_state[slot])
+        for slot in range(n):
+            word = statuswords[slot]
+            if word is not None:
+                self._check_statusword(slot, word, stalled)
             misses[slot] = 0 if ok[slot] else misses[slot] + 1
         position = self._positions(position_units, ok)
         last_position_rad = self._last_position_rad
@@ -733,6 +775,10 @@ class CanOpenBus(BusBase):
         if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
             self._latch(slot, f"drive in {state.value} (statusword 0x{statusword:04X})")
             return
+        warning = bool(statusword & STATUS_WARNING)
+        if warning and not self._warning_bit[slot]:
+            self._warn(slot, f"drive warning (statusword 0x{statusword:04X}, bit 7)")
+        self._warning_bit[slot] = warning
         if self._stopped[slot]:
             return
         if state is DriveState.OPERATION_ENABLED:
@@ -744,10 +790,66 @@ class CanOpenBus(BusBase):
             self._grace[slot] -= 1
             return
         shown = state.value if state is not None else "an undefined state"
-        self._latch(
-            slot,
-            f"drive left OPERATION ENABLED: {shown} (statusword 0x{statusword:04X})",
+        reason = f"drive left OPERATION ENABLED: {shown} (statusword 0x{statusword:04X})"
+        if state is DriveState.QUICK_STOP_ACTIVE:
+            # The deadline monitor's reaction: a stall inside this very read would explain
+            # it, and only the next write's clock sample can tell.
+            if not self._held[slot]:
+                self._held[slot] = reason
+            return
+        self._latch(slot, reason)
+
+    def _check_emcys(
+        self,
+        slot: int,
+        emcys: Sequence[tuple[int, int]],
+        statusword: int | None,
+        stalled: bool,
+    ) -> None:
+        """Classify one drive's EMCYs (see :mod:`~herdsman.drivers.canopen.supervision`).
+
+        An EMCY the bus table does not classify waits for a statusword: FAULT makes it a
+        fault, a drive still working makes it a warning once a second statusword (sampled
+        surely after the EMCY) agrees.
+        """
+        undecided = self._undecided[slot]
+        if not emcys and not undecided:
+            return
+        in_fault = statusword is not None and drive_state(statusword) in (
+            DriveState.FAULT,
+            DriveState.FAULT_REACTION_ACTIVE,
         )
+        policy = self._emcy_policy
+        limit = self._settings.missed_reads_to_fault
+        waiting: list[tuple[int, int, int]] = []
+        for code, register, waited in [*undecided, *((c, r, 0) for c, r in emcys)]:
+            action = policy.configured(code)
+            if action is None:
+                if code == 0:
+                    continue
+                if in_fault:
+                    action = "fault"
+                elif (statusword is None or waited == 0) and waited < limit:
+                    waiting.append((code, register, waited + 1))
+                    continue
+                else:
+                    action = "warning"
+            text = f"EMCY 0x{code:04X} ({describe_emcy(code)}), error register 0x{register:02X}"
+            if action == "fault":
+                self._latch(slot, text)
+            elif action == "warning":
+                if code == RPDO_TIMEOUT:
+                    text += self._rpdo_timeout_cause(stalled)
+                self._warn(slot, text)
+        self._undecided[slot] = waiting
+
+    def _rpdo_timeout_cause(self, stalled: bool) -> str:
+        if stalled:
+            return (
+                f": this driver sent no command for {self._gaps.last_gap_s:.2f} s; the drive "
+                "quick-stopped and the next RPDO re-enabled it"
+            )
+        return ": the drive missed RPDOs this driver sent (lost on the bus?)"
 
     def _check_health(
         self,
@@ -756,19 +858,8 @@ class CanOpenBus(BusBase):
         heartbeats: int,
         bootups: int,
         nmt_state: int,
-        emcys: Sequence[tuple[int, int]],
-        stalled: bool,
     ) -> None:
-        """One drive's EMCYs, boot-ups and heartbeat (counts and state as the read took them)."""
-        for code, register in emcys:
-            if code == 0x0000:
-                continue
-            if code == 0x8250 and stalled:
-                continue
-            self._latch(
-                slot,
-                f"EMCY 0x{code:04X} ({describe_emcy(code)}), error register 0x{register:02X}",
-            )
+        """One drive's boot-ups and heartbeat (counts and state as the read took them)."""
         if not self._configured[slot]:
             return
         if bootups != self._seen_bootups[slot]:
@@ -802,16 +893,23 @@ class CanOpenBus(BusBase):
             return
         if not self._info:
             return
-        if self._stalled(now_s):
+        stall_ended = self._gaps.on_write(now_s)
+        if stall_ended:
             # The drives' deadline monitors quick-stopped them; this RPDO re-enables them.
             self.watchdog_rearms += 1
             for slot, stopped in enumerate(self._stopped):
                 if not stopped:
                     self._grace[slot] = _ENABLE_GRACE_READS
+        held = self._held
+        for slot, reason in enumerate(held):
+            if reason:
+                # What only a stall would have explained, and there was none: a fault.
+                held[slot] = ""
+                if not stall_ended:
+                    self._latch(slot, reason)
         units = self._goal_units(kind, goal)
         self._set_point_toggle = not self._set_point_toggle
         self._send_rpdos(range(self.n_slots), units)
-        self._last_write_s = now_s
 
     def _goal_units(self, kind: Int8Array, goal: FloatArray) -> list[int]:
         """SI goals → device units, clamped.
@@ -949,7 +1047,7 @@ class CanOpenBus(BusBase):
             np.full(self.n_slots, GoalKind.STOP, dtype=np.int8), np.zeros(self.n_slots)
         )
         self._send_rpdos([int(s) for s in slots if not self._fault[int(s)]], units)
-        self._last_write_s = now_s
+        self._gaps.reset(now_s)
 
     def _enable_timeout_s(self) -> float:
         return max(0.5, 20.0 * self._config.timeout_s)
@@ -1019,6 +1117,8 @@ class CanOpenBus(BusBase):
             except BusTimeoutError as err:
                 raise DeviceMissingError(f"{label}: {err}") from err
             self._fault[slot] = ""
+            self._held[slot] = ""
+            self._undecided[slot] = []
             with self._rx:
                 self._emcy[slot].clear()
             self._enable(slot)
