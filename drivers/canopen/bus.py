@@ -727,7 +727,9 @@ class CanOpenBus(BusBase):
         # EMCYs and heartbeats first: an EMCY names the cause of the FAULT a statusword shows.
         for slot in range(n):
             self._check_emcys(slot, emcys[slot], statuswords[slot], stalled)
-            self._check_health(slot, now_s, heartbeats[slot], bootups[slot], nmt_state[slot])
+            self._check_health(
+                slot, now_s, heartbeats[slot], bootups[slot], nmt_state[slot], stalled
+            )
         for slot in range(n):
             word = statuswords[slot]
             if word is not None:
@@ -858,8 +860,13 @@ class CanOpenBus(BusBase):
         heartbeats: int,
         bootups: int,
         nmt_state: int,
+        stalled: bool,
     ) -> None:
-        """One drive's boot-ups and heartbeat (counts and state as the read took them)."""
+        """One drive's boot-ups and heartbeat (counts and state as the read took them).
+
+        Right after a stall of this driver its clock samples say nothing about when the
+        heartbeats came: the consumer timer starts again at ``now_s``.
+        """
         if not self._configured[slot]:
             return
         if bootups != self._seen_bootups[slot]:
@@ -876,6 +883,9 @@ class CanOpenBus(BusBase):
             if nmt_state not in (-1, _OPERATIONAL):
                 name = NMT_STATE_NAMES.get(nmt_state, f"0x{nmt_state:02X}")
                 self._latch(slot, f"NMT state {name}, expected OPERATIONAL")
+            return
+        if stalled:
+            self._heartbeat_s[slot] = now_s
             return
         age_s = now_s - float(self._heartbeat_s[slot])
         if age_s > self._config.heartbeat_timeout_s:

@@ -426,9 +426,7 @@ def decode_sdo(data: bytes | bytearray, *, from_server: bool) -> SdoFrame:
         if specifier == _CCS_UPLOAD and command == _CCS_UPLOAD:
             return SdoFrame(SdoKind.UPLOAD_REQUEST, index, subindex)
         if specifier == _CCS_DOWNLOAD:
-            return SdoFrame(
-                SdoKind.DOWNLOAD_REQUEST, index, subindex, _payload(command, payload)
-            )
+            return SdoFrame(SdoKind.DOWNLOAD_REQUEST, index, subindex, _payload(command, payload))
     raise FrameError(f"SDO command byte 0x{command:02X} is not an expedited frame")
 
 
