@@ -196,9 +196,9 @@ class Cia402DoubleDrive:
         if index == 0x6041:
             return self.statusword
         if index == 0x6064:
-            return int(round(self.position_units))
+            return round(self.position_units)
         if index == 0x606C:
-            return int(round(self.velocity_units_s))
+            return round(self.velocity_units_s)
         if index == 0x6077:
             return 0  # no torque model: the double runs profile velocity only
         if index == 0x603F:

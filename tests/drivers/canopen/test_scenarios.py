@@ -129,21 +129,28 @@ class Loop:
     def goal(self) -> np.ndarray:
         return np.full(self.driver.n_slots, WHEEL_RAD_S)
 
+    def _stall_once(self, driver: CanOpenBus, method: str, until_s: float) -> None:
+        """The next call of ``driver.<method>`` first lets the device clock run to ``until_s``.
+
+        The loop freezes inside a read (before its SYNC) or a write (before its RPDOs),
+        after the call took its time sample.
+        """
+        original = getattr(driver, method)
+
+        def late(*args: Any) -> Any:
+            self.rig.advance(until_s)
+            setattr(driver, method, original)
+            return original(*args)
+
+        setattr(driver, method, late)
+
     def cycles(self, seconds: float, *, stall: str | None = None) -> Any:
         """Cycles for ``seconds``; the first one stalls ``STALL_S`` in phase ``stall``."""
         driver, rig = self.driver, self.rig
         for k in range(round(seconds / PERIOD_S)):
             stalling = stall if k == 0 else None
             if stalling == "read":
-                original = driver._send_frame
-
-                def late_sync(network: Any, frame: Any) -> None:
-                    # The loop freezes inside the read, after it took its time sample.
-                    rig.advance(self.time_s + STALL_S)
-                    driver._send_frame = original  # type: ignore[method-assign]
-                    original(network, frame)
-
-                driver._send_frame = late_sync  # type: ignore[method-assign]
+                self._stall_once(driver, "_send_frame", self.time_s + STALL_S)
             sample = driver.read(self.time_s)
             self.samples.append(sample)
             if stalling == "read":
@@ -153,15 +160,7 @@ class Loop:
                 rig.advance(self.time_s)
             write_s = self.time_s
             if stalling == "write":
-                original_send = driver._send_rpdos
-
-                def late_rpdos(slots: Any, units: Any) -> None:
-                    # The loop freezes inside the write, after it took its time sample.
-                    rig.advance(write_s + STALL_S)
-                    driver._send_rpdos = original_send  # type: ignore[method-assign]
-                    original_send(slots, units)
-
-                driver._send_rpdos = late_rpdos  # type: ignore[method-assign]
+                self._stall_once(driver, "_send_rpdos", write_s + STALL_S)
             driver.write(self.kind, self.goal(), write_s)
             if stalling == "write":
                 self.time_s += STALL_S
