@@ -225,10 +225,16 @@ def test_open_activate_and_a_velocity_round_trip(loop: Loop) -> None:
     assert loop.driver.drain_warnings() == []
 
 
+# Torque off is READY TO SWITCH ON (shutdown); once the RPDOs stop, a drive whose deadline
+# monitor runs in every state (CiA 301 does not tie it to the CiA 402 state) reacts with
+# 0x6007 = 3, which from READY TO SWITCH ON is transition 7: power stage off either way.
+_POWER_OFF = {"READY TO SWITCH ON", "SWITCH ON DISABLED"}
+
+
 @pytest.mark.parametrize(
-    ("stop", "stopped"), [("torque_off", "READY TO SWITCH ON"), ("zero_goal", "QUICK STOP ACTIVE")]
+    ("stop", "stopped"), [("torque_off", _POWER_OFF), ("zero_goal", {"QUICK STOP ACTIVE"})]
 )
-def test_stop_is_shutdown_or_quick_stop(rig_name: str, stop: str, stopped: str) -> None:
+def test_stop_is_shutdown_or_quick_stop(rig_name: str, stop: str, stopped: set[str]) -> None:
     driver, rig = _open(rig_name, settings=HardwareConfig(stop=stop))  # type: ignore[arg-type]
     loop = Loop(driver, rig)
     try:
@@ -237,7 +243,7 @@ def test_stop_is_shutdown_or_quick_stop(rig_name: str, stop: str, stopped: str) 
         loop.cycles(0.2)
         driver.stop()  # as an emergency stop does, from another state of the loop
         rig.advance(loop.time_s + 0.3)
-        assert [rig.state(k) for k in NODES] == [stopped, stopped]
+        assert {rig.state(k) for k in NODES} <= stopped
         sample = driver.read(loop.time_s + 0.3)
         assert abs(sample.velocity_rad_s).max() < 0.1
     finally:
