@@ -38,11 +38,17 @@ time), and a TPDO that does not answer this SYNC is known missing at once. A dri
 TPDOs are missing or malformed is ``ok = False`` (never a value); after
 ``missed_reads_to_fault`` such reads in a row the driver stops waiting for it.
 
+Boot-up: a node must send its boot-up message on entering PRE-OPERATIONAL after the reset
+(CiA 301). One that answers SDO without it may not have reset; by default it is accepted
+with a warning (everything the cycle uses is written explicitly anyway); with the bus key
+``require_boot_up = true`` it is refused (:class:`DeviceMismatchError`).
+
 Health the driver latches (until :meth:`rearm`):
 
-* EMCY (0x80 + n): ``"EMCY 0x4310 (excess temperature, drive), error register 0x09"``;
-  0x0000 (error reset) is ignored, and 0x8250 (RPDO timeout) is the command watchdog doing
-  its job when the driver itself stalled (see below);
+* EMCY (0x80 + n) classified as a fault (see :mod:`~herdsman.drivers.canopen.supervision`:
+  the bus's ``emcy`` table by code or range, else a fault when the drive's statusword shows
+  FAULT): ``"EMCY 0x4310 (excess temperature, drive), error register 0x09"``; 0x0000
+  (error reset) is ignored;
 * a statusword in FAULT, or a drive that left OPERATION ENABLED on its own;
 * heartbeat consumer: canopen does not enforce a timeout, this driver does: a drive whose
   last heartbeat is older than ``heartbeat_timeout_s`` is ``"no heartbeat for 0.12 s"``;
@@ -51,11 +57,37 @@ Health the driver latches (until :meth:`rearm`):
   mode. The driver faults it (it cannot know what the drive did meanwhile, and a reset
   incremental encoder moves the odometry's reference) and :meth:`rearm` re-configures it.
 
+Warnings (logged, and handed out by :meth:`drain_warnings` for the robot's health events;
+never latched): an EMCY from a drive that keeps working (e.g. 0x8120 CAN error passive on
+a noisy bus, a manufacturer code 0xFFxx), or one the ``emcy`` table calls a warning; the
+rising edge of statusword bit 7 (warning); a node without a boot-up message.
+
 Command watchdog: RPDO1's event timer is the drive's deadline monitor (``watchdog_s``);
-when RPDOs stop the drive quick-stops (0x6007 = 3) and sends EMCY 0x8250. When the driver
-sees a gap of 0.8 × ``watchdog_s`` in its own writes, that EMCY and QUICK STOP ACTIVE are
-expected, and the next RPDO's "enable operation" takes the drive back to OPERATION ENABLED
-(CiA 402 transition 16, quick stop option 6).
+when RPDOs stop the drive quick-stops (0x6007 = 3) and sends EMCY 0x8250. A gap of
+0.8 × ``watchdog_s`` in the driver's own writes, on the plant clock, is a stall of the
+driver (:class:`~herdsman.drivers.canopen.supervision.RpdoGapMonitor`). Then that EMCY is a
+warning ("this driver sent no command for 0.51 s; the drive quick-stopped and the next
+RPDO re-enabled it"), QUICK STOP ACTIVE is expected, the heartbeat consumer timers start
+again, and the next RPDO's "enable operation" takes the drive back to OPERATION ENABLED
+(CiA 402 transition 16, quick stop option 6): no robot is faulted, ``watchdog_rearms``
+counts it. Per phase of the loop (read → compute → write → advance):
+
+    ========  ======================================  ==========================================
+    stall in  how the driver sees it                  outcome
+    ========  ======================================  ==========================================
+    advance   the read's ``now_s`` − last write       recovered as above
+    read      (its ``now_s`` was taken before) the    what the read saw (QUICK STOP ACTIVE,
+              next write's ``now_s`` − last write     EMCY 0x8250) is held until that write:
+                                                      recovered as above
+    compute   the write's ``now_s`` − last write      recovered as above
+    write     (its ``now_s`` was taken before) the    its RPDOs re-enable the drives late; the
+              next read's ``now_s`` − last write      next read sees the gap: recovered as above
+    ========  ======================================  ==========================================
+
+An RPDO timeout without a gap (RPDOs lost on the bus) is a warning that says so, and the
+QUICK STOP ACTIVE it brings latches "drive left OPERATION ENABLED" at the next write; a
+drive whose reaction was FAULT (no 0x6007, or a drive that faults on it) is faulted and
+needs a re-arm, stall or not.
 
 Stops (``[hardware] stop``): a CiA 402 quick stop is not "torque off", so
 ``"torque_off"`` sends Shutdown (0x06: OPERATION ENABLED → READY TO SWITCH ON, power stage

@@ -17,7 +17,13 @@ Rules the driver keeps:
   servo. A faulted slot gets no goals.
 * The Bus Watchdog (98) is armed at activation. When the service stalls longer than the
   watchdog, the servos stop themselves and refuse goals until the watchdog is cleared: the
-  driver sees the gap in its own write times and clears and re-arms before the next goal.
+  driver sees the gap in its own write times (0.8 × ``watchdog_s`` on the plant clock) and
+  clears and re-arms before the next goal; no robot is faulted. Per phase of the loop
+  (read → compute → write → advance): a stall in advance, in the read or in the compute
+  phase shows as the gap at the next write, which re-arms before its goals; a stall inside
+  a write after its ``now_s`` was taken lets that write's goals reach tripped servos, which
+  refuse them, and the next write sees the gap and re-arms (one cycle later). Reads go on
+  throughout: a tripped watchdog refuses only goal writes.
 * A servo in velocity mode that turns at less than a fifth of its (clamped) goal for
   :data:`STALL_TIME_S` is latched as stalled (a jammed wheel): the servo's own overload
   protection takes seconds, and a robot dragging a dead wheel must stop now.
