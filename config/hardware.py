@@ -54,6 +54,7 @@ __all__ = [
     "BusConfig",
     "BusProtocol",
     "DeviceConfig",
+    "EmcyAction",
     "HardwareConfig",
     "HardwareLayout",
     "parse_emcy_codes",
@@ -98,8 +99,10 @@ axis node ids, Modbus unit ids."""
 DEVICE_MODES: Final = ("velocity", "position", "extended_position", "current")
 """How a device is driven: its own velocity, position, multi-turn position or current loop."""
 
-EMCY_ACTIONS: Final = ("fault", "warning", "ignore")
+EmcyAction = Literal["fault", "warning", "ignore"]
 """What a CANopen bus's ``emcy`` table may make of an EMCY error code."""
+EMCY_ACTIONS: Final[tuple[EmcyAction, ...]] = ("fault", "warning", "ignore")
+"""Every :data:`EmcyAction`."""
 
 _EMCY_CODE_MAX: Final = 0xFFFF
 
@@ -195,7 +198,7 @@ class BusConfig(ConfigModel):
         default=True,
         description="use FAST_SYNC_READ when every servo on the bus supports it",
     )
-    emcy: dict[str, Literal["fault", "warning", "ignore"]] = Field(
+    emcy: dict[str, EmcyAction] = Field(
         default_factory=dict,
         description="canopen: what an EMCY error code ('0x8120') or range of codes "
         "('0xFF00-0xFFFF') is: 'fault' (latched: the robot stops until re-armed), 'warning' "
@@ -261,7 +264,7 @@ class BusConfig(ConfigModel):
             raise rule_error(problems)
         return self
 
-    def emcy_table(self) -> tuple[tuple[int, int, str], ...]:
+    def emcy_table(self) -> tuple[tuple[int, int, EmcyAction], ...]:
         """The ``emcy`` table as ``(low, high, action)``, single codes first (they win)."""
         table = [(*parse_emcy_codes(key), action) for key, action in self.emcy.items()]
         table.sort(key=lambda entry: (entry[0] != entry[1], entry[0]))

@@ -38,14 +38,11 @@ stall inside the read itself), is held until the next write tells whether there 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Final, Literal
+from typing import Final
 
-from herdsman.config.hardware import BusConfig
+from herdsman.config.hardware import BusConfig, EmcyAction
 
 __all__ = ["RPDO_TIMEOUT", "STALL_FRACTION", "EmcyAction", "EmcyPolicy", "RpdoGapMonitor"]
-
-EmcyAction = Literal["fault", "warning", "ignore"]
-"""What an EMCY is for the robot."""
 
 RPDO_TIMEOUT: Final = 0x8250
 """EMCY code of the RPDO deadline monitor (CiA 301 table 21: protocol error, RPDO timeout)."""
