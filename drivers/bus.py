@@ -279,6 +279,14 @@ class DeviceBus(Protocol):
         """
         ...
 
+    def drain_warnings(self) -> list[tuple[int, str]]:
+        """Warnings the devices gave since the last call, oldest first: ``(slot, text)``.
+
+        A warning is reported while the device goes on working; the plant records it as a
+        health event of the slot's robot and never latches it.
+        """
+        ...
+
     def close(self) -> None:
         """Release the port (idempotent)."""
         ...
@@ -389,6 +397,14 @@ class BusBase(abc.ABC):
     @abc.abstractmethod
     def stop_slots(self, slots: np.ndarray) -> StopFailures | None:
         """Stop some devices only (a faulted robot's); never raises."""
+
+    def drain_warnings(self) -> list[tuple[int, str]]:
+        """Warnings since the last call (see :meth:`DeviceBus.drain_warnings`): none here.
+
+        A family whose devices report warnings (CANopen EMCYs a drive goes on after)
+        overrides this.
+        """
+        return []
 
     def is_transport_error(self, err: BaseException) -> bool:
         """Whether ``err`` says the transport is gone (not a device or driver problem)."""

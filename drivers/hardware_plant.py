@@ -74,7 +74,7 @@ import numpy as np
 from herdsman.config.backends import BackendOptions
 from herdsman.config.hardware import HardwareLayout
 from herdsman.controller.hal.errors import SpecError
-from herdsman.controller.hal.health import RobotHealth
+from herdsman.controller.hal.health import HealthEvent, RobotHealth
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, PlantSetup
 from herdsman.controller.hal.types import (
     CommandMode,
@@ -445,6 +445,12 @@ class HardwarePlant(LifecyclePlant):
                     robot = int(self.spec.joints[joint].robot_index)
                     if self._health.fault(robot, f"{self._joint_label[joint]}: {fault}", now_s):
                         newly_faulted.add(robot)
+            for slot, warning in bus.drain_warnings():
+                joint = int(joints[slot])
+                robot = int(self.spec.joints[joint].robot_index)
+                text = f"{self._joint_label[joint]}: {warning}"
+                _LOG.warning("robot '%s': %s", self.spec.robots[robot].name, text)
+                self._health.warn(robot, text, now_s)
         threshold = self._layout.settings.missed_reads_to_fault
         for missed in np.flatnonzero(self._misses >= threshold):
             joint = int(missed)
@@ -528,6 +534,10 @@ class HardwarePlant(LifecyclePlant):
         )
         # Devices that kept their last goal (no watchdog, or one that did not trip) stop.
         bus.stop()
+
+    def drain_warnings(self) -> list[HealthEvent]:
+        """Warnings the devices reported since the last call (see :class:`HealthWarnings`)."""
+        return self._health.drain_warnings()
 
     def bus_status(self) -> dict[str, BusStatus]:
         """Per open bus (by name), whether its transport is up, why not, and the attempts.

@@ -9,13 +9,17 @@ composite plant forwards each to the parts that have it; nothing reaches a capab
   isolating a robot) and re-arm it.
 * :class:`ExternalPoses` — robots whose pose comes from outside the plant (motion capture,
   a localiser) instead of odometry.
+* :class:`HealthWarnings` — warnings the devices reported while they went on working (a
+  CANopen drive's EMCY it did not stop for): health events, never latched faults.
 """
 
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-__all__ = ["ExternalPoses", "FaultInjection"]
+from herdsman.controller.hal.health import HealthEvent
+
+__all__ = ["ExternalPoses", "FaultInjection", "HealthWarnings"]
 
 
 @runtime_checkable
@@ -51,5 +55,17 @@ class ExternalPoses(Protocol):
         Raises:
             SpecError: unknown robot, a robot whose pose is not external, or a non-finite
                 value.
+        """
+        ...
+
+
+@runtime_checkable
+class HealthWarnings(Protocol):
+    """A plant whose devices report warnings besides faults."""
+
+    def drain_warnings(self) -> list[HealthEvent]:
+        """The warnings since the last call, oldest first (``HealthEvent.warning`` set).
+
+        The robot index is the plant's; a robot's health code is not changed by a warning.
         """
         ...

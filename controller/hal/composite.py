@@ -25,8 +25,9 @@ from typing import Any
 import numpy as np
 
 from herdsman.config.backends import BackendOptions, ScheduledFault
-from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection
+from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection, HealthWarnings
 from herdsman.controller.hal.errors import SpecError
+from herdsman.controller.hal.health import HealthEvent
 from herdsman.controller.hal.plant import LifecyclePlant, Plant, PlantSetup
 from herdsman.controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
 
@@ -109,6 +110,9 @@ class CompositePlant(LifecyclePlant):
             self._joint_slices.append(joints)
         self._fault_injection = tuple(isinstance(p.plant, FaultInjection) for p in parts)
         self._external_poses = tuple(isinstance(p.plant, ExternalPoses) for p in parts)
+        self._warning_parts = tuple(
+            (part.plant, part.robots) for part in parts if isinstance(part.plant, HealthWarnings)
+        )
 
     @property
     def parts(self) -> tuple[CompositePart, ...]:
@@ -233,6 +237,17 @@ class CompositePlant(LifecyclePlant):
                 "or clear faults"
             )
         return plant, local
+
+    def drain_warnings(self) -> list[HealthEvent]:
+        """The warnings of every part that reports them, robots numbered as the team's."""
+        events: list[HealthEvent] = []
+        for plant, robots in self._warning_parts:
+            assert isinstance(plant, HealthWarnings)
+            events += [
+                dataclasses.replace(event, robot_index=int(robots[event.robot_index]))
+                for event in plant.drain_warnings()
+            ]
+        return sorted(events, key=lambda event: event.time_s)
 
     def inject_fault(self, robot_index: int, reason: str) -> None:
         """Fault one robot in its part (see :class:`FaultInjection`).

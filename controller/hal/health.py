@@ -100,6 +100,7 @@ class RobotHealth:
         self._reasons_tuple: tuple[str, ...] = tuple(self._reasons)
         self._n_faulted = 0
         self._events: deque[HealthEvent] = deque(maxlen=_EVENT_LOG_LENGTH)
+        self._warnings: deque[HealthEvent] = deque(maxlen=_EVENT_LOG_LENGTH)
 
     def __len__(self) -> int:
         return int(self.codes.size)
@@ -193,15 +194,15 @@ class RobotHealth:
         """
         if not reason:
             raise ValueError("a warning needs a non-empty reason")
-        self._events.append(
-            HealthEvent(
-                robot_index=index,
-                health=Health(int(self.codes[index])),
-                reason=reason,
-                time_s=now_s,
-                warning=True,
-            )
+        event = HealthEvent(
+            robot_index=index,
+            health=Health(int(self.codes[index])),
+            reason=reason,
+            time_s=now_s,
+            warning=True,
         )
+        self._events.append(event)
+        self._warnings.append(event)
 
     def snapshot(self) -> HealthSnapshot:
         """Copies of the arrays, for a :class:`PlantState`."""
@@ -210,6 +211,16 @@ class RobotHealth:
             health_reason=self._reasons_tuple,
             last_good_time_s=self.last_good_s.copy(),
         )
+
+    def drain_warnings(self) -> list[HealthEvent]:
+        """The warnings recorded since the last call, oldest first.
+
+        Kept apart from :meth:`drain_events`, so a consumer of warnings and one of every
+        event do not take each other's.
+        """
+        warnings = list(self._warnings)
+        self._warnings.clear()
+        return warnings
 
     def drain_events(self) -> list[HealthEvent]:
         """The changes since the last drain, oldest first (at most the newest 1024)."""

@@ -50,7 +50,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from herdsman.controller.hal.capabilities import FaultInjection
+from herdsman.controller.hal.capabilities import FaultInjection, HealthWarnings
 from herdsman.controller.hal.errors import LifecycleError
 from herdsman.controller.hal.plant import LifecycleState, Plant
 from herdsman.controller.hal.types import Health, JointCommands, PlantState
@@ -658,6 +658,10 @@ class ServiceSession:
             if desired is None:
                 desired = DesiredVelocity(state.yaw_rad, np.zeros(state.n_robots))
             self._publish(state)
+            if isinstance(plant, HealthWarnings):
+                for warning in plant.drain_warnings():
+                    name = self.team.spec.robots[warning.robot_index].name
+                    self._event("warning", f"{name}: {warning.reason}")
             record = CycleRecord(index, state.time_s, state, desired, requested, sent, navigated)
             if telemetry is not None:
                 telemetry.on_cycle(record)

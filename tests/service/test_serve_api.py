@@ -34,7 +34,8 @@ def test_reads_describe_the_team_disarmed(small: tuple[ServiceSession, TestClien
     robots = client.get("/api/robots").json()
     assert [robot["health"] for robot in robots] == ["ok"] * 3
     course = client.get("/api/course").json()
-    assert len(course["centre_m"]) > 10 and len(course["robots"]) == 3
+    assert len(course["centre_m"]) > 10
+    assert len(course["robots"]) == 3
     state = wait_for(lambda: client.get("/api/state").json().get("x_m"))
     assert len(state) == 3
     assert client.get("/api/events").json()[0]["message"] == "started, disarmed"
@@ -71,10 +72,13 @@ def test_a_cross_origin_request_is_refused(small: tuple[ServiceSession, TestClie
     own = client.get("/api/status", headers={"Origin": OWN_ORIGIN})
     assert own.status_code == 200
     # Another loopback name of the same service is the same origin.
-    assert client.get("/api/status", headers={"Origin": f"http://localhost:{PORT}"}).status_code == 200
-    with pytest.raises(WebSocketDisconnect) as closed:
-        with client.websocket_connect("/api/stream", headers={"Origin": "http://evil.example"}) as ws:
-            ws.receive_json()
+    assert (
+        client.get("/api/status", headers={"Origin": f"http://localhost:{PORT}"}).status_code == 200
+    )
+    with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect(
+        "/api/stream", headers={"Origin": "http://evil.example"}
+    ) as ws:
+        ws.receive_json()
     assert closed.value.code == 1008
 
 
@@ -121,7 +125,7 @@ def test_a_body_over_the_limit_is_refused_before_it_is_read(
 
 
 def test_arm_stop_emergency_stop_rearm(small: tuple[ServiceSession, TestClient]) -> None:
-    session, client = small
+    _session, client = small
     assert client.post("/api/arm", headers=AUTH, json={"operator": "test"}).json() == {
         "mode": "armed",
         "gate": None,  # no robots on devices: no dry run
@@ -142,13 +146,15 @@ def test_arm_stop_emergency_stop_rearm(small: tuple[ServiceSession, TestClient])
     assert client.get("/api/status").json()["emergency_stop"] is None
     assert client.post("/api/arm", headers=AUTH).json()["mode"] == "armed"
     kinds = [event["kind"] for event in client.get("/api/events").json()]
-    assert kinds.count("arm") == 3 and "emergency_stop" in kinds and "rearm" in kinds
+    assert kinds.count("arm") == 3
+    assert "emergency_stop" in kinds
+    assert "rearm" in kinds
 
 
 def test_parameters_change_while_running_and_are_clamped_to_the_types(
     small: tuple[ServiceSession, TestClient],
 ) -> None:
-    session, client = small
+    _session, client = small
     client.post("/api/arm", headers=AUTH)
     answer = client.patch(
         "/api/parameters",
@@ -177,7 +183,8 @@ def test_the_stream_sends_the_group_state_as_it_changes(
         first = ws.receive_json()
         second = ws.receive_json()
     assert second["version"] > first["version"]
-    assert len(first["x_m"]) == 3 and first["mode"] == "disarmed"
+    assert len(first["x_m"]) == 3
+    assert first["mode"] == "disarmed"
 
 
 def test_a_service_beyond_loopback_needs_the_token_for_reads_too(tmp_path: Path) -> None:
@@ -185,9 +192,8 @@ def test_a_service_beyond_loopback_needs_the_token_for_reads_too(tmp_path: Path)
         assert client.get("/api/status").status_code == 401
         assert client.get("/api/status", headers=AUTH).status_code == 200
         assert client.post("/api/emergency-stop").status_code == 200
-        with pytest.raises(WebSocketDisconnect):
-            with client.websocket_connect("/api/stream") as ws:
-                ws.receive_json()
+        with pytest.raises(WebSocketDisconnect), client.websocket_connect("/api/stream") as ws:
+            ws.receive_json()
         with client.websocket_connect(f"/api/stream?token={TOKEN}") as ws:
             assert "x_m" in ws.receive_json()
 
@@ -197,7 +203,8 @@ def test_the_console_page_and_its_files_are_served(
 ) -> None:
     _, client = small
     page = client.get("/")
-    assert page.status_code == 200 and "EMERGENCY STOP" in page.text
+    assert page.status_code == 200
+    assert "EMERGENCY STOP" in page.text
     assert client.get("/console/console.js").headers["content-type"].startswith("text/javascript")
     assert client.get("/console/../app.py").status_code == 404
     assert client.get("/console/secret.txt").status_code == 404

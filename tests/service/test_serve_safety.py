@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from herdsman.controller.hal.types import PlantState
-from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from herdsman.service.assembly import Team
+from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
 from tests.service.serve_fixtures import AUTH, served, shipped, wait_for
 
 
@@ -37,8 +37,11 @@ def test_the_gate_refuses_to_arm_robots_that_would_collide_and_an_override_is_lo
         assert contact[0]["time_s"] == 0.0
         assert f"contact: '{names[0]}' and '{names[1]}' at t=0.00 s" in body["detail"]
         assert session.mode == "disarmed"
-        armed = client.post("/api/arm", headers=AUTH, json={"override_gate": True, "operator": "ana"})
-        assert armed.status_code == 200 and armed.json()["mode"] == "armed"
+        armed = client.post(
+            "/api/arm", headers=AUTH, json={"override_gate": True, "operator": "ana"}
+        )
+        assert armed.status_code == 200
+        assert armed.json()["mode"] == "armed"
         messages = [e["message"] for e in client.get("/api/events").json() if e["kind"] == "gate"]
         assert messages[0].startswith("arming refused")
         assert messages[1].startswith("gate overridden by ana")
@@ -48,7 +51,8 @@ def test_a_team_that_passes_the_gate_is_armed_with_its_report(tmp_path: Path) ->
     with served(shipped("turtles_dynamixel", emulate=True), tmp_path) as (_, client):
         armed = client.post("/api/arm", headers=AUTH).json()
         assert armed["mode"] == "armed"
-        assert armed["gate"]["passed"] is True and armed["gate"]["duration_s"] == pytest.approx(2.0)
+        assert armed["gate"]["passed"] is True
+        assert armed["gate"]["duration_s"] == pytest.approx(2.0)
 
 
 def test_the_emergency_stop_has_every_servo_torque_off_when_it_returns(tmp_path: Path) -> None:
@@ -79,9 +83,7 @@ def test_a_failed_control_loop_emergency_stops_the_plant_and_the_api_keeps_answe
         client.post("/api/arm", headers=AUTH)
         # The next navigation update raises inside the loop's thread.
         session._navigation = _FailingNavigation()  # type: ignore[assignment]
-        status = wait_for(
-            lambda: (s := client.get("/api/status").json())["mode"] == "failed" and s
-        )
+        status = wait_for(lambda: (s := client.get("/api/status").json())["mode"] == "failed" and s)
         assert status["failure"] == "RuntimeError: navigation bug"
         assert status["emergency_stop"] == "control loop failed: RuntimeError: navigation bug"
         plant = session.plant
