@@ -153,6 +153,9 @@ def run(args: argparse.Namespace) -> int:
             except OSError as err:
                 listener.close()
                 return _error(f"cannot listen on {args.host}:{args.http_port}: {err.strerror}")
+            # Listening before the address is printed: a client that reads it can connect at
+            # once (connections queue until the server accepts them).
+            listener.listen(128)
             port = listener.getsockname()[1]
             policy = AccessPolicy(token=token, host=args.host, port=port)
             app = create_app(session, policy)

@@ -38,7 +38,10 @@
     return data;
   }
 
-  function say(text) { message.textContent = text; }
+  function say(text, ok) {
+    message.textContent = text;
+    message.className = ok ? "message ok" : "message";
+  }
 
   // --- map ---------------------------------------------------------------------------------
 
@@ -192,6 +195,8 @@
       document.getElementById("speed-value").textContent = Number(speed.value).toFixed(2);
       document.getElementById("spacing-value").textContent = Number(spacing.value).toFixed(1);
       const robots = await call("GET", "/api/robots");
+      // The slider reaches the fastest robot type's top speed, no further.
+      speed.max = Math.max(...robots.map(robot => robot.max_speed_m_s));
       const table = document.querySelector("#robots tbody");
       table.replaceChildren();
       for (const robot of robots) {
@@ -215,7 +220,7 @@
   async function command(path, body) {
     try {
       const result = await call("POST", path, body);
-      say(path.replace("/api/", "") + ": " + result.mode);
+      say(path.replace("/api/", "") + ": " + result.mode, true);
     } catch (e) {
       say(String(e.message || e));
     }
@@ -229,7 +234,7 @@
   async function setParameter(navigation) {
     try {
       const result = await call("PATCH", "/api/parameters", {navigation: navigation, operator: "console"});
-      say(result.clamped.length ? result.clamped.join("\n") : "parameters changed");
+      say(result.clamped.length ? result.clamped.join("\n") : "parameters changed", !result.clamped.length);
     } catch (e) {
       say(String(e.message || e));
     }
