@@ -38,7 +38,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 from pydantic import Field, model_validator
 
@@ -138,6 +138,12 @@ _WATCHDOG_UNIT_S: Final = 0.020
 _WATCHDOG_MAX_S: Final = 127 * _WATCHDOG_UNIT_S
 
 
+ODRIVE_FIRMWARE_HEARTBEAT_S: Final = 0.1
+"""ODrive firmware 0.6's default ``axis.config.can.heartbeat_msg_rate_ms``: 100 ms."""
+ODRIVE_HEARTBEAT_TIMEOUT_PERIODS: Final = 3.5
+"""An ODrive bus's default heartbeat timeout, in heartbeat periods."""
+
+
 class BusConfig(ConfigModel):
     """One bus: a Dynamixel chain, a CAN bus (CANopen or ODrive) or a Modbus link.
 
@@ -182,7 +188,17 @@ class BusConfig(ConfigModel):
         default=0.1,
         gt=0,
         le=10.0,
-        description="CAN protocols: a node whose heartbeat is older than this is faulted, in s",
+        description="CAN protocols: a node whose heartbeat is older than this is faulted, in s "
+        f"(default 0.1; odrive_can: {ODRIVE_HEARTBEAT_TIMEOUT_PERIODS:g} heartbeat periods)",
+    )
+    heartbeat_period_s: float | None = Field(
+        default=None,
+        gt=0,
+        le=10.0,
+        description="CAN protocols: how often the nodes send heartbeats, in s. canopen: "
+        "written to each drive's 0x1017 (default: a third of heartbeat_timeout_s); "
+        "odrive_can: what the axes' config.can.heartbeat_msg_rate_ms is set to (default "
+        f"{ODRIVE_FIRMWARE_HEARTBEAT_S:g}, the firmware's)",
     )
     latency_timer_ms: float = Field(
         default=16.0,
@@ -218,6 +234,69 @@ class BusConfig(ConfigModel):
         description="canopen: refuse a node that answers SDO but sends no boot-up message "
         "after NMT reset communication (by default it is accepted with a warning)",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _odrive_heartbeat_timeout(cls, data: Any) -> Any:
+        """An ODrive bus's timeout defaults to a few of its axes' heartbeat periods."""
+        if (
+            isinstance(data, dict)
+            and data.get("protocol") == "odrive_can"
+            and "heartbeat_timeout_s" not in data
+        ):
+            period = data.get("heartbeat_period_s")
+            if isinstance(period, int | float) and not isinstance(period, bool) and period > 0:
+                data = {
+                    **data,
+                    "heartbeat_timeout_s": round(ODRIVE_HEARTBEAT_TIMEOUT_PERIODS * period, 9),
+                }
+            elif period is None:
+                data = {
+                    **data,
+                    "heartbeat_timeout_s": round(
+                        ODRIVE_HEARTBEAT_TIMEOUT_PERIODS * ODRIVE_FIRMWARE_HEARTBEAT_S, 9
+                    ),
+                }
+        return data
+
+    @property
+    def node_heartbeat_period_s(self) -> float:
+        """How often the nodes of a CAN bus send heartbeats, in s (the key or its default)."""
+        if self.heartbeat_period_s is not None:
+            return self.heartbeat_period_s
+        if self.protocol == BusProtocol.ODRIVE_CAN:
+            return ODRIVE_FIRMWARE_HEARTBEAT_S
+        return self.heartbeat_timeout_s / 3.0
+
+    @model_validator(mode="after")
+    def _heartbeats_fit_their_timeout(self) -> BusConfig:
+        """Only CAN buses have heartbeats; two fit in the timeout, so one lost is no fault."""
+        if self.protocol not in CAN_PROTOCOLS:
+            if self.heartbeat_period_s is not None:
+                raise rule_error(
+                    [
+                        (
+                            ("heartbeat_period_s",),
+                            f"only for CAN protocols; a '{self.protocol}' bus has no heartbeats",
+                        )
+                    ]
+                )
+            return self
+        period = self.node_heartbeat_period_s
+        if self.heartbeat_timeout_s < 2.0 * period - 1e-12:
+            given = "" if self.heartbeat_period_s is not None else " (the default)"
+            raise rule_error(
+                [
+                    (
+                        ("heartbeat_timeout_s",),
+                        f"must be at least twice the heartbeat period, {period:g} s{given}: "
+                        f"got {self.heartbeat_timeout_s:g}, which would fault healthy nodes "
+                        "between two heartbeats; raise it, or set heartbeat_period_s to the "
+                        "rate the nodes are configured with",
+                    )
+                ]
+            )
+        return self
 
     @model_validator(mode="after")
     def _interface_matches_protocol(self) -> BusConfig:

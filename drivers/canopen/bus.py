@@ -552,8 +552,9 @@ class CanOpenBus(BusBase):
         self._goal_high_list: list[float] = self._goal_high.tolist()
 
     def _heartbeat_ms(self) -> int:
-        # Three heartbeats per consumer timeout: one lost frame is not a fault.
-        return max(1, int(self._config.heartbeat_timeout_s * 1000.0 / 3.0))
+        # The bus's heartbeat_period_s, else three heartbeats per consumer timeout: one lost
+        # frame is not a fault.
+        return max(1, int(self._config.node_heartbeat_period_s * 1000.0 + 1e-9))
 
     def _configure(self, slot: int) -> None:
         """SDO configuration of one drive, then NMT start (lock-free: SDO is synchronous)."""

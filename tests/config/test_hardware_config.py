@@ -91,7 +91,7 @@ def test_a_hardware_team_loads_and_assembles_a_layout(tmp_path: Path) -> None:
             "must be 0 to 252 on a 'dynamixel' bus ('chain'); got 253",
         ),
         (
-            ('baud_rate = 1000000', 'baud_rate = 1000000\ninterface = "socketcan"', 1),
+            ("baud_rate = 1000000", 'baud_rate = 1000000\ninterface = "socketcan"', 1),
             "bus 'chain'",
             "interface",
             "only for CAN protocols",
@@ -213,3 +213,41 @@ def test_an_unknown_protocol_lists_every_protocol_of_the_enum(tmp_path: Path) ->
     err = _error(tmp_path, BASE.replace('protocol = "dynamixel"', 'protocol = "rs485"'))
     listed = ", ".join(f"'{protocol}'" for protocol in list(BusProtocol)[:-1])
     assert err.message == f"must be {listed} or '{list(BusProtocol)[-1]}'; got 'rs485'"
+
+
+def _odrive_bus(**keys: float) -> BusConfig:
+    return BusConfig(name="can", protocol="odrive_can", interface="socketcan", port="can0", **keys)
+
+
+def test_odrive_heartbeats_default_to_the_firmware_rate_and_must_fit_their_timeout(
+    tmp_path: Path,
+) -> None:
+    # ODrive 0.6: heartbeat_msg_rate_ms defaults to 100 ms; the timeout defaults to 3.5 beats.
+    assert _odrive_bus().node_heartbeat_period_s == pytest.approx(0.1)
+    assert _odrive_bus().heartbeat_timeout_s == pytest.approx(0.35)
+    assert _odrive_bus(heartbeat_period_s=0.02).heartbeat_timeout_s == pytest.approx(0.07)
+    text = BASE.replace(
+        'protocol = "dynamixel"\nport = "/dev/ttyUSB0"',
+        'protocol = "odrive_can"\ninterface = "socketcan"\nport = "can0"\n'
+        "heartbeat_timeout_s = 0.15",
+    ).replace('model = "XL430-W250"\n', "")
+    problem = _error(tmp_path, text).problems[0]
+    assert (problem.where, problem.key) == ("bus 'chain'", "heartbeat_timeout_s")
+    assert "at least twice the heartbeat period, 0.1 s (the default)" in problem.message
+    fixed = text.replace(
+        "heartbeat_timeout_s = 0.15", "heartbeat_timeout_s = 0.15\nheartbeat_period_s = 0.05"
+    )
+    assert _load(tmp_path, fixed)
+
+
+def test_canopen_heartbeats_default_to_a_third_of_the_timeout_and_only_can_has_them(
+    tmp_path: Path,
+) -> None:
+    bus = BusConfig(name="can", protocol="canopen", interface="socketcan", port="can0")
+    assert bus.node_heartbeat_period_s == pytest.approx(0.1 / 3)
+    problem = _error(
+        tmp_path,
+        BASE.replace("baud_rate = 1000000", "baud_rate = 1000000\nheartbeat_period_s = 0.1"),
+    ).problems[0]
+    assert problem.key == "heartbeat_period_s"
+    assert "only for CAN protocols" in problem.message

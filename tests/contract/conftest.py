@@ -229,6 +229,7 @@ def _odrive_layout(spec: PlantSpec) -> HardwareLayout:
                 interface="socketcan",
                 port="can0",
                 heartbeat_timeout_s=0.04,
+                heartbeat_period_s=0.01,
             ),
         ),
         devices=devices,

@@ -130,7 +130,6 @@ _EPS_S: Final = 1e-9
 _FIRMWARE: Final = (0, 6, 11, 0)  # reported by Get_Version: the table's firmware series
 _HARDWARE: Final = (5, 2, 0)  # product line, version, variant (an S1-like board)
 _BUS_VOLTAGE_V: Final = 24.0
-_FIRMWARE_HEARTBEAT_MS: Final = 100
 _CYCLIC: Final = (Command.HEARTBEAT, Command.GET_ENCODER_ESTIMATES, Command.GET_TORQUES)
 _OPTIONAL_PAYLOAD: Final = frozenset({Command.CLEAR_ERRORS, Command.REBOOT})
 _REBOOT, _SAVE_CONFIGURATION, _ERASE_CONFIGURATION = 0, 1, 2  # Reboot's Action byte
@@ -235,8 +234,8 @@ class ODriveEmulatedBus:
         wire_time: Every frame takes its time on the wire at the bus's bit rate
             (:func:`frame_time_s`, wall clock) before the other side sees it.
         heartbeat_period_s: The axes' ``config.can.heartbeat_msg_rate_ms``; default
-            :func:`rig_heartbeat_period_s` of the bus (100 ms, the firmware default, unless
-            the bus's heartbeat timeout says the rig was configured faster).
+            :func:`rig_heartbeat_period_s` of the bus (its ``heartbeat_period_s``, else
+            100 ms, the firmware default).
         encoder_period_s: ``encoder_msg_rate_ms`` (firmware default 10 ms).
         torques_period_s: ``torques_msg_rate_ms`` (0 = off, the firmware default).
 
@@ -589,13 +588,10 @@ class ODriveEmulatedBus:
 def rig_heartbeat_period_s(bus: BusConfig) -> float:
     """The heartbeat rate the axes of a bus are configured with, in s.
 
-    The team file has no key for the axes' ``heartbeat_msg_rate_ms``; it states the rig's
-    rate through the bus's ``heartbeat_timeout_s``, which the team files set to four
-    heartbeats (``odrive_pair``: 50 ms heartbeats, 0.2 s timeout). A rig that needs no
-    faster rate keeps the firmware default, 100 ms, so that is the longest rate used.
+    The bus's ``heartbeat_period_s`` (the axes' ``config.can.heartbeat_msg_rate_ms``), else
+    the firmware default, 100 ms (ODrive docs, CAN protocol: "Heartbeat … 100 ms default").
     """
-    quarter_ms = math.floor(bus.heartbeat_timeout_s / 4.0 * 1000.0 + 1e-9)
-    return max(1, min(_FIRMWARE_HEARTBEAT_MS, quarter_ms)) / 1000.0
+    return bus.node_heartbeat_period_s
 
 
 def _given(value: float | None, default: float) -> float:

@@ -101,6 +101,7 @@ def odrive_rig(
         port="x",
         interface="virtual",
         heartbeat_timeout_s=0.1,
+        heartbeat_period_s=0.025,
         timeout_s=0.05,
     )
     clock = [0.0]

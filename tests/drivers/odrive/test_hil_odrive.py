@@ -361,7 +361,7 @@ def test_a_missing_node_fails_open_naming_it() -> None:
     driver = ODriveCanBus(emulated.bus_config, slots, settings=HardwareConfig(), port=emulated.port)
     try:
         with pytest.raises(
-            DeviceMissingError, match=r"j9: no heartbeat from node 9 within 0\.30 s"
+            DeviceMissingError, match=r"j9: no heartbeat from node 9 within 1\.05 s"
         ):
             driver.open()
     finally:

@@ -202,21 +202,19 @@ def test_with_wire_time_a_reply_comes_after_request_and_reply_frame_times() -> N
         emulated.close()
 
 
-def test_the_rig_heartbeat_rate_is_the_firmware_default_unless_the_team_asks_faster() -> None:
-    def rate(timeout_s: float) -> float:
+def test_the_rig_heartbeat_rate_is_the_firmware_default_unless_the_bus_states_it() -> None:
+    def rate(**keys: float) -> float:
         bus = BusConfig(
-            name="can",
-            protocol="odrive_can",
-            interface="socketcan",
-            port="can0",
-            heartbeat_timeout_s=timeout_s,
+            name="can", protocol="odrive_can", interface="socketcan", port="can0", **keys
         )
         return rig_heartbeat_period_s(bus)
 
-    assert rate(1.0) == pytest.approx(0.1)
-    assert rate(0.4) == pytest.approx(0.1)
-    assert rate(0.2) == pytest.approx(0.05)
-    assert rate(0.04) == pytest.approx(0.01)
+    # ODrive docs (CAN protocol, Heartbeat): 100 ms unless heartbeat_msg_rate_ms says so;
+    # the bus's timeout is not the axes' rate.
+    assert rate() == pytest.approx(0.1)
+    assert rate(heartbeat_timeout_s=1.0) == pytest.approx(0.1)
+    assert rate(heartbeat_period_s=0.05) == pytest.approx(0.05)
+    assert rate(heartbeat_period_s=0.01, heartbeat_timeout_s=0.04) == pytest.approx(0.01)
     assert AxisSettings().heartbeat_period_s == pytest.approx(0.1)
     assert AxisSettings().encoder_period_s == pytest.approx(0.01)
 
