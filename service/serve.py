@@ -59,6 +59,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--force", action="store_true", help="replace an earlier run's outputs in --out"
     )
     parser.add_argument(
+        "--herder",
+        action="store_true",
+        help="add a character named 'herder' that the operator drives from the console "
+        "(arrow keys or WASD; shift-click a target)",
+    )
+    parser.add_argument(
         "--gate-seconds",
         type=float,
         default=None,
@@ -136,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
         return _error(str(err))
     token = args.token or os.environ.get(TOKEN_VARIABLE) or new_token()
     with folder:
-        session = ServiceSession(team, folder.path, gate_duration_s=gate_s)
+        session = ServiceSession(team, folder.path, gate_duration_s=gate_s, herder=args.herder)
         try:
             session.start()
         except _input_errors() as err:

@@ -40,6 +40,7 @@ from herdsman.controller.navigation.obstacle_shapes import (
     Circle,
     MovingObstacle,
     Obstacles,
+    OperatedCharacter,
     Polygon,
 )
 from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
@@ -63,6 +64,7 @@ __all__ = [
     "NavigationTerm",
     "ObstacleTerm",
     "Obstacles",
+    "OperatedCharacter",
     "PathFollowing",
     "PathProjection",
     "PathTarget",

@@ -593,6 +593,122 @@ class MovingObstacle:
         return velocity
 
 
+class OperatedCharacter:
+    """A character an operator drives live (the console's keyboard or mouse).
+
+    It follows ``script`` (a :class:`MovingObstacle`, or stays at ``start_xy_m`` without
+    one) until the operator first commands it; from then on it moves at the velocity last
+    commanded, or towards the target last given at its top speed, stopping there. Motion
+    is integrated on plant time from the moment of each command, so the loop's thread sees
+    a pure function of time between two commands; a command from another thread replaces
+    one immutable record at once.
+
+    Args:
+        start_xy_m: (2,) where it starts (ignored with a script: it starts on the script).
+        radius_m: Radius of its footprint (> 0).
+        speed_m_s: Top speed (> 0): commanded velocities are clamped to it.
+        name: Label for logs, plots and the API.
+        script: The scripted motion it follows until the operator takes over.
+
+    Raises:
+        ValueError: a radius or speed not in (0, :data:`LARGEST_EXTENT_M`], or a start
+            that is not finite.
+    """
+
+    def __init__(
+        self,
+        start_xy_m: npt.ArrayLike = (0.0, 0.0),
+        *,
+        radius_m: float,
+        speed_m_s: float,
+        name: str = "",
+        script: MovingObstacle | None = None,
+    ) -> None:
+        for label, value in (("radius_m", radius_m), ("speed_m_s", speed_m_s)):
+            if not 0.0 < value <= LARGEST_EXTENT_M:
+                raise ValueError(f"{label} must be in (0, {LARGEST_EXTENT_M:g}], got {value}")
+        start = np.array(start_xy_m, dtype=np.float64).reshape(2)
+        if not np.isfinite(start).all():
+            raise ValueError(f"start_xy_m must be finite, got {start.tolist()}")
+        self.radius_m = float(radius_m)
+        """Footprint radius."""
+        self.speed_m_s = float(speed_m_s)
+        """Top speed."""
+        self.name = name
+        """Label for logs, plots and the API."""
+        self.script = script
+        """The scripted motion followed until the operator takes over (or ``None``)."""
+        # (from plant time, position then, velocity, target or None); None: not taken over.
+        self._motion: tuple[float, FloatArray, FloatArray, FloatArray | None] | None = None
+        self._start = start
+
+    @property
+    def operated(self) -> bool:
+        """Whether the operator has taken over."""
+        return self._motion is not None
+
+    def command_velocity(self, velocity_xy_m_s: npt.ArrayLike, time_s: float) -> None:
+        """Move at ``velocity_xy_m_s`` (clamped to the top speed) from plant time ``time_s``.
+
+        Raises:
+            ValueError: a velocity or time that is not finite.
+        """
+        velocity = np.array(velocity_xy_m_s, dtype=np.float64).reshape(2)
+        if not (np.isfinite(velocity).all() and math.isfinite(time_s)):
+            raise ValueError("a commanded velocity and its time must be finite")
+        speed = float(np.hypot(*velocity))
+        if speed > self.speed_m_s:
+            velocity *= self.speed_m_s / speed
+        self._motion = (time_s, self.position_at(time_s), velocity, None)
+
+    def command_target(self, target_xy_m: npt.ArrayLike, time_s: float) -> None:
+        """Head for ``target_xy_m`` at the top speed from plant time ``time_s``; stop there.
+
+        Raises:
+            ValueError: a target or time that is not finite or beyond the largest extent.
+        """
+        target = np.array(target_xy_m, dtype=np.float64).reshape(2)
+        if not (np.abs(target) <= LARGEST_EXTENT_M).all() or not math.isfinite(time_s):
+            raise ValueError(f"a target must be finite and within ±{LARGEST_EXTENT_M:g} m")
+        here = self.position_at(time_s)
+        offset = target - here
+        distance = float(np.hypot(*offset))
+        velocity = offset * (self.speed_m_s / distance) if distance > 0.0 else np.zeros(2)
+        self._motion = (time_s, here, velocity, target)
+
+    def position_at(self, time_s: float) -> FloatArray:
+        """(2,) centre at plant time ``time_s``."""
+        motion = self._motion
+        if motion is None:
+            if self.script is not None:
+                return self.script.position_at(time_s)
+            return self._start.copy()
+        since_s, origin, velocity, target = motion
+        elapsed = max(time_s - since_s, 0.0) if math.isfinite(time_s) else 0.0
+        if target is not None:
+            distance = float(np.hypot(*(target - origin)))
+            if self.speed_m_s * elapsed >= distance:
+                return target.copy()
+        position: FloatArray = origin + velocity * elapsed
+        return position
+
+    def velocity_at(self, time_s: float) -> FloatArray:
+        """(2,) velocity at plant time ``time_s``; zero once at its target."""
+        motion = self._motion
+        if motion is None:
+            return self.script.velocity_at(time_s) if self.script is not None else np.zeros(2)
+        since_s, origin, velocity, target = motion
+        if target is not None:
+            elapsed = max(time_s - since_s, 0.0) if math.isfinite(time_s) else 0.0
+            if self.speed_m_s * elapsed >= float(np.hypot(*(target - origin))):
+                return np.zeros(2)
+        return velocity.copy()
+
+
+Character = MovingObstacle | OperatedCharacter
+"""Anything a team avoids that moves: scripted or driven by an operator."""
+
+
 # --- the set of a team's obstacles ------------------------------------------------------------
 
 
@@ -604,7 +720,7 @@ class Obstacles:
     Args:
         circles: Static circles.
         polygons: Static polygons.
-        characters: Scripted moving obstacles.
+        characters: Moving obstacles (scripted, or driven by an operator).
     """
 
     def __init__(
@@ -612,12 +728,12 @@ class Obstacles:
         *,
         circles: Sequence[Circle] = (),
         polygons: Sequence[Polygon] = (),
-        characters: Sequence[MovingObstacle] = (),
+        characters: Sequence[Character] = (),
     ) -> None:
         self.static = StaticObstacles(circles, polygons)
         """The obstacles that do not move."""
-        self.characters: tuple[MovingObstacle, ...] = tuple(characters)
-        """The scripted moving obstacles."""
+        self.characters: tuple[Character, ...] = tuple(characters)
+        """The moving obstacles: scripted characters and ones an operator drives."""
 
     @property
     def n_obstacles(self) -> int:

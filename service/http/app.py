@@ -13,6 +13,8 @@ Endpoints (JSON; the OpenAPI schema is at ``/openapi.json``, interactive docs at
 ``POST /api/emergency-stop``  latched emergency stop — always accepted, needs no token
 ``POST /api/rearm``        unlatch the emergency stop and clear faults (stays disarmed)
 ``PATCH /api/parameters``  change navigation parameters / the course while running
+``GET /api/characters``    the characters an operator can drive
+``POST /api/characters/N`` drive character N: a velocity or a target (takes it over)
 ``WS /api/stream``         the group's state at the telemetry rate
 ``GET /``                  the operator console
 =========================  =====================================================================
@@ -109,6 +111,18 @@ class ParametersRequest(_Body):
     navigation: NavigationChange = Field(default_factory=NavigationChange)
     course: str | None = Field(
         default=None, min_length=1, max_length=100, description="a shipped course's name"
+    )
+    operator: str = Field(default="", max_length=100, description="who asks (logged)")
+
+
+class CharacterCommand(_Body):
+    """Drive a character: a velocity or a target, exactly one."""
+
+    velocity_xy_m_s: tuple[float, float] | None = Field(
+        default=None, description="velocity in the world frame (clamped to the top speed)"
+    )
+    target_xy_m: tuple[float, float] | None = Field(
+        default=None, description="where to head at the top speed, stopping there"
     )
     operator: str = Field(default="", max_length=100, description="who asks (logged)")
 
@@ -252,6 +266,26 @@ def create_app(session: ServiceSession, policy: AccessPolicy) -> Any:
             navigation.pop("herding", None)
         result = session.set_parameters(navigation, course=body.course, operator=body.operator)
         return {"navigation": result.applied, "course": result.course, "clamped": result.clamped}
+
+    @app.get("/api/characters", dependencies=read)
+    def characters() -> list[dict[str, Any]]:
+        """The characters an operator can drive."""
+        return _finite(session.characters())  # type: ignore[no-any-return]
+
+    @app.post("/api/characters/{name}", dependencies=change)
+    def command_character(name: str, body: CharacterCommand) -> dict[str, Any]:
+        """Drive a character (the first command takes it over from its script)."""
+        try:
+            return session.command_character(
+                name,
+                velocity_xy_m_s=body.velocity_xy_m_s,
+                target_xy_m=body.target_xy_m,
+                operator=body.operator,
+            )
+        except KeyError:
+            raise HTTPException(404, f"no character named {name!r}") from None
+        except ValueError as err:
+            raise HTTPException(422, str(err)) from None
 
     @app.websocket("/api/stream")
     async def stream(websocket: WebSocket) -> None:

@@ -160,9 +160,14 @@ def changed_team(
     except ValueError as err:  # AssemblyError or ConfigError: the course cannot be built
         raise ParameterError([("course", str(err))]) from err
     if course is not None:
-        # The robots stay where they are: only the course (and its obstacles) change.
+        # The robots, obstacles and characters stay as they are: only the course changes.
         new_team = dataclasses.replace(
-            new_team, spec=team.spec, setup=team.setup, parts=team.parts, backend=team.backend
+            new_team,
+            spec=team.spec,
+            setup=team.setup,
+            parts=team.parts,
+            backend=team.backend,
+            obstacles=team.obstacles,
         )
     return ParameterChange(
         team=new_team,

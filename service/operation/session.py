@@ -37,6 +37,7 @@ operator's commands on ``/herdsman/events``.
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import enum
 import logging
 import math
@@ -56,6 +57,7 @@ from herdsman.controller.hal.plant import LifecycleState, Plant
 from herdsman.controller.hal.types import Health, JointCommands, PlantState
 from herdsman.controller.navigation.controller import NavigationController
 from herdsman.controller.navigation.desired import DesiredVelocity
+from herdsman.controller.navigation.obstacle_shapes import Obstacles, OperatedCharacter
 from herdsman.controller.runtime.clock import Clock, WallClock
 from herdsman.controller.runtime.loop import CycleRecord
 from herdsman.service.assembly import Team
@@ -121,14 +123,76 @@ class _Command:
     result: concurrent.futures.Future[Any]
 
 
+HERDER_NAME: Final = "herder"
+"""Name of the character ``herder=True`` adds for the operator to drive."""
+_HERDER_RADIUS_ROBOTS: Final = 2.0  # the herder's radius, in the largest robot's radii
+_HERDER_BEHIND_M: Final = 3.0
+_HERDER_SPEED_FACTOR: Final = 1.5
+
+
+def operable_team(team: Team, *, herder: bool = False) -> Team:
+    """The team with every character one an operator can take over, plus a herder if asked.
+
+    Each scripted character keeps its script until the operator first commands it. The
+    herder starts behind the group (its mean start position, 3 m back along its mean
+    heading), twice the largest robot's radius, with a top speed of 1.5 × the fastest
+    robot's.
+    """
+    obstacles = team.obstacles
+    characters: list[OperatedCharacter] = []
+    names: set[str] = set()
+    for number, character in enumerate(obstacles.characters, start=1):
+        if isinstance(character, OperatedCharacter):
+            characters.append(character)
+        else:
+            characters.append(
+                OperatedCharacter(
+                    radius_m=character.radius_m,
+                    speed_m_s=character.speed_m_s,
+                    name=character.name or f"character-{number}",
+                    script=character,
+                )
+            )
+        names.add(characters[-1].name)
+    if herder:
+        if HERDER_NAME in names:
+            raise CommandRefusedError(f"the team already has a character named {HERDER_NAME!r}")
+        start = team.setup.initial_position_world_m[:, :2].mean(axis=0)
+        yaw = float(
+            np.arctan2(
+                np.sin(team.setup.initial_yaw_rad).mean(), np.cos(team.setup.initial_yaw_rad).mean()
+            )
+        )
+        behind = start - _HERDER_BEHIND_M * np.array([np.cos(yaw), np.sin(yaw)])
+        characters.append(
+            OperatedCharacter(
+                behind,
+                radius_m=_HERDER_RADIUS_ROBOTS * float(team.spec.radius_m.max()),
+                speed_m_s=_HERDER_SPEED_FACTOR * float(team.spec.max_speed_m_s.max()),
+                name=HERDER_NAME,
+            )
+        )
+    operable = Obstacles(
+        circles=obstacles.static.circles,
+        polygons=obstacles.static.polygons,
+        characters=characters,
+    )
+    return dataclasses.replace(team, obstacles=operable)
+
+
 class ServiceSession:
     """The team the service holds, its loop thread and its commands.
+
+    Every character of the team can be taken over by an operator
+    (:meth:`command_character`); with ``herder`` the team gets one more, for the operator
+    to herd the group with.
 
     Args:
         team: The assembled team (with ``--emulate`` already applied if wanted).
         folder: Run folder for ``telemetry.mcap`` (created if missing).
         clock: Time source that paces the loop (the wall clock).
         gate_duration_s: Plant time of the pre-deployment dry run.
+        herder: Add a character the operator drives (:data:`HERDER_NAME`).
 
     Attributes:
         team: The team as it runs now (changed by :meth:`set_parameters`).
@@ -142,7 +206,9 @@ class ServiceSession:
         *,
         clock: Clock | None = None,
         gate_duration_s: float = DEFAULT_GATE_DURATION_S,
+        herder: bool = False,
     ) -> None:
+        team = operable_team(team, herder=herder)
         self.team = team
         self.folder = folder
         self._clock: Clock = clock if clock is not None else WallClock()
@@ -303,6 +369,7 @@ class ServiceSession:
             "characters": [
                 {
                     "name": character.name,
+                    "operated": isinstance(character, OperatedCharacter) and character.operated,
                     "x_m": round(float(xy[0]), 3),
                     "y_m": round(float(xy[1]), 3),
                     "r_m": character.radius_m,
@@ -514,6 +581,57 @@ class ServiceSession:
             detail = ", ".join(part for part in (detail, f"course={course!r}") if part)
         self._event("parameters", f"changed by {operator or 'an operator'}: {detail}")
         return change
+
+    def characters(self) -> list[dict[str, Any]]:
+        """The characters an operator can drive: name, size, top speed, whether taken over."""
+        return [
+            {
+                "name": c.name,
+                "radius_m": c.radius_m,
+                "speed_m_s": c.speed_m_s,
+                "operated": c.operated,
+                "scripted": c.script is not None,
+            }
+            for c in self._operated_characters()
+        ]
+
+    def command_character(
+        self,
+        name: str,
+        *,
+        velocity_xy_m_s: tuple[float, float] | None = None,
+        target_xy_m: tuple[float, float] | None = None,
+        operator: str = "",
+    ) -> dict[str, Any]:
+        """Drive character ``name``: a velocity (clamped to its top speed) or a target.
+
+        The first command takes it over from its script. Exactly one of the two is given.
+
+        Raises:
+            KeyError: no character of that name.
+            ValueError: neither or both given, or a value that is not finite.
+        """
+        matches = [c for c in self._operated_characters() if c.name == name]
+        if not matches:
+            raise KeyError(name)
+        if (velocity_xy_m_s is None) == (target_xy_m is None):
+            raise ValueError("give either velocity_xy_m_s or target_xy_m")
+        character = matches[0]
+        state = self._state
+        now_s = 0.0 if state is None else state.time_s
+        first = not character.operated
+        if velocity_xy_m_s is not None:
+            character.command_velocity(velocity_xy_m_s, now_s)
+        else:
+            assert target_xy_m is not None
+            character.command_target(target_xy_m, now_s)
+        if first:
+            self._event("character", f"{name} taken over by {operator or 'an operator'}")
+        position = character.position_at(now_s)
+        return {"name": name, "x_m": float(position[0]), "y_m": float(position[1])}
+
+    def _operated_characters(self) -> list[OperatedCharacter]:
+        return [c for c in self.team.obstacles.characters if isinstance(c, OperatedCharacter)]
 
     # --- internals -------------------------------------------------------------------------
 

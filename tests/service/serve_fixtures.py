@@ -29,10 +29,15 @@ def shipped(name: str, *, emulate: bool = False) -> Team:
 
 @contextlib.contextmanager
 def served(
-    team: Team, folder: Path, *, host: str = HOST, gate_duration_s: float = 2.0
+    team: Team,
+    folder: Path,
+    *,
+    host: str = HOST,
+    gate_duration_s: float = 2.0,
+    herder: bool = False,
 ) -> Iterator[tuple[ServiceSession, TestClient]]:
     """The team's session, started, and a client of its API (``base_url`` its own)."""
-    session = ServiceSession(team, folder, gate_duration_s=gate_duration_s)
+    session = ServiceSession(team, folder, gate_duration_s=gate_duration_s, herder=herder)
     session.start()
     try:
         app = create_app(session, AccessPolicy(token=TOKEN, host=host, port=PORT))

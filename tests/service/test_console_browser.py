@@ -1,8 +1,9 @@
 """The operator console end to end: a real ``herdsman serve`` and Debian's chromium (Playwright).
 
 The page loads and draws the robots moving; Arm, a slider and the e-stop button act on the
-emulated robots; Esc is an e-stop; and the e-stop still works when the page's script fails
-to load. Screenshots are kept in ``test-artifacts/console/`` (or ``$HERDSMAN_TEST_ARTIFACTS``).
+emulated robots; the arrow keys drive the herder; Esc is an e-stop; and the e-stop still
+works when the page's script fails to load. Screenshots are kept in
+``test-artifacts/console/`` (or ``$HERDSMAN_TEST_ARTIFACTS``).
 
 Chromium comes from ``.ci/install-chromium`` (part of the README's test command); without
 it this test fails rather than skips, so CI cannot pass without running it.
@@ -75,6 +76,7 @@ def service(tmp_path: Path) -> Iterator[Service]:
     process = subprocess.Popen(
         [
             *(sys.executable, "-m", "herdsman", "serve", "turtles_dynamixel", "--emulate"),
+            "--herder",
             *("--http-port", "0", "--out", str(folder), "--token", TOKEN, "--gate-seconds", "2"),
         ],
         stdout=subprocess.PIPE,
@@ -146,6 +148,14 @@ def test_the_console_shows_the_group_and_drives_it(service: Service, browser: Br
     _wait(lambda: max(_speeds(service)) > 0.05, what="robots moving after Arm")
     time.sleep(1.0)  # trails to draw
     _shot(page, "armed")
+
+    herder_x = service.get("/api/state")["characters"][0]["x_m"]
+    page.keyboard.down("ArrowRight")
+    time.sleep(1.0)
+    page.keyboard.up("ArrowRight")
+    moved = service.get("/api/state")["characters"][0]["x_m"] - herder_x
+    assert moved > 0.1, moved  # the herder drove to +x while the key was held
+    _shot(page, "herder")
 
     page.eval_on_selector(
         "#speed", "e => { e.value = '0.1'; e.dispatchEvent(new Event('change')); }"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -75,9 +76,10 @@ def test_a_cross_origin_request_is_refused(small: tuple[ServiceSession, TestClie
     assert (
         client.get("/api/status", headers={"Origin": f"http://localhost:{PORT}"}).status_code == 200
     )
-    with pytest.raises(WebSocketDisconnect) as closed, client.websocket_connect(
-        "/api/stream", headers={"Origin": "http://evil.example"}
-    ) as ws:
+    with (
+        pytest.raises(WebSocketDisconnect) as closed,
+        client.websocket_connect("/api/stream", headers={"Origin": "http://evil.example"}) as ws,
+    ):
         ws.receive_json()
     assert closed.value.code == 1008
 
@@ -208,3 +210,45 @@ def test_the_console_page_and_its_files_are_served(
     assert client.get("/console/console.js").headers["content-type"].startswith("text/javascript")
     assert client.get("/console/../app.py").status_code == 404
     assert client.get("/console/secret.txt").status_code == 404
+
+
+def test_an_operator_drives_the_herder_and_the_group_keeps_clear_of_it(tmp_path: Path) -> None:
+    with served(shipped("small"), tmp_path, herder=True) as (_, client):
+        listed = client.get("/api/characters").json()
+        assert [c["name"] for c in listed] == ["herder"]
+        assert listed[0]["operated"] is False
+        assert client.post("/api/characters/herder", json={}).status_code == 401
+        both = {"velocity_xy_m_s": [1, 0], "target_xy_m": [0, 0]}
+        assert client.post("/api/characters/herder", headers=AUTH, json=both).status_code == 422
+        assert client.post("/api/characters/nobody", headers=AUTH, json=both).status_code == 404
+        state = wait_for(lambda: (s := client.get("/api/state").json())["x_m"] and s)
+        # Into the group's way, while it waits: 3 m ahead of the middle robot.
+        yaw = state["yaw_rad"][1]
+        ahead = [state["x_m"][1] + 3.0 * np.cos(yaw), state["y_m"][1] + 3.0 * np.sin(yaw)]
+        moved = client.post("/api/characters/herder", headers=AUTH, json={"target_xy_m": ahead})
+        assert moved.status_code == 200
+        assert client.get("/api/characters").json()[0]["operated"] is True
+
+        def herder_at_target() -> bool:
+            herder = client.get("/api/state").json()["characters"][0]
+            return bool(np.hypot(herder["x_m"] - ahead[0], herder["y_m"] - ahead[1]) < 2e-3)
+
+        wait_for(herder_at_target)
+        client.post("/api/arm", headers=AUTH)
+        radius = [robot["radius_m"] for robot in client.get("/api/course").json()["robots"]]
+        clearance = np.add(radius, listed[0]["radius_m"])
+        closest = np.inf
+        for _ in range(120):  # six seconds: the group reaches the herder and goes round it
+            now = client.get("/api/state").json()
+            herder = now["characters"][0]
+            gaps = np.hypot(
+                np.subtract(now["x_m"], herder["x_m"]), np.subtract(now["y_m"], herder["y_m"])
+            )
+            assert (gaps > clearance).all(), gaps
+            closest = min(closest, float(gaps.min()))
+            time.sleep(0.05)
+        assert closest < 3.0  # the group did come to the herder
+        messages = [
+            e["message"] for e in client.get("/api/events").json() if e["kind"] == "character"
+        ]
+        assert messages == ["herder taken over by an operator"]

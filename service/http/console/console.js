@@ -114,10 +114,12 @@
       context.beginPath(); context.moveTo(rx, ry);
       context.lineTo(rx + 2 * radius * Math.cos(yaw), ry - 2 * radius * Math.sin(yaw)); context.stroke();
     }
-    context.fillStyle = "#e67e22";
     for (const c of latest.characters || []) {
       const [cx, cy] = toScreen(c.x_m, c.y_m);
+      context.fillStyle = c.operated ? "#c0392b" : "#e67e22";
       context.beginPath(); context.arc(cx, cy, Math.max(4, c.r_m * view.scale), 0, 2 * Math.PI); context.fill();
+      context.fillStyle = "#1d1f23";
+      context.fillText(c.name, cx + Math.max(4, c.r_m * view.scale) + 2, cy - 2);
     }
   }
 
@@ -246,6 +248,69 @@
   const spacing = document.getElementById("spacing");
   spacing.oninput = () => { document.getElementById("spacing-value").textContent = Number(spacing.value).toFixed(1); };
   spacing.onchange = () => setParameter({herding: {spacing_m: Number(spacing.value)}});
+
+  // --- driving a character --------------------------------------------------------------------
+
+  let characters = [];
+  const held = new Set();
+  const KEYS = {
+    ArrowUp: [0, 1], ArrowDown: [0, -1], ArrowLeft: [-1, 0], ArrowRight: [1, 0],
+    w: [0, 1], s: [0, -1], a: [-1, 0], d: [1, 0],
+  };
+  const select = document.getElementById("character");
+
+  function driven() { return characters.find(c => c.name === select.value); }
+
+  async function drive(body) {
+    const character = driven();
+    if (!character) { return; }
+    try {
+      await call("POST", "/api/characters/" + encodeURIComponent(character.name), Object.assign({operator: "console"}, body));
+    } catch (e) {
+      say(String(e.message || e));
+    }
+  }
+
+  function sendHeld() {
+    const character = driven();
+    if (!character) { return; }
+    let x = 0, y = 0;
+    for (const key of held) { x += KEYS[key][0]; y += KEYS[key][1]; }
+    const norm = Math.hypot(x, y);
+    const speed = norm > 0 ? character.speed_m_s / norm : 0;
+    drive({velocity_xy_m_s: [x * speed, y * speed]});
+  }
+
+  function keyName(event) { return event.key.length === 1 ? event.key.toLowerCase() : event.key; }
+  document.addEventListener("keydown", event => {
+    const key = keyName(event);
+    if (!(key in KEYS) || event.target.tagName === "INPUT" || event.target.tagName === "SELECT") { return; }
+    event.preventDefault();
+    if (!held.has(key)) { held.add(key); sendHeld(); }
+  });
+  document.addEventListener("keyup", event => {
+    const key = keyName(event);
+    if (held.delete(key)) { sendHeld(); }
+  });
+  canvas.addEventListener("click", event => {
+    if (!event.shiftKey) { return; }
+    const ratio = canvas.width / canvas.clientWidth;
+    const sx = event.offsetX * ratio, sy = event.offsetY * ratio;
+    drive({target_xy_m: [(sx - view.x) / view.scale, (view.y - sy) / view.scale]});
+  });
+
+  call("GET", "/api/characters").then(list => {
+    characters = list;
+    if (!list.length) { return; }
+    document.getElementById("characters-section").hidden = false;
+    for (const character of list) {
+      const option = document.createElement("option");
+      option.value = character.name; option.textContent = character.name;
+      select.appendChild(option);
+    }
+    const herder = list.find(c => c.name === "herder");
+    select.value = herder ? herder.name : list[0].name;
+  }).catch(e => say(String(e.message || e)));
 
   call("GET", "/api/course").then(data => {
     course = data;
