@@ -133,6 +133,8 @@ class BusStatus:
         reconnect_attempts: Attempts to open it again since the last loss.
         losses: How many times it was lost since configure.
         next_attempt_s: Plant time of the next attempt, s (``nan`` while connected).
+        cycle_s: Wall time of the bus's last control cycle (its write and the read after
+            it, the devices' reply times included), s (0 before the first).
     """
 
     connected: bool
@@ -141,6 +143,7 @@ class BusStatus:
     reconnect_attempts: int
     losses: int
     next_attempt_s: float
+    cycle_s: float = 0.0
 
 
 @dataclass(kw_only=True)
@@ -552,8 +555,9 @@ class HardwarePlant(LifecyclePlant):
                 reconnect_attempts=link.attempts,
                 losses=link.losses,
                 next_attempt_s=link.next_attempt_s,
+                cycle_s=budget.last_cycle_s,
             )
-            for bus, link in zip(self._open, self._links, strict=True)
+            for bus, link, budget in zip(self._open, self._links, self._budgets, strict=True)
         }
 
     def _update_poses(self, fresh_robot: np.ndarray) -> None:

@@ -186,7 +186,7 @@
         ["cycles", String(loop.cycles)],
       ];
       for (const [name, bus] of Object.entries(status.buses)) {
-        rows.push(["bus " + name, bus.connected ? "connected" : "lost: " + bus.cause]);
+        rows.push(["bus " + name, bus.connected ? "connected, cycle " + (1000 * bus.cycle_s).toFixed(1) + " ms" : "lost: " + bus.cause]);
       }
       const body = document.querySelector("#loop tbody");
       body.replaceChildren();
