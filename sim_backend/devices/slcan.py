@@ -209,9 +209,12 @@ class SlcanBridge:
                 continue  # a closed adapter does not report frames
             stamp = self._stamp_ms() if self._timestamps else None
             line = _format_frame(message, timestamp_ms=stamp)
-            if line is not None and self._write(line):
-                self.frames_to_master += 1
-            elif line is not None:
+            if line is None:
+                continue
+            # Counted before the write: a master that has read the line sees it counted.
+            self.frames_to_master += 1
+            if not self._write(line):
+                self.frames_to_master -= 1
                 self.frames_dropped += 1
                 self._flags |= _FLAG_RX_FIFO_FULL
 
