@@ -25,6 +25,10 @@
     until Ctrl-C.
 ``herdsman recover TELEMETRY.mcap [--out OUT]``
     Rewrite a telemetry file cut off by a crash into a complete, indexed MCAP file.
+``herdsman replay TELEMETRY.mcap [--out DIR]``
+    Re-render a run's or a service session's ``metrics.json`` and ``run.png`` from its
+    telemetry alone (default ``DIR``: ``replay/`` beside the file); 2 for a file that is
+    missing, not MCAP or not herdsman telemetry.
 
 Memory: ``check`` and ``run`` estimate what the run will hold (robots, and the history its
 metrics and plot keep per navigation update, control cycle and telemetry tick) and refuse
@@ -322,7 +326,7 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     # These modules import only the standard library until their command runs.
-    from herdsman.service import emulate, mcap_recovery, serve
+    from herdsman.service import emulate, mcap_recovery, replay, serve
 
     serve_parser = commands.add_parser(
         "serve",
@@ -340,6 +344,12 @@ def _parser() -> argparse.ArgumentParser:
         commands.add_parser(
             "recover",
             help="rewrite a telemetry file cut off by a crash into a complete, indexed MCAP file",
+        )
+    )
+    replay.add_arguments(
+        commands.add_parser(
+            "replay",
+            help="re-render a run's or a session's metrics and plot from its telemetry file",
         )
     )
     return parser
@@ -805,6 +815,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from herdsman.service import mcap_recovery
 
         return mcap_recovery.run(args)
+    if args.command == "replay":
+        from herdsman.service import replay
+
+        return replay.run(args)
     return _command_run(args)
 
 

@@ -63,15 +63,34 @@ class RunOutputs:
 
 
 def team_description(team: Team) -> dict[str, Any]:
-    """The team as telemetry records it once on ``/herdsman/team``: robots and course."""
+    """The team as telemetry records it once on ``/herdsman/team``: robots and course.
+
+    Enough to replay the run from its telemetry alone (``herdsman replay``): each robot's
+    footprint radius (contacts), the nominal speed and the rates. Files written before
+    ``radius_m``, ``nominal_speed_m_s`` and ``rates`` were recorded lack them; the replay
+    says what it could not work out.
+    """
     course = team.config.course
+    rates = team.config.rates
     return {
         "team": team.config.name,
         "backend": team.backend,
         "robots": [
-            {"name": r.name, "group": r.group, "type": r.robot_type, "model": r.model}
+            {
+                "name": r.name,
+                "group": r.group,
+                "type": r.robot_type,
+                "model": r.model,
+                "radius_m": r.radius_m,
+            }
             for r in team.spec.robots
         ],
+        "nominal_speed_m_s": team.config.navigation.nominal_speed_m_s,
+        "rates": {
+            "navigation_hz": rates.navigation_hz,
+            "control_hz": rates.control_hz,
+            "telemetry_hz": rates.telemetry_hz,
+        },
         "course": {
             "name": course.name,
             "closed": course.closed,
