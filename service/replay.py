@@ -530,8 +530,8 @@ def _summary(
         and abs(team.navigation_hz - telemetry_hz) > 0.01 * team.navigation_hz
     ):
         notes.append(
-            f"sampled at {telemetry_hz:g} Hz where the run measured at its navigation rate "
-            f"({team.navigation_hz:g} Hz): averages are over other instants"
+            f"sampled at {telemetry_hz:g} Hz where the team navigates at "
+            f"{team.navigation_hz:g} Hz: averages are over other instants than a run's"
         )
     armed_s = None
     if acc.armed is not None:
@@ -687,7 +687,7 @@ def replay_telemetry(path: Path) -> Replay:
 
 _EVENT_COLOURS: Final = {
     "arm": "tab:green",
-    "stop": "tab:blue",
+    "stop": "tab:cyan",
     "emergency_stop": "red",
     "rearm": "tab:olive",
     "parameters": "tab:purple",
@@ -712,6 +712,7 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
     matplotlib.use("Agg")  # no screen on these machines; select before pyplot is imported
     import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.ticker import MaxNLocator
 
     from herdsman.service.plot import _draw_course  # the run figure's course, the same way
 
@@ -719,7 +720,7 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
     acc = replayed.accumulator
     team = acc.team
     figure = plt.figure(figsize=(16, 9), dpi=100)
-    grid = figure.add_gridspec(3, 2, width_ratios=(1.5, 1.0), hspace=0.35, wspace=0.2)
+    grid = figure.add_gridspec(3, 2, width_ratios=(1.5, 1.0), hspace=0.45, wspace=0.2)
     ax_map = figure.add_subplot(grid[:, 0])
     _draw_course(ax_map, team.path)
     _draw_tracks(ax_map, acc, plt)
@@ -751,6 +752,7 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
     ax_contacts.step(time_s, rows[:, 5], where="post", color="tab:purple")
     ax_contacts.set_ylabel("contact events", color="tab:purple")
     ax_contacts.set_ylim(bottom=0.0, top=max(1.0, float(rows[-1, 5]) * 1.1 if len(rows) else 1))
+    ax_contacts.yaxis.set_major_locator(MaxNLocator(integer=True))
 
     ax_health = figure.add_subplot(grid[2, 1], sharex=ax_speed)
     ax_health.stackplot(
@@ -763,9 +765,11 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
         step="post",
     )
     ax_health.set_ylim(0, max(acc.n, 1))
+    ax_health.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax_health.set_ylabel("robots")
     ax_health.set_xlabel("plant time (s)")
-    ax_health.legend(fontsize=7, loc="lower left", ncol=3)
+    # Above the axes: inside, it would hide the band it names.
+    ax_health.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3, frameon=False)
 
     shown: set[str] = set()
     for event in summary["operator_events"]:
@@ -775,11 +779,26 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
         if colour is None or not isinstance(event_time, int | float):
             continue
         for ax in (ax_speed, ax_path, ax_health):
-            ax.axvline(float(event_time), color=colour, linewidth=1.0, alpha=0.8, zorder=0)
+            ax.axvline(float(event_time), color=colour, linestyle=":", linewidth=1.4, zorder=0)
         if kind_name not in shown:
             shown.add(kind_name)
-            ax_speed.plot([], [], color=colour, linewidth=1.0, label=kind_name.replace("_", " "))
-    ax_speed.legend(fontsize=7, loc="lower right", ncol=2)
+            ax_speed.plot(
+                [],
+                [],
+                color=colour,
+                linestyle=":",
+                linewidth=1.4,
+                label=kind_name.replace("_", " "),
+            )
+    if acc.armed is not None:
+        label: str | None = "armed"
+        for start, end in acc.armed:
+            ax_speed.axvspan(
+                start, min(end, acc.last_time_s), color="tab:green", alpha=0.1, label=label
+            )
+            label = None
+    # Above the axes, as the health legend: inside they would hide the curves.
+    ax_speed.legend(fontsize=7, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=4, frameon=False)
     if len(time_s) == 0:
         ax_speed.annotate("no samples", xy=(0.4, 0.5), xycoords="axes fraction")
     figure.savefig(path_png, bbox_inches="tight")
