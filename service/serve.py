@@ -5,6 +5,10 @@ its own thread at the team's rates, paced to the wall clock; the HTTP API, the W
 stream and the operator console are served by uvicorn on the main thread. Every listener
 binds 127.0.0.1 unless ``--host`` says otherwise.
 
+``--foxglove-port N`` also serves the group live to the Foxglove app (``ws://HOST:N``,
+read-only; see :mod:`herdsman.service.foxglove_live`), on the same ``--host``; off by
+default.
+
 Signals: SIGINT or SIGTERM stops the service in a controlled way (the loop ends, the
 actuators are left safe by the plant's deactivation, telemetry is closed); a second one
 while stopping latches the emergency stop first. The exit code is 0 after a stop by the
@@ -48,6 +52,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=8000,
         metavar="N",
         help="port of the API and console (default 8000; 0: a free one)",
+    )
+    parser.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also serve the group live, read-only, to the Foxglove app on port N of --host "
+        "(0: a free one; default: off)",
     )
     parser.add_argument(
         "--token",
@@ -118,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.http_port <= _MAX_PORT:
         return _error(f"--http-port must be 0-{_MAX_PORT}, got {args.http_port}")
+    if args.foxglove_port is not None and not 0 <= args.foxglove_port <= _MAX_PORT:
+        return _error(f"--foxglove-port must be 0-{_MAX_PORT}, got {args.foxglove_port}")
     gate_s = DEFAULT_GATE_DURATION_S if args.gate_seconds is None else args.gate_seconds
     if not 0 < gate_s <= 600:
         return _error(f"--gate-seconds must be in (0, 600], got {args.gate_seconds}")
@@ -169,6 +183,22 @@ def run(args: argparse.Namespace) -> int:
             )
             server.capture_signals = _no_signal_capture  # type: ignore[method-assign]
             shown = f"[{args.host}]" if ":" in args.host else args.host
+            live = None
+            if args.foxglove_port is not None:
+                from herdsman.service.foxglove_live import FoxgloveLive, FoxgloveLiveError
+
+                live = FoxgloveLive(
+                    session,
+                    host=args.host,
+                    port=args.foxglove_port,
+                    rate_hz=config.rates.telemetry_hz,
+                    name=f"herdsman {config.name}",
+                )
+                try:
+                    live.start()
+                except FoxgloveLiveError as err:
+                    listener.close()
+                    return _error(str(err))
             url = f"http://{shown}:{port}"
             sys.stdout.write(
                 f"herdsman: serving team '{config.name}' ({team.backend}), disarmed\n"
@@ -178,14 +208,25 @@ def run(args: argparse.Namespace) -> int:
                 f"  telemetry  {folder.path / 'telemetry.mcap'}\n"
                 + (
                     ""
+                    if live is None
+                    else f"  foxglove   ws://{shown}:{live.port}  (read-only, live"
+                    + ("" if is_loopback(args.host) else "; no token: anyone who reaches it")
+                    + ")\n"
+                )
+                + (
+                    ""
                     if is_loopback(args.host)
                     else "  listening beyond this machine: every call but the e-stop needs "
                     "the token\n"
                 )
             )
             sys.stdout.flush()
-            with _Signals(server, session) as signals:
-                server.run(sockets=[listener])
+            try:
+                with _Signals(server, session) as signals:
+                    server.run(sockets=[listener])
+            finally:
+                if live is not None:
+                    live.close()
             failed = session.failure
         if failed:
             sys.stderr.write(f"herdsman: the control loop failed: {failed}\n")
