@@ -45,7 +45,7 @@ import foxglove
 from foxglove import Channel, Context
 from foxglove import messages as fm
 from foxglove.channels import PosesInFrameChannel, SceneUpdateChannel
-from foxglove.websocket import ChannelView, Client, ServerListener
+from foxglove.websocket import ChannelView, Client, ServerListener, WebSocketServer
 
 __all__ = ["MAX_ROBOTS", "FoxgloveLive", "FoxgloveLiveError", "LiveSource"]
 
@@ -295,7 +295,7 @@ class FoxgloveLive:
         # A context of its own: the channels reach this server only, never the SDK's
         # global context (which other code in the process may log to).
         self._context = Context()
-        self._server: foxglove.WebSocketServer | None = None
+        self._server: WebSocketServer | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._poses = PosesInFrameChannel("/herdsman/poses", context=self._context)
