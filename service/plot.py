@@ -18,7 +18,7 @@ from herdsman.controller.character_metrics import CharacterMetrics
 from herdsman.controller.formation_metrics import FormationSeries
 from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 from herdsman.controller.metrics import GroupTimeSeries
-from herdsman.controller.navigation.obstacle_shapes import Obstacles
+from herdsman.controller.navigation.obstacle_shapes import Obstacles, OperatedCharacter
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.runtime.loop import CycleRecord
 from herdsman.controller.runtime.status import CycleStatusLog
@@ -273,7 +273,11 @@ def _draw_obstacles(
         label = None
     label = "character track"
     for character in obstacles.characters:
-        track = character.track_xy_m
+        # An operated character draws the script it started on, if any.
+        scripted = character.script if isinstance(character, OperatedCharacter) else character
+        if scripted is None:
+            continue
+        track = scripted.track_xy_m
         ax.plot(track[:, 0], track[:, 1], color="0.2", linestyle="--", linewidth=1.0, label=label)
         ax.add_patch(
             MplCircle(tuple(track[0]), character.radius_m, fill=False, color="0.2", zorder=1)
