@@ -609,6 +609,12 @@ def _replay_file(path: Path, source: Path, notes: list[str]) -> Replay:
     for topic, _, data in _json_messages(path, [TEAM_TOPIC, EVENTS_TOPIC]):
         value = _decode(topic, data, source)
         if topic == TEAM_TOPIC:
+            if description is not None and value.get("course") != description.get("course"):
+                changed = value.get("course", {}).get("name", "?")
+                notes.append(
+                    f"the course changed to {changed!r} during the session; progress and "
+                    "edges are measured on the first course"
+                )
             description = description or value
         else:
             events.append(value)

@@ -343,6 +343,14 @@ class McapTelemetry:
             self._writer.flush()  # type: ignore[no-untyped-call]
             self._last_commit_s = now_s
 
+    def log_team(self, team: dict[str, Any], time_s: float) -> None:
+        """Log the team's description again on ``/herdsman/team`` (its course changed).
+
+        A reader takes the latest description at or before a sample's time as the one in
+        force then.
+        """
+        self._team.log(team, log_time=_nanoseconds(time_s))
+
     def log_event(self, event: dict[str, Any]) -> None:
         """Log one event of the service (an operator's command) on ``/herdsman/events``.
 

@@ -574,6 +574,9 @@ class ServiceSession:
             self._navigation = navigator
             self._locomotion = locomotor
             self._renavigate = True
+            state = self._state
+            if course is not None and self._telemetry is not None and state is not None:
+                self._telemetry.log_team(team_description(change.team), state.time_s)
 
         self._on_loop("set_parameters", swap)
         detail = ", ".join(f"{key}={value!r}" for key, value in navigation.items())

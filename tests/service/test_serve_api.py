@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -9,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from mcap.reader import make_reader
 from starlette.websockets import WebSocketDisconnect
 
+from herdsman.service.cli import main
 from herdsman.service.http.security import MAX_BODY_BYTES
 from herdsman.service.operation.session import ServiceSession
 from tests.service.serve_fixtures import AUTH, HOST, PORT, TOKEN, served, shipped, wait_for
@@ -252,3 +255,27 @@ def test_an_operator_drives_the_herder_and_the_group_keeps_clear_of_it(tmp_path:
             e["message"] for e in client.get("/api/events").json() if e["kind"] == "character"
         ]
         assert messages == ["herder taken over by an operator"]
+
+
+def test_a_course_change_is_logged_and_replay_says_it_measures_the_first(tmp_path: Path) -> None:
+    with served(shipped("small"), tmp_path) as (_, client):
+        narrow = client.patch("/api/parameters", headers=AUTH, json={"course": "lab_loop"})
+        assert narrow.status_code == 422  # the oval's edge margin does not fit the lab loop
+        assert narrow.json()["problems"][0]["key"] == "navigation.edge_margin_m"
+        changed = client.patch(
+            "/api/parameters",
+            headers=AUTH,
+            json={"course": "lab_loop", "navigation": {"edge_margin_m": 0.3}},
+        )
+        assert changed.json()["course"] == "lab_loop"
+        assert client.get("/api/course").json()["name"] == "lab_loop"
+    with (tmp_path / "telemetry.mcap").open("rb") as stream:
+        courses = [
+            json.loads(message.data)["course"]["name"]
+            for _, channel, message in make_reader(stream).iter_messages()
+            if channel.topic == "/herdsman/team"
+        ]
+    assert courses == ["oval", "lab_loop"]
+    assert main(["replay", str(tmp_path / "telemetry.mcap"), "--out", str(tmp_path / "r")]) == 0
+    notes = json.loads((tmp_path / "r" / "metrics.json").read_text())["replay"]["notes"]
+    assert any("the course changed to 'lab_loop'" in note for note in notes), notes
