@@ -51,7 +51,7 @@ from typing import Any, Final
 import numpy as np
 
 from herdsman.controller.hal.capabilities import FaultInjection, HealthWarnings
-from herdsman.controller.hal.errors import LifecycleError
+from herdsman.controller.hal.errors import HalError, LifecycleError
 from herdsman.controller.hal.plant import LifecycleState, Plant
 from herdsman.controller.hal.types import Health, JointCommands, PlantState
 from herdsman.controller.navigation.controller import NavigationController
@@ -467,25 +467,37 @@ class ServiceSession:
     def rearm(self, *, operator: str = "") -> None:
         """Unlatch the emergency stop and clear the robots' faults; stays disarmed.
 
+        A robot whose faults cannot be cleared yet (its bus still lost, a device still
+        faulted) stays faulted, with an event saying why; the others are re-armed.
+
         Raises:
             CommandRefusedError: the session failed or is closed.
         """
 
-        def release() -> None:
+        def release() -> list[str]:
             if self._mode in (Mode.FAILED, Mode.CLOSED, Mode.STARTING):
                 raise CommandRefusedError(f"cannot re-arm: the session is {self._mode}")
             if self._mode in (Mode.ARMED, Mode.STOPPING):
                 raise CommandRefusedError("cannot re-arm while armed: stop or emergency-stop first")
             plant = self._require_plant()
             plant.release_emergency_stop()
+            kept: list[str] = []
             if isinstance(plant, FaultInjection):
                 state = plant.read()
                 for index in np.flatnonzero(state.health == Health.FAULT):
-                    plant.clear_fault(int(index))
+                    try:
+                        plant.clear_fault(int(index))
+                    except HalError as err:
+                        # Its bus is still lost or a device still faults: that robot stays
+                        # faulted (the plant says so in its health), the others are re-armed.
+                        kept.append(f"{self.team.spec.robots[index].name} stays faulted: {err}")
             self._set_mode(Mode.DISARMED)
+            return kept
 
-        self._on_loop("rearm", release)
+        kept: list[str] = self._on_loop("rearm", release)
         self._event("rearm", f"re-armed by {operator or 'an operator'}; disarmed until armed")
+        for message in kept:
+            self._event("rearm", message)
 
     def set_parameters(
         self, navigation: Mapping[str, Any], *, course: str | None = None, operator: str = ""
