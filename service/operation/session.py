@@ -458,10 +458,12 @@ class ServiceSession:
         """Latch the emergency stop now, on this thread, in any state; never raises."""
         plant = self._plant
         text = str(reason) or "emergency stop"
-        if plant is not None:
-            plant.emergency_stop(text)
+        # The mode first: the plant's stop waits for each bus's transaction in flight, and
+        # until then the API must already report the stop, not "armed".
         if self._mode not in (Mode.FAILED, Mode.CLOSED, Mode.STARTING):
             self._set_mode(Mode.EMERGENCY_STOP)
+        if plant is not None:
+            plant.emergency_stop(text)
         self._event("emergency_stop", text)
 
     def rearm(self, *, operator: str = "") -> None:
