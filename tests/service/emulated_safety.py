@@ -49,4 +49,3 @@ def device_states(plant: EmulatedHardwarePlant) -> dict[str, bool]:
 def unsafe_devices(plant: EmulatedHardwarePlant) -> list[str]:
     """The devices not in their safe state (empty when every one is safe)."""
     return [label for label, ok in device_states(plant).items() if not ok]
-

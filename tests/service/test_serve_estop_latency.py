@@ -194,8 +194,6 @@ def test_the_other_buses_are_stopped_while_a_transaction_hangs_on_one(tmp_path: 
                 wait_for(lambda: session.emergency_stop_reason is not None)
                 try:
                     others = [d for d in device_states(plant) if not d.startswith("bus 'servos'")]
-                    wait_for(
-                        lambda: not set(unsafe_devices(plant)) & set(others), timeout_s=3.0
-                    )
+                    wait_for(lambda: not set(unsafe_devices(plant)) & set(others), timeout_s=3.0)
                 finally:
                     stall.release()

@@ -32,9 +32,12 @@ def _connected(session: ServiceSession, bus: str) -> bool:
 def test_a_rearm_while_a_bus_is_still_lost_keeps_its_robot_faulted_and_disarms(
     tmp_path: Path,
 ) -> None:
-    with flaky_can() as switch, served(shipped("mixed_buses", emulate=True), tmp_path) as (
-        session,
-        client,
+    with (
+        flaky_can() as switch,
+        served(shipped("mixed_buses", emulate=True), tmp_path) as (
+            session,
+            client,
+        ),
     ):
         restore = kill_canopen("error", switch)
         wait_for(lambda: _health(client)[CANOPEN_ROBOT] == "fault")
