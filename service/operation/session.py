@@ -95,6 +95,10 @@ class Mode(enum.StrEnum):
     CLOSED = "closed"
 
 
+# Modes a latched emergency stop overrides in what the session reports.
+_LATCH_SHOWS: Final = frozenset({Mode.ARMED, Mode.STOPPING, Mode.DISARMED})
+
+
 class CommandRefusedError(RuntimeError):
     """A command that cannot be carried out in the session's state (the message says why)."""
 
@@ -232,8 +236,15 @@ class ServiceSession:
 
     @property
     def mode(self) -> Mode:
-        """What the session is doing now."""
-        return self._mode
+        """What the session is doing now.
+
+        A latched emergency stop is reported as soon as the plant has latched it, also
+        while the plant's stop still waits for a bus's transaction in flight.
+        """
+        mode = self._mode
+        if mode in _LATCH_SHOWS and self.emergency_stop_reason is not None:
+            return Mode.EMERGENCY_STOP
+        return mode
 
     @property
     def plant(self) -> Plant | None:
@@ -284,11 +295,11 @@ class ServiceSession:
         """The latest state of the group, as the WebSocket stream sends it."""
         state, desired = self._state, self._desired
         if state is None:
-            return {"version": self._snapshot_version, "mode": str(self._mode), "robots": []}
+            return {"version": self._snapshot_version, "mode": str(self.mode), "robots": []}
         speed = state.speed_m_s
         return {
             "version": self._snapshot_version,
-            "mode": str(self._mode),
+            "mode": str(self.mode),
             "time_s": round(state.time_s, 4),
             "emergency_stop": self.emergency_stop_reason,
             "x_m": np.round(state.position_world_m[:, 0], 3).tolist(),
@@ -368,7 +379,7 @@ class ServiceSession:
         return {
             "team": self.team.config.name,
             "backend": self.team.backend,
-            "mode": str(self._mode),
+            "mode": str(self.mode),
             "time_s": None if state is None else round(state.time_s, 4),
             "emergency_stop": self.emergency_stop_reason,
             "failure": self._failure,
@@ -426,6 +437,12 @@ class ServiceSession:
             self._refuse_unless(Mode.DISARMED, "arm")
             plant = self._require_plant()
             plant.activate()
+            reason = plant.emergency_stop_reason
+            if reason is not None:
+                # Latched while the plant was activating: that stop may have gone out before
+                # the devices were enabled. Stopping the now active plant again stops them.
+                plant.emergency_stop(reason)
+                raise CommandRefusedError(f"cannot arm: emergency stop latched ({reason})")
             self._renavigate = True
             self._set_mode(Mode.ARMED)
 
@@ -458,12 +475,10 @@ class ServiceSession:
         """Latch the emergency stop now, on this thread, in any state; never raises."""
         plant = self._plant
         text = str(reason) or "emergency stop"
-        # The mode first: the plant's stop waits for each bus's transaction in flight, and
-        # until then the API must already report the stop, not "armed".
-        if self._mode not in (Mode.FAILED, Mode.CLOSED, Mode.STARTING):
-            self._set_mode(Mode.EMERGENCY_STOP)
         if plant is not None:
             plant.emergency_stop(text)
+        if self._mode not in (Mode.FAILED, Mode.CLOSED, Mode.STARTING):
+            self._set_mode(Mode.EMERGENCY_STOP)
         self._event("emergency_stop", text)
 
     def rearm(self, *, operator: str = "") -> None:

@@ -93,12 +93,14 @@ def _armed(session: ServiceSession, client: TestClient) -> EmulatedHardwarePlant
 
 @contextlib.contextmanager
 def _posted_in_background(
-    client: TestClient, path: str, body: dict[str, Any]
+    client: TestClient, path: str, body: dict[str, Any], *, token: bool = False
 ) -> Iterator[dict[str, Any]]:
     """POST from another thread; the dict holds ``"answer"`` once it came back."""
     result: dict[str, Any] = {}
+    headers = AUTH if token else {}
     thread = threading.Thread(
-        target=lambda: result.update(answer=client.post(path, json=body)), daemon=True
+        target=lambda: result.update(answer=client.post(path, json=body, headers=headers)),
+        daemon=True,
     )
     thread.start()
     try:
@@ -197,3 +199,41 @@ def test_the_other_buses_are_stopped_while_a_transaction_hangs_on_one(tmp_path: 
                     wait_for(lambda: not set(unsafe_devices(plant)) & set(others), timeout_s=3.0)
                 finally:
                     stall.release()
+
+
+def test_an_emergency_stop_while_the_team_is_arming_leaves_every_device_safe(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Activation is held up on the loop's thread after its latch check, before it enables
+    # any device; the operator's stop lands in that window.
+    import herdsman.controller.hal.plant as plant_module
+
+    holding, go_on = threading.Event(), threading.Event()
+    warm = plant_module.warm_kernels
+
+    def held_warm_kernels() -> None:
+        # The gate's dry run activates a simulated plant too, on the caller's thread.
+        if threading.current_thread().name == "herdsman control loop":
+            holding.set()
+            go_on.wait(_STALL_LIMIT_S)
+        warm()
+
+    monkeypatch.setattr(plant_module, "warm_kernels", held_warm_kernels)
+    with served(shipped("turtles_dynamixel", emulate=True), tmp_path) as (session, client):
+        plant = _emulated_plant(session)
+        with _posted_in_background(client, "/api/arm", {}, token=True) as arming:
+            assert holding.wait(20.0), "arming never reached the plant's activation"
+            stopped = client.post("/api/emergency-stop", json={"reason": "while arming"})
+            assert stopped.status_code == 200
+            assert client.get("/api/status").json()["mode"] == "emergency_stop"
+            go_on.set()
+        assert arming["answer"].status_code == 409
+        assert "emergency stop" in arming["answer"].json()["detail"]
+        assert unsafe_devices(plant) == []
+        wait_for(lambda: session.timing_summary().cycles > 10)
+        assert unsafe_devices(plant) == []
+        assert client.get("/api/status").json()["mode"] == "emergency_stop"
+        # Re-arming and arming again work as after any stop.
+        assert client.post("/api/rearm", headers=AUTH).status_code == 200
+        _armed(session, client)
+        assert session.failure == ""
