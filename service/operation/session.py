@@ -436,7 +436,16 @@ class ServiceSession:
         def activate() -> None:
             self._refuse_unless(Mode.DISARMED, "arm")
             plant = self._require_plant()
-            plant.activate()
+            try:
+                plant.activate()
+            except Exception as err:
+                # Activation failed part-way (e.g. a bus lost while its devices were being
+                # enabled): the devices enabled before it must not stay so. Whatever failed,
+                # the emergency stop is the one stop an inactive plant has.
+                text = f"arming failed: {type(err).__name__}: {err}"
+                plant.emergency_stop(text)
+                self._set_mode(Mode.EMERGENCY_STOP)
+                raise CommandRefusedError(f"cannot arm: {text}; re-arm first") from err
             reason = plant.emergency_stop_reason
             if reason is not None:
                 # Latched while the plant was activating: that stop may have gone out before

@@ -21,6 +21,7 @@ from fastapi.testclient import TestClient
 
 from herdsman.service.operation.session import ServiceSession
 from herdsman.sim_backend.emulated_hardware import EmulatedHardwarePlant
+from tests.drivers.transport_faults import flaky_can, kill_canopen
 from tests.service.emulated_safety import device_states, unsafe_devices
 from tests.service.serve_fixtures import AUTH, served, shipped, wait_for
 
@@ -237,3 +238,38 @@ def test_an_emergency_stop_while_the_team_is_arming_leaves_every_device_safe(
         assert client.post("/api/rearm", headers=AUTH).status_code == 200
         _armed(session, client)
         assert session.failure == ""
+
+
+def test_an_arming_that_fails_part_way_leaves_every_device_safe(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The CANopen bus is lost while the loop is held in the plant's activation, before the
+    # plant could notice: the servos' bus is enabled, then the CANopen bus's enabling fails.
+    import herdsman.controller.hal.plant as plant_module
+
+    holding, go_on = threading.Event(), threading.Event()
+    warm = plant_module.warm_kernels
+
+    def held_warm_kernels() -> None:
+        if threading.current_thread().name == "herdsman control loop":
+            holding.set()
+            go_on.wait(_STALL_LIMIT_S)
+        warm()
+
+    monkeypatch.setattr(plant_module, "warm_kernels", held_warm_kernels)
+    with (
+        flaky_can() as switch,
+        served(shipped("mixed_buses", emulate=True), tmp_path) as (session, client),
+    ):
+        plant = _emulated_plant(session)
+        with _posted_in_background(client, "/api/arm", {}, token=True) as arming:
+            assert holding.wait(20.0), "arming never reached the plant's activation"
+            restore = kill_canopen("error", switch)
+            go_on.set()
+        answer = arming["answer"]
+        assert answer.status_code == 409, answer.text
+        assert "arming failed" in answer.json()["detail"]
+        assert unsafe_devices(plant) == []
+        assert session.failure == ""
+        assert client.get("/api/status").json()["mode"] == "emergency_stop"
+        restore()
