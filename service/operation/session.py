@@ -52,7 +52,7 @@ from typing import Any, Final
 import numpy as np
 
 from herdsman.controller.hal.capabilities import FaultInjection, HealthWarnings
-from herdsman.controller.hal.errors import LifecycleError
+from herdsman.controller.hal.errors import HalError, LifecycleError
 from herdsman.controller.hal.plant import LifecycleState, Plant
 from herdsman.controller.hal.types import Health, JointCommands, PlantState
 from herdsman.controller.navigation.controller import NavigationController
@@ -95,6 +95,10 @@ class Mode(enum.StrEnum):
     EMERGENCY_STOP = "emergency_stop"
     FAILED = "failed"
     CLOSED = "closed"
+
+
+# Modes a latched emergency stop overrides in what the session reports.
+_LATCH_SHOWS: Final = frozenset({Mode.ARMED, Mode.STOPPING, Mode.DISARMED})
 
 
 class CommandRefusedError(RuntimeError):
@@ -298,8 +302,15 @@ class ServiceSession:
 
     @property
     def mode(self) -> Mode:
-        """What the session is doing now."""
-        return self._mode
+        """What the session is doing now.
+
+        A latched emergency stop is reported as soon as the plant has latched it, also
+        while the plant's stop still waits for a bus's transaction in flight.
+        """
+        mode = self._mode
+        if mode in _LATCH_SHOWS and self.emergency_stop_reason is not None:
+            return Mode.EMERGENCY_STOP
+        return mode
 
     @property
     def plant(self) -> Plant | None:
@@ -350,11 +361,11 @@ class ServiceSession:
         """The latest state of the group, as the WebSocket stream sends it."""
         state, desired = self._state, self._desired
         if state is None:
-            return {"version": self._snapshot_version, "mode": str(self._mode), "robots": []}
+            return {"version": self._snapshot_version, "mode": str(self.mode), "robots": []}
         speed = state.speed_m_s
         return {
             "version": self._snapshot_version,
-            "mode": str(self._mode),
+            "mode": str(self.mode),
             "time_s": round(state.time_s, 4),
             "emergency_stop": self.emergency_stop_reason,
             "x_m": np.round(state.position_world_m[:, 0], 3).tolist(),
@@ -435,7 +446,7 @@ class ServiceSession:
         return {
             "team": self.team.config.name,
             "backend": self.team.backend,
-            "mode": str(self._mode),
+            "mode": str(self.mode),
             "time_s": None if state is None else round(state.time_s, 4),
             "emergency_stop": self.emergency_stop_reason,
             "failure": self._failure,
@@ -492,7 +503,22 @@ class ServiceSession:
         def activate() -> None:
             self._refuse_unless(Mode.DISARMED, "arm")
             plant = self._require_plant()
-            plant.activate()
+            try:
+                plant.activate()
+            except Exception as err:
+                # Activation failed part-way (e.g. a bus lost while its devices were being
+                # enabled): the devices enabled before it must not stay so. Whatever failed,
+                # the emergency stop is the one stop an inactive plant has.
+                text = f"arming failed: {type(err).__name__}: {err}"
+                plant.emergency_stop(text)
+                self._set_mode(Mode.EMERGENCY_STOP)
+                raise CommandRefusedError(f"cannot arm: {text}; re-arm first") from err
+            reason = plant.emergency_stop_reason
+            if reason is not None:
+                # Latched while the plant was activating: that stop may have gone out before
+                # the devices were enabled. Stopping the now active plant again stops them.
+                plant.emergency_stop(reason)
+                raise CommandRefusedError(f"cannot arm: emergency stop latched ({reason})")
             self._renavigate = True
             self._set_mode(Mode.ARMED)
 
@@ -534,25 +560,37 @@ class ServiceSession:
     def rearm(self, *, operator: str = "") -> None:
         """Unlatch the emergency stop and clear the robots' faults; stays disarmed.
 
+        A robot whose faults cannot be cleared yet (its bus still lost, a device still
+        faulted) stays faulted, with an event saying why; the others are re-armed.
+
         Raises:
             CommandRefusedError: the session failed or is closed.
         """
 
-        def release() -> None:
+        def release() -> list[str]:
             if self._mode in (Mode.FAILED, Mode.CLOSED, Mode.STARTING):
                 raise CommandRefusedError(f"cannot re-arm: the session is {self._mode}")
             if self._mode in (Mode.ARMED, Mode.STOPPING):
                 raise CommandRefusedError("cannot re-arm while armed: stop or emergency-stop first")
             plant = self._require_plant()
             plant.release_emergency_stop()
+            kept: list[str] = []
             if isinstance(plant, FaultInjection):
                 state = plant.read()
                 for index in np.flatnonzero(state.health == Health.FAULT):
-                    plant.clear_fault(int(index))
+                    try:
+                        plant.clear_fault(int(index))
+                    except HalError as err:
+                        # Its bus is still lost or a device still faults: that robot stays
+                        # faulted (the plant says so in its health), the others are re-armed.
+                        kept.append(f"{self.team.spec.robots[index].name} stays faulted: {err}")
             self._set_mode(Mode.DISARMED)
+            return kept
 
-        self._on_loop("rearm", release)
+        kept: list[str] = self._on_loop("rearm", release)
         self._event("rearm", f"re-armed by {operator or 'an operator'}; disarmed until armed")
+        for message in kept:
+            self._event("rearm", message)
 
     def set_parameters(
         self, navigation: Mapping[str, Any], *, course: str | None = None, operator: str = ""
