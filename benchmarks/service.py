@@ -51,7 +51,6 @@ import logging
 import multiprocessing
 import os
 import random
-import socket
 import sys
 import tempfile
 import threading
@@ -122,12 +121,10 @@ def serving(session: ServiceSession) -> Iterator[int]:
     import uvicorn
 
     from herdsman.service.http.app import create_app
+    from herdsman.service.http.listener import listening_socket
     from herdsman.service.http.security import AccessPolicy
 
-    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    listener.bind(("127.0.0.1", 0))
-    listener.listen(128)
+    listener = listening_socket("127.0.0.1", 0)
     port = int(listener.getsockname()[1])
     app = create_app(session, AccessPolicy(token=TOKEN, host="127.0.0.1", port=port))
     server = uvicorn.Server(

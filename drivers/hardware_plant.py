@@ -64,6 +64,7 @@ so the real driver stack can run faster than real time.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -344,9 +345,17 @@ class HardwarePlant(LifecyclePlant):
 
     def _on_activate(self) -> None:
         now_s = self._time.now_s()
-        for bus, link in zip(self._open, self._links, strict=True):
-            if link.connected:
+        for bus_index, (bus, link) in enumerate(zip(self._open, self._links, strict=True)):
+            if not link.connected:
+                continue
+            try:
                 bus.activate(now_s)
+            except (BusLostError, OSError) as err:
+                if isinstance(err, DriverError) and not isinstance(err, BusLostError):
+                    raise
+                # Lost while its devices were being enabled: a fault of its robots, as in
+                # a cycle; the other buses are activated all the same.
+                self._lose_bus(bus_index, err, now_s)
 
     def _on_deactivate(self) -> None:
         self._stop_buses("stop")
@@ -364,20 +373,41 @@ class HardwarePlant(LifecyclePlant):
         self._overrun = []
 
     def _stop_buses(self, what: str) -> None:
-        """Stop every open bus, each on its own: one that raises is logged, the rest stop.
+        """Stop every open bus, all at once: one that raises is logged, the rest stop.
 
-        Steps of a stop that did not go out fault the robots of those devices (see
-        :meth:`_record_stop_failures`).
+        Each bus stops on a thread of its own, so a bus whose port is held by a transaction
+        that hangs (its lock taken until the transport times out) does not hold back the
+        stop of the others. Steps of a stop that did not go out fault the robots of those
+        devices (see :meth:`_record_stop_failures`), once every bus has been tried.
         """
-        for bus_index, (bus, link) in enumerate(zip(self._open, self._links, strict=True)):
-            if not link.connected:
-                continue
+        targets = [
+            (bus_index, bus)
+            for bus_index, (bus, link) in enumerate(zip(self._open, self._links, strict=True))
+            if link.connected
+        ]
+        results: dict[int, StopFailures | None] = {}
+
+        def stop(bus_index: int, bus: DeviceBus) -> None:
             try:
-                failures = bus.stop()
-            except Exception:  # a stop must never raise; the next bus still has to stop
+                results[bus_index] = bus.stop()
+            except Exception:  # a stop must never raise; the other buses still have to stop
                 _LOG.exception("%s of bus '%s' failed", what, bus.name)
-                continue
-            self._record_stop_failures(bus_index, failures, what)
+
+        if len(targets) == 1:
+            stop(*targets[0])
+        else:
+            threads = [
+                threading.Thread(
+                    target=stop, args=target, name=f"stop bus {target[1].name}", daemon=True
+                )
+                for target in targets
+            ]
+            for thread in threads:
+                thread.start()
+            for thread in threads:
+                thread.join()
+        for bus_index in sorted(results):
+            self._record_stop_failures(bus_index, results[bus_index], what)
 
     def _record_stop_failures(
         self, bus_index: int, failures: StopFailures | None, what: str

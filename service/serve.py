@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         _with_ports,
     )
     from herdsman.service.http.app import create_app
+    from herdsman.service.http.listener import listening_socket
     from herdsman.service.http.security import AccessPolicy, is_loopback, new_token
     from herdsman.service.operation.gate import DEFAULT_GATE_DURATION_S
     from herdsman.service.operation.session import ServiceSession
@@ -162,20 +163,10 @@ def run(args: argparse.Namespace) -> int:
         except _input_errors() as err:
             return _error(str(err))
         with session:
-            import socket
-
-            listener = socket.socket(
-                socket.AF_INET6 if ":" in args.host else socket.AF_INET, socket.SOCK_STREAM
-            )
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             try:
-                listener.bind((args.host, args.http_port))
+                listener = listening_socket(args.host, args.http_port)
             except OSError as err:
-                listener.close()
                 return _error(f"cannot listen on {args.host}:{args.http_port}: {err.strerror}")
-            # Listening before the address is printed: a client that reads it can connect at
-            # once (connections queue until the server accepts them).
-            listener.listen(128)
             port = listener.getsockname()[1]
             policy = AccessPolicy(token=token, host=args.host, port=port)
             app = create_app(session, policy)

@@ -1078,12 +1078,18 @@ class CanOpenBus(BusBase):
         Raises:
             DeviceFaultError: a drive is in FAULT (re-arm it).
             DriverError: a drive refused or did not reach OPERATION ENABLED in time.
+            BusLostError: the transport failed meanwhile (the CAN interface went down).
         """
-        for slot in range(self.n_slots):
-            if self._fault[slot]:
-                continue
-            self._enable(slot)
-        self._after_enable(np.arange(self.n_slots), now_s)
+        try:
+            for slot in range(self.n_slots):
+                if self._fault[slot]:
+                    continue
+                self._enable(slot)
+            self._after_enable(np.arange(self.n_slots), now_s)
+        except Exception as err:
+            if isinstance(err, DriverError) or not self.is_transport_error(err):
+                raise
+            raise self._lost_error(err) from err
 
     def _after_enable(self, slots: np.ndarray, now_s: float) -> None:
         units = self._goal_units(

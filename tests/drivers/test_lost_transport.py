@@ -185,3 +185,19 @@ def test_reconnect_attempts_back_off_exponentially_up_to_the_cap(
     assert waits[-1] == pytest.approx(RECONNECT_MAX_S, abs=0.02)
     assert all(s.health[1] == Health.FAULT for s in states)
     assert all(s.health[0] == s.health[2] == s.health[3] == Health.OK for s in states)
+
+
+def test_a_bus_lost_while_the_team_is_armed_faults_only_its_robots(switch: Switch) -> None:
+    team = assemble(team_from_dict(team_data(), source_path=TEAM_FILE)).emulated()
+    made = team.create_plant()
+    assert isinstance(made, EmulatedHardwarePlant)
+    with made:
+        made.configure()
+        restore = kill_canopen("error", switch)
+        made.activate()  # no CAN error escapes: the CANopen bus is lost, the others arm
+        state = made.read()
+        reasons = dict(zip(made.spec.robot_names, state.health_reason, strict=True))
+        assert reasons["cia402-cart"].startswith("bus 'canopen': connection lost (")
+        assert [reasons[name] for name in ("turtle", "odrive-cart", "agv")] == ["", "", ""]
+        assert not made.bus_status()["canopen"].connected
+        restore()

@@ -183,11 +183,6 @@ def test_every_bus_is_stopped_after_a_transaction_hangs_on_one_of_them(tmp_path:
         assert session.failure == ""
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the hardware plant stops its buses one after another, each under its port "
-    "lock: a bus whose transaction hangs holds back the stop of the buses after it",
-)
 def test_the_other_buses_are_stopped_while_a_transaction_hangs_on_one(tmp_path: Path) -> None:
     with served(shipped("mixed_buses", emulate=True), tmp_path) as (session, client):
         plant = _armed(session, client)
