@@ -521,6 +521,8 @@ class ServiceSession:
                 raise CommandRefusedError(f"cannot arm: emergency stop latched ({reason})")
             self._renavigate = True
             self._set_mode(Mode.ARMED)
+            # Published now: a bus lost while arming shows at once as its robots' fault.
+            self._publish(plant.read())
 
         self._on_loop("arm", activate)
         self._event("arm", f"armed by {operator or 'an operator'}")
@@ -585,6 +587,8 @@ class ServiceSession:
                         # faulted (the plant says so in its health), the others are re-armed.
                         kept.append(f"{self.team.spec.robots[index].name} stays faulted: {err}")
             self._set_mode(Mode.DISARMED)
+            # Published now, so a caller reading the robots after re-arm sees them cleared.
+            self._publish(plant.read())
             return kept
 
         kept: list[str] = self._on_loop("rearm", release)

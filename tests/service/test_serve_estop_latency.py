@@ -235,11 +235,8 @@ def test_an_emergency_stop_while_the_team_is_arming_leaves_every_device_safe(
         assert session.failure == ""
 
 
-def test_an_arming_that_fails_part_way_leaves_every_device_safe(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    # The CANopen bus is lost while the loop is held in the plant's activation, before the
-    # plant could notice: the servos' bus is enabled, then the CANopen bus's enabling fails.
+def _held_activation(monkeypatch: pytest.MonkeyPatch) -> tuple[threading.Event, threading.Event]:
+    """Hold the loop's thread inside the plant's activation until the second event is set."""
     import herdsman.controller.hal.plant as plant_module
 
     holding, go_on = threading.Event(), threading.Event()
@@ -252,6 +249,35 @@ def test_an_arming_that_fails_part_way_leaves_every_device_safe(
         warm()
 
     monkeypatch.setattr(plant_module, "warm_kernels", held_warm_kernels)
+    return holding, go_on
+
+
+def test_an_arming_that_fails_part_way_leaves_every_device_safe(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A CiA 402 drive faults (persistently) while the loop is held in the plant's
+    # activation, before the driver could hear its EMCY: the servos' bus is enabled, then
+    # the drive refuses to be enabled.
+    holding, go_on = _held_activation(monkeypatch)
+    with served(shipped("mixed_buses", emulate=True), tmp_path) as (session, client):
+        plant = _emulated_plant(session)
+        drives = plant.emulated_buses["canopen"]
+        with _posted_in_background(client, "/api/arm", {}, token=True) as arming:
+            assert holding.wait(20.0), "arming never reached the plant's activation"
+            drives.emcy(next(iter(drives.nodes)), 0x4310, persistent=True)  # type: ignore[attr-defined]
+            go_on.set()
+        answer = arming["answer"]
+        assert answer.status_code == 409, answer.text
+        assert "arming failed" in answer.json()["detail"]
+        assert unsafe_devices(plant) == []
+        assert session.failure == ""
+        assert client.get("/api/status").json()["mode"] == "emergency_stop"
+
+
+def test_a_bus_lost_while_arming_faults_its_robots_and_arms_the_others(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    holding, go_on = _held_activation(monkeypatch)
     with (
         flaky_can() as switch,
         served(shipped("mixed_buses", emulate=True), tmp_path) as (session, client),
@@ -261,10 +287,15 @@ def test_an_arming_that_fails_part_way_leaves_every_device_safe(
             assert holding.wait(20.0), "arming never reached the plant's activation"
             restore = kill_canopen("error", switch)
             go_on.set()
-        answer = arming["answer"]
-        assert answer.status_code == 409, answer.text
-        assert "arming failed" in answer.json()["detail"]
-        assert unsafe_devices(plant) == []
+        assert arming["answer"].status_code == 200, arming["answer"].text
+        assert client.get("/api/status").json()["mode"] == "armed"
+        robots = {robot["name"]: robot for robot in client.get("/api/robots").json()}
+        cart = robots.pop("cia402-cart")
+        assert cart["health"] == "fault"
+        assert cart["reason"].startswith("bus 'canopen': connection lost")
+        assert {robot["health"] for robot in robots.values()} == {"ok"}
+        lost_bus = [name for name in device_states(plant) if name.startswith("bus 'canopen'")]
+        assert lost_bus
+        assert not set(lost_bus) & set(unsafe_devices(plant))  # never enabled
         assert session.failure == ""
-        assert client.get("/api/status").json()["mode"] == "emergency_stop"
         restore()
