@@ -618,7 +618,9 @@ def test_outputs_are_finite_and_within_the_limits_for_any_finite_input(
         assert (desired.speed_m_s >= 0.0).all()
         assert (desired.speed_m_s <= limits["max_speed_m_s"]).all()
         turn = np.abs(wrap_angles(desired.heading_rad - wrap_angles(scene.yaw_rad)))
-        assert (turn <= limits["max_turn_rate_rad_s"] * period_s + 1e-9).all()
+        # The yaw's own rounding: a heading of 2e9 rad is only known to 2.4e-7 rad.
+        rounding = 1e-9 + 8.0 * np.spacing(np.minimum(np.abs(scene.yaw_rad), 1e300))
+        assert (turn <= limits["max_turn_rate_rad_s"] * period_s + rounding).all()
         herd = herding.last_herd_position_xy_m
         assert herd is not None
         assert np.isfinite(herd).all()
