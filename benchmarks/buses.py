@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bus_canopen
 import bus_modbus
 import bus_odrive
-from machine import describe_machine
+from machine import describe_machine, rounded
 
 
 def main() -> None:
@@ -46,13 +46,7 @@ def main() -> None:
             ("modbus_rtu", lambda n=n: bus_modbus.cycle_figures(n, cycles=args.cycles)),
         ):
             row = {"family": family, "axes": n, **figures()}
-            print(json.dumps({k: _rounded(v) for k, v in row.items()}), flush=True)
-
-
-def _rounded(value: object) -> object:
-    if isinstance(value, float):
-        return float(f"{value:.4g}")
-    return value
+            print(json.dumps({k: rounded(v) for k, v in row.items()}), flush=True)
 
 
 if __name__ == "__main__":

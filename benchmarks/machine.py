@@ -26,3 +26,10 @@ def describe_machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "numpy": np.__version__,
     }
+
+
+def rounded(value: object) -> object:
+    """A float to four significant digits for a JSON line; anything else unchanged."""
+    if isinstance(value, float):
+        return float(f"{value:.4g}")
+    return value

@@ -47,7 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bus_canopen
 import bus_odrive
-from machine import describe_machine
+from machine import describe_machine, rounded
 
 from herdsman.config.hardware import BusConfig, DeviceConfig
 from herdsman.drivers.bus import GoalKind
@@ -362,13 +362,7 @@ def main() -> None:
         rows.append(lambda n=n: driver_cycle("canopen", n, args.cycles))
         rows.append(lambda n=n: driver_cycle("odrive_can", n, args.cycles))
     for row in rows:
-        print(json.dumps({k: _rounded(v) for k, v in row().items()}), flush=True)
-
-
-def _rounded(value: object) -> object:
-    if isinstance(value, float):
-        return float(f"{value:.4g}")
-    return value
+        print(json.dumps({k: rounded(v) for k, v in row().items()}), flush=True)
 
 
 if __name__ == "__main__":

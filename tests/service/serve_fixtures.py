@@ -47,7 +47,7 @@ def served(
         session.close()
 
 
-def wait_for(condition: Callable[[], Any], *, timeout_s: float = 20.0) -> Any:
+def wait_for(condition: Callable[[], Any], *, timeout_s: float = 20.0, what: str = "") -> Any:
     """Poll ``condition`` until it is truthy; its value (fails the test on timeout)."""
     deadline = time.monotonic() + timeout_s
     while True:
@@ -55,5 +55,5 @@ def wait_for(condition: Callable[[], Any], *, timeout_s: float = 20.0) -> Any:
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"condition not met within {timeout_s} s")
+            raise AssertionError(f"not within {timeout_s} s: {what or 'condition'}")
         time.sleep(0.02)

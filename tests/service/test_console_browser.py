@@ -20,7 +20,7 @@ import subprocess
 import sys
 import time
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +29,7 @@ import pytest
 from mcap.reader import make_reader
 from playwright.sync_api import Browser, Page, sync_playwright
 
-from tests.service.serve_fixtures import TOKEN
+from tests.service.serve_fixtures import TOKEN, wait_for
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -56,17 +56,6 @@ class Service:
     def get(self, path: str) -> Any:
         with urllib.request.urlopen(self.url + path, timeout=10) as answer:
             return json.load(answer)
-
-
-def _wait(condition: Callable[[], Any], *, timeout_s: float = 30.0, what: str = "") -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"not within {timeout_s} s: {what}")
-        time.sleep(0.05)
 
 
 @pytest.fixture
@@ -145,7 +134,7 @@ def test_the_console_shows_the_group_and_drives_it(service: Service, browser: Br
 
     page.click("#arm")
     page.wait_for_selector("#mode.armed", timeout=20_000)
-    _wait(lambda: max(_speeds(service)) > 0.05, what="robots moving after Arm")
+    wait_for(lambda: max(_speeds(service)) > 0.05, timeout_s=30.0, what="robots moving after Arm")
     time.sleep(1.0)  # trails to draw
     _shot(page, "armed")
 
@@ -160,19 +149,23 @@ def test_the_console_shows_the_group_and_drives_it(service: Service, browser: Br
     page.eval_on_selector(
         "#speed", "e => { e.value = '0.1'; e.dispatchEvent(new Event('change')); }"
     )
-    _wait(
+    wait_for(
         lambda: service.get("/api/status")["navigation"]["nominal_speed_m_s"] == 0.1,
+        timeout_s=30.0,
         what="the slider's speed in force",
     )
-    _wait(
+    wait_for(
         lambda: all(abs(s - 0.1) < 0.02 for s in _speeds(service)),
+        timeout_s=30.0,
         what="robots at the slider's speed",
     )
 
     page.click("#estop")
     page.wait_for_selector("#mode.emergency_stop", timeout=10_000)
     assert "EMERGENCY STOP latched" in page.inner_text("#estop-status")
-    _wait(lambda: max(_speeds(service)) < 0.02, what="robots stopped by the e-stop")
+    wait_for(
+        lambda: max(_speeds(service)) < 0.02, timeout_s=30.0, what="robots stopped by the e-stop"
+    )
     _shot(page, "emergency-stop")
 
     page.click("#rearm")
@@ -199,7 +192,11 @@ def test_the_emergency_stop_works_when_the_page_script_fails(
 
 
 def test_sigterm_stops_the_service_and_leaves_a_readable_log(service: Service) -> None:
-    _wait(lambda: service.get("/api/status")["loop"]["cycles"] > 20, what="loop running")
+    wait_for(
+        lambda: service.get("/api/status")["loop"]["cycles"] > 20,
+        timeout_s=30.0,
+        what="loop running",
+    )
     service.process.send_signal(signal.SIGTERM)
     assert service.process.wait(timeout=30) == 128 + signal.SIGTERM
     with (service.folder / "telemetry.mcap").open("rb") as stream:
