@@ -1,4 +1,4 @@
-"""Automatic tuning of controller gains: simulated annealing over a batch of candidates."""
+"""Automatic tuning of controller gains: batched simulated annealing and its objective."""
 
 from __future__ import annotations
 
@@ -8,5 +8,18 @@ from herdsman.controller.tuning.annealing import (
     BatchAnnealer,
     TunedParameter,
 )
+from herdsman.controller.tuning.objective import (
+    ObjectiveWeights,
+    objective_terms,
+    objective_value,
+)
 
-__all__ = ["AnnealingResult", "AnnealingSchedule", "BatchAnnealer", "TunedParameter"]
+__all__ = [
+    "AnnealingResult",
+    "AnnealingSchedule",
+    "BatchAnnealer",
+    "ObjectiveWeights",
+    "TunedParameter",
+    "objective_terms",
+    "objective_value",
+]
