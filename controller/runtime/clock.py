@@ -26,9 +26,9 @@ class Clock(Protocol):
 class WallClock:
     """The machine's monotonic clock.
 
-    ``sleep_until`` sleeps most of the wait and spins the last ``spin_s``: on these
-    machines ``time.sleep(0.010)`` averages 11 ms with a p99 of 35 ms, so a pure sleep
-    would make every cycle late.
+    ``sleep_until`` sleeps most of the wait and spins the last ``spin_s``: ``time.sleep``
+    overshoots by a scheduler tick and more on a loaded host, so a pure sleep would make
+    every cycle late.
     """
 
     def __init__(self, *, spin_s: float = 0.0005) -> None:

@@ -3,7 +3,7 @@
 asyncio sets ``TCP_NODELAY`` on the connections a server accepts only when the listening
 socket was created with ``IPPROTO_TCP`` as its protocol; one created with protocol 0 leaves
 Nagle's algorithm on, and every small HTTP answer then waits for the client's delayed
-acknowledgement (tens of milliseconds).
+acknowledgement.
 """
 
 from __future__ import annotations
