@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -345,23 +346,56 @@ def _draw_tracks(
         colour = colour_of[robot.group]
         label = None if robot.group in labelled else f"{robot.group} ({robot.robot_type})"
         labelled.add(robot.group)
-        track = xy[:, column]
-        ax.plot(track[:, 0], track[:, 1], color=colour, linewidth=0.7, alpha=0.8, label=label)
-        ax.plot(*track[0], marker="o", markersize=3, color=colour)
-        faulted = trajectories.final_health[index] == Health.FAULT
-        if faulted:
-            ax.plot(*track[-1], marker="x", markersize=9, color="red", markeredgewidth=2)
-        else:
-            ax.plot(*track[-1], marker="^", markersize=4, color=colour)
-    if len(collision_points_xy_m):
-        ax.scatter(
-            collision_points_xy_m[:, 0],
-            collision_points_xy_m[:, 1],
-            s=40,
-            facecolors="none",
-            edgecolors="red",
-            linewidths=1.0,
-            label="contact event",
-            zorder=5,
+        draw_track(
+            ax,
+            xy[:, column],
+            colour=colour,
+            label=label,
+            faulted=bool(trajectories.final_health[index] == Health.FAULT),
         )
+    draw_contact_points(ax, collision_points_xy_m)
     ax.legend(fontsize=8, loc="upper right")
+
+
+def draw_track(
+    ax: Axes,
+    track_xy_m: FloatArray,
+    *,
+    colour: Any,
+    label: str | None,
+    faulted: bool,
+    linewidth: float = 0.7,
+) -> None:
+    """One robot's (T, 2) track: a line, a dot at its start, a triangle at its end.
+
+    The end is a red cross instead when the robot ended faulted.
+    """
+    ax.plot(
+        track_xy_m[:, 0],
+        track_xy_m[:, 1],
+        color=colour,
+        linewidth=linewidth,
+        alpha=0.8,
+        label=label,
+    )
+    ax.plot(*track_xy_m[0], marker="o", markersize=3, color=colour)
+    if faulted:
+        ax.plot(*track_xy_m[-1], marker="x", markersize=9, color="red", markeredgewidth=2)
+    else:
+        ax.plot(*track_xy_m[-1], marker="^", markersize=4, color=colour)
+
+
+def draw_contact_points(ax: Axes, points_xy_m: FloatArray) -> None:
+    """Red rings where two robots came into contact (nothing for no points)."""
+    if not len(points_xy_m):
+        return
+    ax.scatter(
+        points_xy_m[:, 0],
+        points_xy_m[:, 1],
+        s=40,
+        facecolors="none",
+        edgecolors="red",
+        linewidths=1.0,
+        label="contact event",
+        zorder=5,
+    )

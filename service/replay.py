@@ -814,6 +814,9 @@ def plot_replay(path_png: Path, replayed: Replay) -> None:
 def _draw_tracks(ax: Any, acc: _Accumulator, plt: Any) -> None:
     import numpy as np
 
+    from herdsman.controller.hal.types import Health
+    from herdsman.service.plot import draw_contact_points, draw_track
+
     team = acc.team
     kept = acc.track_robots
     rows = np.asarray(acc.tracks.rows, dtype=np.float64).reshape(-1, len(kept), 2)
@@ -834,24 +837,15 @@ def _draw_tracks(ax: Any, acc: _Accumulator, plt: Any) -> None:
         track = track[np.isfinite(track).all(axis=1)]
         if not len(track):
             continue
-        ax.plot(track[:, 0], track[:, 1], color=colour, linewidth=1.0, alpha=0.85, label=label)
-        ax.plot(*track[0], marker="o", markersize=4, color=colour)
-        if acc.health[index] == 2:
-            ax.plot(*track[-1], marker="x", markersize=9, color="red", markeredgewidth=2)
-        else:
-            ax.plot(*track[-1], marker="^", markersize=5, color=colour)
-    if acc.contact_points:
-        points = np.asarray(acc.contact_points)
-        ax.scatter(
-            points[:, 0],
-            points[:, 1],
-            s=40,
-            facecolors="none",
-            edgecolors="red",
-            linewidths=1.0,
-            label="contact event",
-            zorder=5,
+        draw_track(
+            ax,
+            track,
+            colour=colour,
+            label=label,
+            faulted=acc.health[index] == Health.FAULT,
+            linewidth=1.0,
         )
+    draw_contact_points(ax, np.asarray(acc.contact_points, dtype=np.float64).reshape(-1, 2))
     ax.legend(fontsize=8, loc="upper right")
     _zoom(ax, rows.reshape(-1, 2), team.path)
 
