@@ -532,9 +532,9 @@ def herding_votes(
     heading_sin: FloatArray,
     heading_cos: FloatArray,
     reference_speed_m_s: FloatArray,
-    kp_per_s: float,
-    kd: float,
-    speed_gain_per_s: float,
+    kp_per_s: FloatArray,
+    kd: FloatArray,
+    speed_gain_per_s: FloatArray,
     out_direction: FloatArray,
     out_speed: FloatArray,
 ) -> None:
@@ -551,17 +551,19 @@ def herding_votes(
         heading_sin: (N,) sines of the headings (``_trig.sin_cos_into``).
         heading_cos: (N,) their cosines.
         reference_speed_m_s: (N,) the path term's speeds v_ref, in m/s.
-        kp_per_s: k_p, in 1/s.
-        kd: k_d, dimensionless.
-        speed_gain_per_s: k_v, in 1/s.
+        kp_per_s: (N,) k_p of each robot, in 1/s.
+        kd: (N,) k_d of each robot, dimensionless.
+        speed_gain_per_s: (N,) k_v of each robot, in 1/s.
         out_direction: (N, 2) receives b, in m/s.
         out_speed: (N,) receives the speeds, in m/s.
     """
     for a in range(velocity.shape[0]):
-        out_direction[a, 0] = velocity[a, 0] + kp_per_s * error[a, 0] + kd * error_rate[a, 0]
-        out_direction[a, 1] = velocity[a, 1] + kp_per_s * error[a, 1] + kd * error_rate[a, 1]
+        kp = kp_per_s[a]
+        kd_a = kd[a]
+        out_direction[a, 0] = velocity[a, 0] + kp * error[a, 0] + kd_a * error_rate[a, 0]
+        out_direction[a, 1] = velocity[a, 1] + kp * error[a, 1] + kd_a * error_rate[a, 1]
         along = error[a, 0] * heading_cos[a] + error[a, 1] * heading_sin[a]
-        out_speed[a] = max(reference_speed_m_s[a] + speed_gain_per_s * along, 0.0)
+        out_speed[a] = max(reference_speed_m_s[a] + speed_gain_per_s[a] * along, 0.0)
 
 
 @compiled
@@ -570,7 +572,7 @@ def vote_weights(
     reference_speed_m_s: FloatArray,
     votes: BoolArray,
     active: BoolArray,
-    weight: float,
+    weight: FloatArray,
     min_reference_speed_m_s: float,
     out_weight: FloatArray,
 ) -> None:
@@ -583,7 +585,7 @@ def vote_weights(
         reference_speed_m_s: (N,) the path term's speeds v_ref, in m/s.
         votes: (N,) robots with neighbours.
         active: (N,) robots being navigated.
-        weight: The term's weight.
+        weight: (N,) the term's weight for each robot.
         min_reference_speed_m_s: Floor of v_ref, in m/s (> 0).
         out_weight: (N,) receives the weights.
     """
@@ -591,7 +593,7 @@ def vote_weights(
         if votes[a] and active[a]:
             length = vector_length(vector[a, 0], vector[a, 1])
             reference = max(reference_speed_m_s[a], min_reference_speed_m_s)
-            out_weight[a] = weight * min(length / reference, 1.0)
+            out_weight[a] = weight[a] * min(length / reference, 1.0)
         else:
             out_weight[a] = 0.0
 
@@ -630,12 +632,12 @@ def herding_vote_sums(
     heading_sin: FloatArray,
     heading_cos: FloatArray,
     reference_speed_m_s: FloatArray,
-    kp_per_s: float,
-    kd: float,
-    speed_gain_per_s: float,
-    herding_weight: float,
+    kp_per_s: FloatArray,
+    kd: FloatArray,
+    speed_gain_per_s: FloatArray,
+    herding_weight: FloatArray,
     matching: bool,
-    matching_weight: float,
+    matching_weight: FloatArray,
     min_reference_speed_m_s: float,
     out_dx: FloatArray,
     out_dy: FloatArray,
@@ -667,12 +669,12 @@ def herding_vote_sums(
         heading_sin: (N,) sines of the headings (``_trig.sin_cos_into``).
         heading_cos: (N,) their cosines.
         reference_speed_m_s: (N,) the path term's speeds v_ref, in m/s.
-        kp_per_s: k_p, in 1/s.
-        kd: k_d, dimensionless.
-        speed_gain_per_s: k_v, in 1/s.
-        herding_weight: Weight of the herding vote.
+        kp_per_s: (N,) k_p of each robot, in 1/s.
+        kd: (N,) k_d of each robot, dimensionless.
+        speed_gain_per_s: (N,) k_v of each robot, in 1/s.
+        herding_weight: (N,) weight of each robot's herding vote.
         matching: Whether the velocity-matching vote is added.
-        matching_weight: Weight of the velocity-matching vote.
+        matching_weight: (N,) weight of each robot's velocity-matching vote.
         min_reference_speed_m_s: Floor of v_ref in the vote weights, in m/s (> 0).
         out_dx: (N,) receives the summed x components.
         out_dy: (N,) receives the summed y components.
@@ -689,12 +691,14 @@ def herding_vote_sums(
         reference = reference_speed_m_s[a]
         ex = error[a, 0]
         ey = error[a, 1]
-        bx = velocity[a, 0] + kp_per_s * ex + kd * error_rate[a, 0]
-        by = velocity[a, 1] + kp_per_s * ey + kd * error_rate[a, 1]
+        kp = kp_per_s[a]
+        kd_a = kd[a]
+        bx = velocity[a, 0] + kp * ex + kd_a * error_rate[a, 0]
+        by = velocity[a, 1] + kp * ey + kd_a * error_rate[a, 1]
         along = ex * heading_cos[a] + ey * heading_sin[a]
-        herd_speed = max(reference + speed_gain_per_s * along, 0.0)
+        herd_speed = max(reference + speed_gain_per_s[a] * along, 0.0)
         length = vector_length(bx, by)
-        w = _vote_weight(length, reference, votes, herding_weight, min_reference_speed_m_s)
+        w = _vote_weight(length, reference, votes, herding_weight[a], min_reference_speed_m_s)
         x, y, w = add_vote(bx, by, length, w, gate, True)
         dx += x
         dy += y
@@ -708,7 +712,9 @@ def herding_vote_sums(
             mx = mean_velocity[a, 0]
             my = mean_velocity[a, 1]
             length = vector_length(mx, my)
-            w = _vote_weight(length, reference, votes, matching_weight, min_reference_speed_m_s)
+            w = _vote_weight(
+                length, reference, votes, matching_weight[a], min_reference_speed_m_s
+            )
             x, y, w = add_vote(mx, my, length, w, gate, True)
             dx += x
             dy += y

@@ -36,10 +36,10 @@ def follow_path(
     lateral: FloatArray,
     tangent: FloatArray,
     braking_decel_m_s2: FloatArray,
+    lookahead_m: FloatArray,
+    return_lead_m: FloatArray,
     half_width_m: float,
     edge_margin_m: float,
-    lookahead_m: float,
-    return_lead_m: float,
     keep_lane: bool,
     lane_limit_m: float,
     nominal_speed_m_s: float,
@@ -66,7 +66,8 @@ def follow_path(
     urgency and whether the robot is outside; the look-ahead point (:func:`point_at`;
     shifted to the robot's lane, by :func:`tangent_at`'s tangent there, with
     ``keep_lane``); its slide toward the return point where the urgency is positive; then
-    :func:`follow_targets`. Robots ``[lo, hi)`` only.
+    :func:`follow_targets`. Robots ``[lo, hi)`` only. ``lookahead_m`` and
+    ``return_lead_m`` are (N,), each robot's own.
 
     Returns:
         False (outputs unusable) if an arc length could not be brought onto the path by
@@ -83,7 +84,7 @@ def follow_path(
         out_urgency[a] = urgency
         out_outside[a] = distance > half_width_m
         here = s[a]
-        on_path, ok = bring_onto_path(here + lookahead_m, wrap, length_m)
+        on_path, ok = bring_onto_path(here + lookahead_m[a], wrap, length_m)
         if not ok:
             return False
         j, fraction = locate_one(on_path, table, bucket_per_m, bucket_segment, buckets_exact)
@@ -95,7 +96,7 @@ def follow_path(
             tx -= uy * lane
             ty += ux * lane
         if urgency > 0.0:
-            on_path, ok = bring_onto_path(here + return_lead_m, wrap, length_m)
+            on_path, ok = bring_onto_path(here + return_lead_m[a], wrap, length_m)
             if not ok:
                 return False
             j, fraction = locate_one(on_path, table, bucket_per_m, bucket_segment, buckets_exact)

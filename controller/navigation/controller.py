@@ -164,10 +164,18 @@ class NavigationController:
         parameters: Nominal speed, look-ahead time and edge margin.
         terms: Further navigation terms, combined with path following as described in
             the module docstring.
+        lookahead_per_robot_s: (N,) each robot's own look-ahead time, replacing
+            ``parameters.lookahead_s`` (see :class:`PathFollowing`); None: every robot
+            uses ``parameters.lookahead_s``.
+        path_offset_xy_m: (N, 2) where each robot's copy of the path lies: a robot follows
+            the path translated by its offset (projections and targets are then in the
+            path's own frame, world position minus offset). Side-by-side copies of a
+            scenario, far apart in one plant, so share one controller. None: no offset.
 
     Raises:
         ValueError: limit arrays of different lengths, negative or NaN, parameters the
-            path cannot use (an edge margin wider than the half width).
+            path cannot use (an edge margin wider than the half width), per-robot arrays
+            of another length.
     """
 
     def __init__(
@@ -179,6 +187,8 @@ class NavigationController:
         max_turn_rate_rad_s: npt.ArrayLike,
         parameters: NavigationParameters,
         terms: Sequence[NavigationTerm] = (),
+        lookahead_per_robot_s: npt.ArrayLike | None = None,
+        path_offset_xy_m: npt.ArrayLike | None = None,
     ) -> None:
         self._max_speed_m_s = _limit_array(max_speed_m_s, "max_speed_m_s")
         self._max_accel_m_s2 = _limit_array(max_accel_m_s2, "max_accel_m_s2")
@@ -194,6 +204,18 @@ class NavigationController:
         self._path = path
         self._parameters = parameters
         self._terms = tuple(terms)
+        if lookahead_per_robot_s is not None and np.shape(lookahead_per_robot_s) != (n,):
+            raise ValueError(
+                f"lookahead_per_robot_s must have shape ({n},), "
+                f"got {np.shape(lookahead_per_robot_s)}"
+            )
+        self._path_offset_xy_m: FloatArray | None = None
+        if path_offset_xy_m is not None:
+            offset = np.array(path_offset_xy_m, dtype=np.float64)
+            if offset.shape != (n, 2) or not np.isfinite(offset).all():
+                raise ValueError(f"path_offset_xy_m must be ({n}, 2) and finite")
+            offset.setflags(write=False)
+            self._path_offset_xy_m = offset if offset.any() else None
         braking = np.clip(BRAKING_ACCEL_FRACTION * self._max_accel_m_s2, *_BRAKING_DECEL_RANGE_M_S2)
         self._following = PathFollowing(
             path,
@@ -202,6 +224,7 @@ class NavigationController:
             edge_margin_m=parameters.edge_margin_m,
             braking_decel_m_s2=braking,
             keep_lane=parameters.keep_lane,
+            lookahead_per_robot_s=lookahead_per_robot_s,
         )
         self._hint_s_m = np.full(n, np.nan)
         self._last_heading_rad: FloatArray | None = None
@@ -237,6 +260,11 @@ class NavigationController:
     def n_robots(self) -> int:
         """Number of robots N."""
         return self._n
+
+    @property
+    def path_offset_xy_m(self) -> FloatArray | None:
+        """(N, 2) where each robot's copy of the path lies (read-only), or None."""
+        return self._path_offset_xy_m
 
     @property
     def path(self) -> CatmullRomPath:
@@ -335,7 +363,9 @@ class NavigationController:
             velocity = np.where(usable[:, None], velocity, 0.0)
             yaw = np.where(np.isfinite(yaw), yaw, self._previous_heading(np.zeros(n)))
 
-        target = self._following.compute(position, velocity, self._hint_s_m)
+        offset = self._path_offset_xy_m
+        on_path_frame = position if offset is None else position - offset
+        target = self._following.compute(on_path_frame, velocity, self._hint_s_m)
         projection = target.projection
         hint = np.empty(n)
         if _steering_kernels.advance_hints(
@@ -417,8 +447,13 @@ class NavigationController:
         # Where a robot without a finite reading is projected from: its last closest path
         # point, else the start of the path. Only keeps the arrays finite; it is inactive.
         if self._last_target is not None:
-            return self._last_target.projection.closest_xy_m
-        return np.broadcast_to(self._path.point_at(0.0)[:2], (self._n, 2))
+            closest = self._last_target.projection.closest_xy_m
+        else:
+            closest = np.broadcast_to(self._path.point_at(0.0)[:2], (self._n, 2))
+        if self._path_offset_xy_m is None:
+            return closest
+        parked: FloatArray = closest + self._path_offset_xy_m
+        return parked
 
     def _previous_heading(self, default: FloatArray) -> FloatArray:
         return default if self._last_heading_rad is None else self._last_heading_rad

@@ -156,6 +156,7 @@ from herdsman.controller.navigation.terms import NavigationContext, NavigationTe
 __all__ = [
     "WEIGHT_DISTANCE_FLOOR_FRACTION",
     "HerdPositions",
+    "HerdingGains",
     "HerdingParameters",
     "HerdingTerm",
     "VelocityMatchingTerm",
@@ -251,6 +252,75 @@ class HerdingParameters:
     def fov_rad(self) -> float:
         """The field of view in radians."""
         return math.radians(self.fov_deg)
+
+
+_PER_ROBOT_GAINS: Final = ("kp_per_s", "kd", "weight", "velocity_matching_weight", "speed_gain_per_s")
+
+
+@dataclass(frozen=True)
+class HerdingGains:
+    """The gains of :class:`HerdingParameters`, one value per robot.
+
+    Robot types realise a herding request differently (a bicycle cannot side-step, a
+    hopper changes velocity only in flight), so each type may have its own gains; a tuner
+    also evaluates several candidates side by side in one group. Build it with
+    :meth:`uniform` (every robot the same) or :meth:`per_robot`.
+
+    Attributes:
+        kp_per_s: (N,) k_p of eq. 4–5, in 1/s.
+        kd: (N,) k_d, dimensionless.
+        weight: (N,) weight of the herding vote.
+        velocity_matching_weight: (N,) weight of the velocity-matching vote.
+        speed_gain_per_s: (N,) k_v of the speed law, in 1/s.
+
+    Raises:
+        ValueError: arrays not of one shape (N,), or values negative or not finite.
+    """
+
+    kp_per_s: FloatArray
+    kd: FloatArray
+    weight: FloatArray
+    velocity_matching_weight: FloatArray
+    speed_gain_per_s: FloatArray
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.kp_per_s)
+        for name in _PER_ROBOT_GAINS:
+            values = np.array(getattr(self, name), dtype=np.float64)
+            if values.ndim != 1 or values.shape != shape:
+                raise ValueError(
+                    f"HerdingGains.{name} must have shape {shape} like kp_per_s, "
+                    f"got {values.shape}"
+                )
+            if not (np.isfinite(values).all() and (values >= 0.0).all()):
+                raise ValueError(f"HerdingGains.{name} must be finite and ≥ 0")
+            values.setflags(write=False)
+            object.__setattr__(self, name, values)
+
+    @property
+    def n_robots(self) -> int:
+        """How many robots the gains are for."""
+        return int(self.kp_per_s.shape[0])
+
+    @classmethod
+    def uniform(cls, parameters: HerdingParameters, n_robots: int) -> HerdingGains:
+        """The gains of ``parameters`` for each of ``n_robots`` robots."""
+        return cls(
+            **{
+                name: np.full(n_robots, float(getattr(parameters, name)))
+                for name in _PER_ROBOT_GAINS
+            }
+        )
+
+    @classmethod
+    def per_robot(cls, parameters: Sequence[HerdingParameters]) -> HerdingGains:
+        """The gains of each robot's own parameters (their other fields are not read)."""
+        return cls(
+            **{
+                name: np.array([float(getattr(item, name)) for item in parameters])
+                for name in _PER_ROBOT_GAINS
+            }
+        )
 
 
 @dataclass(frozen=True)
@@ -537,9 +607,11 @@ def _vote_weights(
     reference_speed_m_s: FloatArray,
     has_neighbours: BoolArray,
     context: NavigationContext,
-    weight: float,
+    weight: FloatArray,
 ) -> FloatArray:
     """``weight · min(1, |vector| / v_ref)`` where a robot votes, else 0 (module docstring).
+
+    ``weight`` is (N,), one per robot.
 
     A heading is only as trustworthy as the velocity it stands for; ``v_ref`` counts as at
     least ``_MIN_REFERENCE_SPEED_M_S``. Robots without neighbours or inactive get 0.
@@ -565,9 +637,12 @@ class HerdingTerm:
         parameters: Spacing, visibility and gains.
         group_index: (N,) integer group of each robot (robots herd only within their group
             when ``parameters.same_group_only``); None: one group.
+        gains: Each robot's own gains, replacing those of ``parameters``; None: every
+            robot has the gains of ``parameters``.
 
     Raises:
-        ValueError: ``group_index`` not one-dimensional integers.
+        ValueError: ``group_index`` not one-dimensional integers, or ``gains`` for another
+            number of robots than ``group_index``.
 
     Example:
         >>> term = HerdingTerm(HerdingParameters(spacing_m=2.0), group_index=[0, 0, 1])
@@ -576,9 +651,16 @@ class HerdingTerm:
     """
 
     def __init__(
-        self, parameters: HerdingParameters, group_index: npt.ArrayLike | None = None
+        self,
+        parameters: HerdingParameters,
+        group_index: npt.ArrayLike | None = None,
+        *,
+        gains: HerdingGains | None = None,
     ) -> None:
         self._parameters = parameters
+        self._gains = gains
+        # The gains of ``parameters`` for the last group size seen, made once.
+        self._uniform_gains: HerdingGains | None = None
         if group_index is None:
             self._group_index: IntArray | None = None
         else:
@@ -591,6 +673,10 @@ class HerdingTerm:
                 )
             self._group_index = groups.astype(np.intp)
             self._group_index.setflags(write=False)
+            if gains is not None and gains.n_robots != groups.size:
+                raise ValueError(
+                    f"gains are for {gains.n_robots} robots, group_index for {groups.size}"
+                )
         # One neighbour tracker per herd, with the herd's members it was last used for.
         self._trackers: dict[int, tuple[IntArray | None, NeighbourTracker]] = {}
         self._context: NavigationContext | None = None
@@ -608,6 +694,25 @@ class HerdingTerm:
     def group_index(self) -> IntArray | None:
         """(N,) group of each robot (read-only), or None for one group."""
         return self._group_index
+
+    def gains(self, n_robots: int) -> HerdingGains:
+        """Each robot's gains, for a group of ``n_robots``.
+
+        Raises:
+            ValueError: the term has per-robot gains for another number of robots.
+        """
+        if self._gains is not None:
+            if self._gains.n_robots != n_robots:
+                raise ValueError(
+                    f"herding gains are for {self._gains.n_robots} robots, "
+                    f"the group has {n_robots}"
+                )
+            return self._gains
+        uniform = self._uniform_gains
+        if uniform is None or uniform.n_robots != n_robots:
+            uniform = HerdingGains.uniform(self._parameters, n_robots)
+            self._uniform_gains = uniform
+        return uniform
 
     @property
     def last_neighbourhood(self) -> Neighbourhood | None:
@@ -672,9 +777,9 @@ class HerdingTerm:
         Raises:
             ValueError: ``group_index`` was given for another number of robots.
         """
-        parameters = self._parameters
         state = self._state(context)
         n = state.has_neighbours.shape[0]
+        gains = self.gains(n)
         reference = _per_robot(context.path_target.speed_m_s, n)
         direction = np.empty((n, 2))
         speed = np.empty(n)
@@ -684,15 +789,13 @@ class HerdingTerm:
             state.error_rate_xy_m_s,
             *_heading_sin_cos(context, n),
             reference,
-            parameters.kp_per_s,
-            parameters.kd,
-            parameters.speed_gain_per_s,
+            gains.kp_per_s,
+            gains.kd,
+            gains.speed_gain_per_s,
             direction,
             speed,
         )
-        weight = _vote_weights(
-            direction, reference, state.has_neighbours, context, parameters.weight
-        )
+        weight = _vote_weights(direction, reference, state.has_neighbours, context, gains.weight)
         self._herd_xy_m = state.herd_xy_m
         self._error_xy_m = state.error_xy_m
         return TermOutput(direction_xy=direction, weight=weight, speed_m_s=speed)
@@ -728,10 +831,10 @@ class HerdingTerm:
         """
         if matching is not None and matching.herding is not self:
             raise ValueError("the velocity-matching term belongs to another herding term")
-        parameters = self._parameters
         state = self._state(context)
         target = context.path_target
         n = state.has_neighbours.shape[0]
+        gains = self.gains(n)
         sums = (np.empty(n), np.empty(n), np.empty(n), np.empty(n))
         run_rows(
             _herding_kernels.herding_vote_sums,
@@ -748,12 +851,12 @@ class HerdingTerm:
             np.asarray(context.active, dtype=np.bool_),
             *_heading_sin_cos(context, n),
             _per_robot(target.speed_m_s, n),
-            parameters.kp_per_s,
-            parameters.kd,
-            parameters.speed_gain_per_s,
-            parameters.weight,
+            gains.kp_per_s,
+            gains.kd,
+            gains.speed_gain_per_s,
+            gains.weight,
             matching is not None,
-            parameters.velocity_matching_weight,
+            gains.velocity_matching_weight,
             _MIN_REFERENCE_SPEED_M_S,
             *sums,
         )
@@ -930,19 +1033,23 @@ class VelocityMatchingTerm:
         mean = state.mean_velocity_xy_m_s
         n = mean.shape[0]
         reference = _per_robot(context.path_target.speed_m_s, n)
-        weight = self._herding.parameters.velocity_matching_weight
+        weight = self._herding.gains(n).velocity_matching_weight
         votes = _vote_weights(mean, reference, state.has_neighbours, context, weight)
         return TermOutput(direction_xy=mean, weight=votes)
 
 
 def herding_terms(
-    parameters: HerdingParameters, group_index: npt.ArrayLike | None = None
+    parameters: HerdingParameters,
+    group_index: npt.ArrayLike | None = None,
+    *,
+    gains: HerdingGains | None = None,
 ) -> Sequence[NavigationTerm]:
-    """The herding term, and the velocity-matching term when its weight is not 0.
+    """The herding term, and the velocity-matching term when some robot's weight is not 0.
 
     Args:
         parameters: Herding parameters.
         group_index: (N,) integer group of each robot, or None for one group.
+        gains: Each robot's own gains (see :class:`HerdingTerm`), or None.
 
     Returns:
         ``(HerdingTerm,)`` or ``(HerdingTerm, VelocityMatchingTerm)`` sharing one neighbour
@@ -952,7 +1059,12 @@ def herding_terms(
         >>> [type(term).__name__ for term in herding_terms(HerdingParameters())]
         ['HerdingTerm', 'VelocityMatchingTerm']
     """
-    herding = HerdingTerm(parameters, group_index)
-    if parameters.velocity_matching_weight > 0.0:
+    herding = HerdingTerm(parameters, group_index, gains=gains)
+    matching_weight = (
+        parameters.velocity_matching_weight
+        if gains is None
+        else float(gains.velocity_matching_weight.max(initial=0.0))
+    )
+    if matching_weight > 0.0:
         return (herding, VelocityMatchingTerm(herding))
     return (herding,)

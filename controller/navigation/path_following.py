@@ -92,6 +92,9 @@ class PathFollowing:
         keep_lane: Aim at the look-ahead point shifted to the robot's own lateral offset
             (clamped to ``half_width − edge_margin``) instead of at the centre line, so a
             group spreads over the course's width rather than forming a single file.
+        lookahead_per_robot_s: (N,) each robot's own look-ahead time (≥ 0), replacing
+            ``lookahead_s`` (robot types realise a request at different speeds); None:
+            every robot uses ``lookahead_s``.
 
     Raises:
         ValueError: a parameter outside its range or not finite.
@@ -106,6 +109,7 @@ class PathFollowing:
         edge_margin_m: float,
         braking_decel_m_s2: npt.ArrayLike = 1.0,
         keep_lane: bool = False,
+        lookahead_per_robot_s: npt.ArrayLike | None = None,
     ) -> None:
         for name, value in (
             ("nominal_speed_m_s", nominal_speed_m_s),
@@ -129,6 +133,18 @@ class PathFollowing:
         self._braking_decel_m_s2 = decel
         self._lookahead_m = self._lookahead_s * self._nominal_speed_m_s
         self._return_lead_m = min(self._lookahead_m, path.half_width_m / 2.0)
+        self._own_lookahead: tuple[FloatArray, FloatArray] | None = None
+        if lookahead_per_robot_s is not None:
+            own_s = np.array(lookahead_per_robot_s, dtype=np.float64)
+            if own_s.ndim != 1 or not (np.isfinite(own_s).all() and (own_s >= 0.0).all()):
+                raise ValueError("lookahead_per_robot_s must be (N,), finite and not negative")
+            own_m = own_s * self._nominal_speed_m_s
+            lead_m = np.minimum(own_m, path.half_width_m / 2.0)
+            own_m.setflags(write=False)
+            lead_m.setflags(write=False)
+            self._own_lookahead = (own_m, lead_m)
+        # The look-ahead distances broadcast to the last group size seen (read-only).
+        self._lookahead_per_robot: tuple[int, FloatArray, FloatArray] | None = None
         self._keep_lane = keep_lane
         # A kept lane lies where the edge urge is still zero.
         self._lane_limit_m = path.half_width_m - self._edge_margin_m
@@ -138,8 +154,6 @@ class PathFollowing:
         self._follow_constants = (
             path.half_width_m,
             self._edge_margin_m,
-            self._lookahead_m,
-            self._return_lead_m,
             self._keep_lane,
             self._lane_limit_m,
             self._nominal_speed_m_s,
@@ -164,13 +178,34 @@ class PathFollowing:
 
     @property
     def lookahead_m(self) -> float:
-        """Arc length from a robot's projection to its target."""
+        """Arc length from a robot's projection to its target (robots without their own)."""
         return self._lookahead_m
 
     @property
     def return_lead_m(self) -> float:
         """How far the return point of a robot at the edge lies ahead of its projection."""
         return self._return_lead_m
+
+    def lookahead_per_robot_m(self, n_robots: int) -> tuple[FloatArray, FloatArray]:
+        """(N,) look-ahead arc lengths and return leads of each robot, in m (read-only).
+
+        Raises:
+            ValueError: per-robot look-ahead times of another length than ``n_robots``.
+        """
+        cached = self._lookahead_per_robot
+        if cached is not None and cached[0] == n_robots:
+            return cached[1], cached[2]
+        if self._own_lookahead is not None:
+            ahead, lead = self._own_lookahead
+            if ahead.shape != (n_robots,):
+                raise ValueError(
+                    f"lookahead_per_robot_s has shape {ahead.shape}, expected ({n_robots},)"
+                )
+        else:
+            ahead = np.broadcast_to(np.float64(self._lookahead_m), (n_robots,))
+            lead = np.broadcast_to(np.float64(self._return_lead_m), (n_robots,))
+        self._lookahead_per_robot = (n_robots, ahead, lead)
+        return ahead, lead
 
     def braking_distance_m(self) -> FloatArray:
         """Arc length before the end of an open path where braking from nominal starts."""
@@ -247,6 +282,7 @@ class PathFollowing:
             projection.lateral_m,
             projection.tangent_xy,
             decel,
+            *self.lookahead_per_robot_m(n),
             *self._follow_constants,
             urgency,
             outside,
@@ -319,7 +355,8 @@ class PathFollowing:
     def _targets(self, s_m: FloatArray, lateral_m: FloatArray, urgency: FloatArray) -> FloatArray:
         """(N, 2) target points: the look-ahead point, slid toward the return point."""
         path = self._path
-        ahead_s = s_m + self._lookahead_m
+        lookahead_m, return_lead_m = self.lookahead_per_robot_m(s_m.shape[0])
+        ahead_s = s_m + lookahead_m
         target: FloatArray = path.point_at(ahead_s)[:, :2]
         if self._keep_lane:
             # Aim at the look-ahead point at the robot's own lateral offset (clamped inside
@@ -332,7 +369,7 @@ class PathFollowing:
         pulled = np.flatnonzero(urgency > 0.0)
         if pulled.size:
             # Slide from the look-ahead point toward the return point as urgency rises.
-            back = path.point_at(s_m[pulled] + self._return_lead_m)[:, :2]
+            back = path.point_at(s_m[pulled] + return_lead_m[pulled])[:, :2]
             weight = urgency[pulled, None]
             target[pulled] = (1.0 - weight) * target[pulled] + weight * back
         return target
