@@ -48,6 +48,7 @@ from herdsman.config.schema import (
     SpawnConfig,
     StartPose,
     TeamConfig,
+    TypeGainsConfig,
 )
 
 __all__ = [
@@ -66,6 +67,7 @@ __all__ = [
     "SpawnConfig",
     "StartPose",
     "TeamConfig",
+    "TypeGainsConfig",
     "default_team_path",
     "load_course",
     "load_team",

@@ -33,6 +33,7 @@ __all__ = [
     "options_problems",
 ]
 
+
 class ScheduledFault(ConfigModel):
     """A robot that fails when plant time reaches ``at_s`` (from a ``[[faults]]`` table)."""
 

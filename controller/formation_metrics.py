@@ -61,6 +61,12 @@ class FormationMetrics:
         spacing_m: The herding spacing D, or ``None`` when herding is off.
         nominal_speed_m_s: The user's nominal speed (for the settling band).
         navigation_period_s: Time between navigation updates.
+        partition: (N,) part of each robot, 0 … K−1: side-by-side copies of a scenario in
+            one plant, whose figures :meth:`summary_of` gives part by part. None: one part,
+            :meth:`summary` only.
+
+    Raises:
+        ValueError: ``partition`` not (N,) integers from 0.
     """
 
     def __init__(
@@ -70,6 +76,7 @@ class FormationMetrics:
         spacing_m: float | None,
         nominal_speed_m_s: float,
         navigation_period_s: float,
+        partition: IntArray | None = None,
     ) -> None:
         self._spacing_m = spacing_m
         self._nominal_speed_m_s = nominal_speed_m_s
@@ -87,6 +94,24 @@ class FormationMetrics:
         self._oscillation_square_sum = 0.0
         self._oscillation_samples = 0
         self.series = FormationSeries()
+        self._partition: IntArray | None = None
+        self._parts = 0
+        if partition is not None:
+            part = np.asarray(partition)
+            if part.shape != (spec.n_robots,) or not np.issubdtype(part.dtype, np.integer):
+                raise ValueError(f"partition must be ({spec.n_robots},) integers")
+            if part.size and int(part.min()) < 0:
+                raise ValueError("partition must number the parts from 0")
+            self._partition = part.astype(np.intp)
+            self._parts = int(part.max()) + 1 if part.size else 0
+            self._part_series: dict[str, list[FloatArray]] = {
+                "nearest": [],
+                "spacing": [],
+                "heading": [],
+                "speed": [],
+            }
+            self._part_square_sum = np.zeros(self._parts)
+            self._part_samples = np.zeros(self._parts, dtype=np.int64)
 
     def on_cycle(self, record: CycleRecord) -> None:
         """Sample at navigation updates."""
@@ -112,6 +137,35 @@ class FormationMetrics:
             series.spacing_error_mean_m.append(math.nan)
         series.heading_error_mean_rad.append(_mean(heading_error[ok]))
         series.speed_error_mean_m_s.append(_mean(speed_error[ok]))
+        if self._partition is not None:
+            self._sample_parts(nearest, has_neighbour, heading_error, speed_error, ok)
+
+    def _part_means(self, values: FloatArray, where: BoolArray) -> FloatArray:
+        """(K,) mean of ``values`` over each part's robots in ``where`` (NaN: none)."""
+        assert self._partition is not None
+        part = self._partition[where]
+        total = np.bincount(part, weights=values[where], minlength=self._parts)
+        count = np.bincount(part, minlength=self._parts)
+        means: FloatArray = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        return means
+
+    def _sample_parts(
+        self,
+        nearest: FloatArray,
+        has_neighbour: BoolArray,
+        heading_error: FloatArray,
+        speed_error: FloatArray,
+        ok: BoolArray,
+    ) -> None:
+        series = self._part_series
+        series["nearest"].append(self._part_means(nearest, has_neighbour))
+        if self._spacing_m is not None:
+            spacing_error = np.abs(np.where(has_neighbour, nearest, 0.0) - self._spacing_m)
+            series["spacing"].append(self._part_means(spacing_error, has_neighbour))
+        else:
+            series["spacing"].append(np.full(self._parts, math.nan))
+        series["heading"].append(self._part_means(heading_error, ok))
+        series["speed"].append(self._part_means(speed_error, ok))
 
     def _nearest_same_group_m(self, position_xy_m: FloatArray, ok: BoolArray) -> FloatArray:
         """(N,) distance to the nearest OK robot of the same group (inf if none in reach)."""
@@ -134,23 +188,57 @@ class FormationMetrics:
         deviation = window[-1, complete] - window[:, complete].mean(axis=0)
         self._oscillation_square_sum += float(np.sum(deviation**2))
         self._oscillation_samples += int(deviation.size)
+        if self._partition is not None:
+            part = self._partition[complete]
+            self._part_square_sum += np.bincount(part, weights=deviation**2, minlength=self._parts)
+            self._part_samples += np.bincount(part, minlength=self._parts)
 
     def settle_time_s(self) -> float | None:
         """First time from which the group stays within the settling bands to the end."""
         series = self.series
-        if not series.time_s:
+        return self._settle_time_s(series.speed_error_mean_m_s, series.spacing_error_mean_m)
+
+    def _settle_time_s(
+        self, speed_error_m_s: list[float], spacing_error_m: list[float]
+    ) -> float | None:
+        times = self.series.time_s
+        if not times:
             return None
         window = self._settle_window
-        speed = _trailing_mean(series.speed_error_mean_m_s, window)
+        speed = _trailing_mean(speed_error_m_s, window)
         within = ~(speed > SETTLE_SPEED_FRACTION * self._nominal_speed_m_s)  # NaN passes
         if self._spacing_m is not None:
-            spacing = _trailing_mean(series.spacing_error_mean_m, window)
+            spacing = _trailing_mean(spacing_error_m, window)
             within &= ~(spacing > SETTLE_SPACING_FRACTION * self._spacing_m)
         if not within[-1]:
             return None
         outside = np.flatnonzero(~within)
         first = 0 if outside.size == 0 else int(outside[-1]) + 1
-        return float(series.time_s[first])
+        return float(times[first])
+
+    def summary_of(self, part: int) -> dict[str, Any]:
+        """The figures of :meth:`summary` for the robots of one part of ``partition``.
+
+        Raises:
+            ValueError: the metrics were built without a partition, or no such part.
+        """
+        if self._partition is None or not 0 <= part < self._parts:
+            raise ValueError(f"no part {part}: the metrics have {self._parts} parts")
+        column = {
+            name: [float(values[part]) for values in samples]
+            for name, samples in self._part_series.items()
+        }
+        samples = int(self._part_samples[part])
+        oscillation = math.sqrt(float(self._part_square_sum[part]) / samples) if samples else 0.0
+        settle = self._settle_time_s(column["speed"], column["spacing"])
+        return {
+            "spacing_target_m": self._spacing_m,
+            "nearest_neighbour_mean_m": _rounded(_nanmean(column["nearest"])),
+            "spacing_error_mean_m": _rounded(_nanmean(column["spacing"])),
+            "heading_error_mean_rad": _rounded(_nanmean(column["heading"])),
+            "heading_oscillation_rad_s": round(oscillation, 5),
+            "settle_time_s": None if settle is None else round(settle, 3),
+        }
 
     def summary(self) -> dict[str, Any]:
         """The formation figures for ``metrics.json`` (means over the whole run)."""

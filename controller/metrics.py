@@ -111,10 +111,18 @@ class GroupMetrics:
         self._last_s: FloatArray | None = None
         self._health = np.zeros(n, dtype=np.int8)
         self._reasons: tuple[str, ...] = ("",) * n
+        self._joint_robot = spec.joint_robot_index
+        self._filtered_per_robot = np.zeros(n, dtype=np.int64)
+        self.cycles = 0
 
     def on_cycle(self, record: CycleRecord) -> None:
         """Count contact events every cycle; sample the rest at navigation updates."""
         state = record.state
+        self.cycles += 1
+        requested, sent = record.requested, record.sent
+        changed = (requested.mode != sent.mode) | ~np.equal(requested.value, sent.value)
+        if changed.any():
+            np.add.at(self._filtered_per_robot, self._joint_robot[changed], 1)
         self._count_contacts(state.contact_pairs, state.position_world_m)
         if self._obstacles is not None and state.time_s >= self._next_penetration_check_s:
             # Checked at PENETRATION_CHECK_PERIOD_S, not every control cycle: at 500 Hz
@@ -219,8 +227,6 @@ class GroupMetrics:
     def summary(self) -> dict[str, Any]:
         """Group and per-robot figures, ready for ``metrics.json``."""
         samples = np.maximum(self._samples, 1)
-        total = int(self._samples.sum())
-        denominator = max(total, 1)
         robots = []
         for index, robot in enumerate(self._spec.robots):
             robots.append(
@@ -242,20 +248,42 @@ class GroupMetrics:
                     "health_reason": self._reasons[index],
                 }
             )
+        summary = self.summary_of(np.arange(self._spec.n_robots))
+        summary["collisions"] = self.collisions
+        summary["obstacle_penetrations"] = self.obstacle_penetrations
+        summary["robots"] = robots
+        return summary
+
+    def summary_of(self, robots: IntArray) -> dict[str, Any]:
+        """The group figures of :meth:`summary` for some robots only (no per-robot list).
+
+        For side-by-side copies of a scenario in one plant, each copy's own figures:
+        contact events count when both robots are among ``robots`` (copies far apart never
+        touch), obstacle penetrations when the robot is.
+
+        Args:
+            robots: Indices of the robots.
+        """
+        chosen = np.asarray(robots, dtype=np.intp)
+        total = int(self._samples[chosen].sum())
+        denominator = max(total, 1)
         return {
-            "n_robots": self._spec.n_robots,
-            "collisions": self.collisions,
-            "obstacle_penetrations": self.obstacle_penetrations,
-            "path_outside_fraction": round(float(self._outside.sum() / denominator), 5),
-            "speed_error_mean_m_s": round(float(self._speed_error_sum.sum() / denominator), 5),
+            "n_robots": int(chosen.size),
+            "collisions": int(self._collisions_per_robot[chosen].sum()) // 2,
+            "obstacle_penetrations": int(self._penetrations_per_robot[chosen].sum()),
+            "path_outside_fraction": round(float(self._outside[chosen].sum() / denominator), 5),
+            "speed_error_mean_m_s": round(
+                float(self._speed_error_sum[chosen].sum() / denominator), 5
+            ),
             "nominal_speed_m_s": self._nominal_speed_m_s,
             "nominal_speed_error_mean_m_s": round(
-                float(self._nominal_error_sum.sum() / denominator), 5
+                float(self._nominal_error_sum[chosen].sum() / denominator), 5
             ),
-            "speed_mean_m_s": round(float(self._speed_sum.sum() / denominator), 5),
-            "distance_mean_m": round(float(self._distance_m.mean()), 3)
-            if self._spec.n_robots
+            "speed_mean_m_s": round(float(self._speed_sum[chosen].sum() / denominator), 5),
+            "distance_mean_m": round(float(self._distance_m[chosen].mean()), 3)
+            if chosen.size
             else 0.0,
-            "robots_faulted": int(np.count_nonzero(self._health == Health.FAULT)),
-            "robots": robots,
+            "robots_faulted": int(np.count_nonzero(self._health[chosen] == Health.FAULT)),
+            "commands_filtered": int(self._filtered_per_robot[chosen].sum()),
+            "cycles": self.cycles,
         }

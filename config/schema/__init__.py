@@ -48,6 +48,7 @@ from herdsman.config.schema.robots import (
     RobotTypeConfig,
     SpawnConfig,
     StartPose,
+    TypeGainsConfig,
     expanded_name_width,
 )
 from herdsman.config.schema.team import TeamConfig, validate_team
@@ -77,6 +78,7 @@ __all__ = [
     "SpawnConfig",
     "StartPose",
     "TeamConfig",
+    "TypeGainsConfig",
     "expanded_name_width",
     "validate_team",
 ]

@@ -37,6 +37,7 @@ __all__ = [
     "RobotTypeConfig",
     "SpawnConfig",
     "StartPose",
+    "TypeGainsConfig",
     "expanded_name_width",
 ]
 
@@ -84,6 +85,55 @@ ARTICULATED_SENSED_JOINTS: Final[Mapping[str, tuple[str, ...]]] = {"bicycle": ("
 """Joints of the articulated models that are sensed only."""
 
 
+class TypeGainsConfig(ConfigModel):
+    """One robot type's own controller gains (``[types.<name>.gains]``).
+
+    Robot types realise a navigation request differently (a bicycle leans before it turns,
+    a hopper changes velocity only in flight), so gains tuned for one do not carry to
+    another. Each key left out keeps the team's value (``[navigation]``,
+    ``[navigation.herding]``) or the model's default. ``herdsman tune`` writes these tables.
+    """
+
+    lookahead_s: float | None = Field(
+        default=None, gt=0, description="path-following look-ahead time, in s"
+    )
+    kp_per_s: float | None = Field(
+        default=None, ge=0, description="herding PD proportional gain, in 1/s"
+    )
+    kd: float | None = Field(default=None, ge=0, description="herding PD derivative gain")
+    herding_weight: float | None = Field(
+        default=None, ge=0, description="weight of the herding vote relative to path following"
+    )
+    velocity_matching_weight: float | None = Field(
+        default=None, ge=0, description="weight of the vote to go the neighbours' way"
+    )
+    speed_gain_per_s: float | None = Field(
+        default=None, ge=0, description="herding speed change per metre of error, in 1/s"
+    )
+    heading_gain_per_s: float | None = Field(
+        default=None,
+        gt=0,
+        description="yaw rate per radian of heading error (diff_drive locomotion), in 1/s",
+    )
+    locomotion: dict[str, float] = Field(
+        default_factory=dict,
+        description="gains of the model's locomotion controller by name, e.g. "
+        "{ speed_gain_n_m_s = 80.0 } for a bicycle (BicycleGains, HopperGains)",
+    )
+
+    @field_validator("locomotion")
+    @classmethod
+    def _finite_locomotion_gains(cls, value: dict[str, float]) -> dict[str, float]:
+        problems: list[tuple[Loc, str]] = [
+            ((name,), f"must be a finite number; got {gain!r}")
+            for name, gain in value.items()
+            if not math.isfinite(gain)
+        ]
+        if problems:
+            raise rule_error(problems)
+        return value
+
+
 class RobotTypeConfig(ConfigModel):
     """What one kind of robot is and can do.
 
@@ -122,6 +172,10 @@ class RobotTypeConfig(ConfigModel):
         "{ leg = 1200.0 } (hopper and bicycle only)",
     )
     description: str = Field(default="", description="one line about the type")
+    gains: TypeGainsConfig = Field(
+        default_factory=TypeGainsConfig,
+        description="this type's own controller gains ([types.<name>.gains] table)",
+    )
 
     @field_validator("joint_effort_limits")
     @classmethod

@@ -712,9 +712,7 @@ def herding_vote_sums(
             mx = mean_velocity[a, 0]
             my = mean_velocity[a, 1]
             length = vector_length(mx, my)
-            w = _vote_weight(
-                length, reference, votes, matching_weight[a], min_reference_speed_m_s
-            )
+            w = _vote_weight(length, reference, votes, matching_weight[a], min_reference_speed_m_s)
             x, y, w = add_vote(mx, my, length, w, gate, True)
             dx += x
             dy += y

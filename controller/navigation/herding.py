@@ -254,7 +254,13 @@ class HerdingParameters:
         return math.radians(self.fov_deg)
 
 
-_PER_ROBOT_GAINS: Final = ("kp_per_s", "kd", "weight", "velocity_matching_weight", "speed_gain_per_s")
+_PER_ROBOT_GAINS: Final = (
+    "kp_per_s",
+    "kd",
+    "weight",
+    "velocity_matching_weight",
+    "speed_gain_per_s",
+)
 
 
 @dataclass(frozen=True)
@@ -289,8 +295,7 @@ class HerdingGains:
             values = np.array(getattr(self, name), dtype=np.float64)
             if values.ndim != 1 or values.shape != shape:
                 raise ValueError(
-                    f"HerdingGains.{name} must have shape {shape} like kp_per_s, "
-                    f"got {values.shape}"
+                    f"HerdingGains.{name} must have shape {shape} like kp_per_s, got {values.shape}"
                 )
             if not (np.isfinite(values).all() and (values >= 0.0).all()):
                 raise ValueError(f"HerdingGains.{name} must be finite and ≥ 0")
@@ -704,8 +709,7 @@ class HerdingTerm:
         if self._gains is not None:
             if self._gains.n_robots != n_robots:
                 raise ValueError(
-                    f"herding gains are for {self._gains.n_robots} robots, "
-                    f"the group has {n_robots}"
+                    f"herding gains are for {self._gains.n_robots} robots, the group has {n_robots}"
                 )
             return self._gains
         uniform = self._uniform_gains

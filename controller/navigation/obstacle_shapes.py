@@ -735,6 +735,49 @@ class Obstacles:
         self.characters: tuple[Character, ...] = tuple(characters)
         """The moving obstacles: scripted characters and ones an operator drives."""
 
+    def translated(self, offset_xy_m: npt.ArrayLike) -> Obstacles:
+        """The same obstacles moved by ``offset_xy_m`` (a copy of a scene elsewhere).
+
+        Raises:
+            ValueError: the offset not two finite numbers, or an operated character
+                (an operator drives one character, not copies of it).
+        """
+        offset = np.array(offset_xy_m, dtype=np.float64).reshape(-1)
+        if offset.shape != (2,) or not np.isfinite(offset).all():
+            raise ValueError(f"offset_xy_m must be two finite numbers, got {offset_xy_m!r}")
+        dx, dy = float(offset[0]), float(offset[1])
+        circles = [
+            Circle((c.centre_xy_m[0] + dx, c.centre_xy_m[1] + dy), c.radius_m, c.name)
+            for c in self.static.circles
+        ]
+        polygons = [Polygon(p.vertices_xy_m + offset, name=p.name) for p in self.static.polygons]
+        characters: list[Character] = []
+        for character in self.characters:
+            if not isinstance(character, MovingObstacle):
+                raise ValueError(f"character {character.name!r} is operated: it cannot be copied")
+            characters.append(
+                MovingObstacle(
+                    character.track_xy_m + offset,
+                    radius_m=character.radius_m,
+                    speed_m_s=character.speed_m_s,
+                    loop=character.loop,
+                    name=character.name,
+                )
+            )
+        return Obstacles(circles=circles, polygons=polygons, characters=characters)
+
+    @staticmethod
+    def combined(parts: Sequence[Obstacles]) -> Obstacles:
+        """All obstacles of ``parts`` as one set.
+
+        Static ones of each part in order come first, then the characters of each part.
+        """
+        return Obstacles(
+            circles=[c for part in parts for c in part.static.circles],
+            polygons=[p for part in parts for p in part.static.polygons],
+            characters=[c for part in parts for c in part.characters],
+        )
+
     @property
     def n_obstacles(self) -> int:
         """Static obstacles plus characters."""
