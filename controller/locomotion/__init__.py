@@ -10,6 +10,10 @@ articulated characters (hopper, bicycle) send EFFORT commands through the joint 
 (:mod:`herdsman.controller.joint`) and keep per-robot memory (gait phase, crank angle), so the loop
 must call them every control tick, at the rate their physics needs (500 Hz–1 kHz).
 
+* Gains may differ from robot to robot (a tuner comparing candidates side by side in one
+  plant, riders of different builds in one group): each gain is given once for all robots
+  or as one entry per robot of the spec, and is packed once, at construction, into the
+  tables the compiled passes read.
 * Joints of robots whose model no controller knows stay ``DISABLED``.
 * Never NaN: a robot whose desired heading or speed (or, for a differential drive, yaw) is
   not finite gets zero velocity goals on its joints, still in VELOCITY mode, so it is
@@ -20,13 +24,15 @@ must call them every control tick, at the rate their physics needs (500 Hz–1 k
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import IntArray, JointCommands, PlantSpec, PlantState
-from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.controller.locomotion.bicycle import BicycleGains, BicycleLocomotion
 from herdsman.controller.locomotion.diff_drive import DiffDriveLocomotion
 from herdsman.controller.locomotion.hopper import HopperGains, HopperLocomotion
 from herdsman.controller.locomotion.point_mass import PointMassLocomotion
@@ -34,6 +40,7 @@ from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import BICYCLE, DIFF_DRIVE, HOPPER, POINT_MASS
 
 __all__ = [
+    "BicycleGains",
     "BicycleLocomotion",
     "DiffDriveLocomotion",
     "HopperGains",
@@ -63,25 +70,56 @@ class LocomotionController:
     Args:
         spec: The plant's spec.
         heading_gain_per_s: Heading-loop gain of the differential-drive robots, rad/s of
-            yaw rate per rad of heading error.
+            yaw rate per rad of heading error: one for all, or an (N,) array with one per
+            robot of the spec (the entries of other models' robots are not read).
+        bicycle_gains: Gains of the bicycles: None for the defaults, one set for all, or a
+            sequence with one set per robot of the spec (N entries; those of robots that
+            are not bicycles are not read).
+        hopper_gains: Gains of the hoppers, in the same forms.
 
     Raises:
-        ValueError: a gain that is not positive and finite (when the spec has
-            differential-drive robots).
+        ValueError: a gain that is not positive and finite (checked for the robots of the
+            model it is for), or a per-robot array or sequence without N entries.
+        TypeError: an entry of a per-robot sequence of gains is not gains of its model.
         SpecError: a robot lacks the joints its model needs, or has unusable geometry.
     """
 
-    def __init__(self, spec: PlantSpec, *, heading_gain_per_s: float) -> None:
+    def __init__(
+        self,
+        spec: PlantSpec,
+        *,
+        heading_gain_per_s: float | npt.ArrayLike,
+        bicycle_gains: BicycleGains | Sequence[BicycleGains] | None = None,
+        hopper_gains: HopperGains | Sequence[HopperGains] | None = None,
+    ) -> None:
         self._spec = spec
+        n = spec.n_robots
+        heading_shape = np.shape(heading_gain_per_s)
+        if heading_shape not in ((), (n,)):
+            raise ValueError(
+                f"heading_gain_per_s needs one gain for all robots or one per robot of the "
+                f"spec ({n}), got an array of shape {heading_shape}"
+            )
+        for gains, gains_type, parameter in (
+            (bicycle_gains, BicycleGains, "bicycle_gains"),
+            (hopper_gains, HopperGains, "hopper_gains"),
+        ):
+            if gains is not None and not isinstance(gains, gains_type):
+                count = len(gains)
+                if count != n:
+                    raise ValueError(
+                        f"{parameter} needs one {gains_type.__name__} per robot of the spec "
+                        f"({n}), got {count}"
+                    )
         parts: list[ModelLocomotion] = []
         if spec.robots_with_model(DIFF_DRIVE).size:
             parts.append(DiffDriveLocomotion(spec, heading_gain_per_s=heading_gain_per_s))
         if spec.robots_with_model(POINT_MASS).size:
             parts.append(PointMassLocomotion(spec))
         if spec.robots_with_model(HOPPER).size:
-            parts.append(HopperLocomotion(spec))
+            parts.append(HopperLocomotion(spec, gains=hopper_gains))
         if spec.robots_with_model(BICYCLE).size:
-            parts.append(BicycleLocomotion(spec))
+            parts.append(BicycleLocomotion(spec, gains=bicycle_gains))
         self._parts = tuple(parts)
         # Joints that some part writes on every call, whatever the inputs (the wheels of a
         # differential drive). When they are all of the plant's joints, fresh commands

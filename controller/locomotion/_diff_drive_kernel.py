@@ -60,7 +60,8 @@ UIntArray = npt.NDArray[np.uintp]
 # Rows of the (3, R) index table: a robot's row of the state and its wheel joints.
 I_ROBOT, I_LEFT, I_RIGHT = range(3)
 N_INDEX: Final = 3
-# Rows of the (6, R) parameter table (rows, so that step 3 reads each one contiguously).
+# Rows of the (7, R) parameter table (rows, so that step 3 reads each one contiguously).
+# The heading gain is a row too: each robot may have its own.
 (
     P_MAX_SPEED_M_S,
     P_MAX_TURN_RATE_RAD_S,
@@ -68,8 +69,9 @@ N_INDEX: Final = 3
     P_INVERSE_WHEEL_RADIUS_PER_M,
     P_INVERSE_LEFT_LIMIT_S_RAD,
     P_INVERSE_RIGHT_LIMIT_S_RAD,
-) = range(6)
-N_PARAMETERS: Final = 6
+    P_HEADING_GAIN_PER_S,
+) = range(7)
+N_PARAMETERS: Final = 7
 
 _VELOCITY: Final = int(CommandMode.VELOCITY)
 # Above this heading error (a little more than π/2) cos is negative, so max(cos e, 0) is
@@ -134,7 +136,6 @@ def forward_factor(error_rad: float, limited_speed_m_s: float) -> float:
 
 @compiled(inline=True)
 def wheel_pair(
-    heading_gain_per_s: float,
     error_rad: float,
     limited_speed_m_s: float,
     along: float,
@@ -143,7 +144,9 @@ def wheel_pair(
 ) -> tuple[float, float]:
     """Left and right wheel speeds (rad/s) of column ``r`` of the parameter table."""
     max_turn_rate = parameters[P_MAX_TURN_RATE_RAD_S, r]
-    turn_rad_s = _clip(heading_gain_per_s * error_rad, -max_turn_rate, max_turn_rate)
+    turn_rad_s = _clip(
+        parameters[P_HEADING_GAIN_PER_S, r] * error_rad, -max_turn_rate, max_turn_rate
+    )
     forward_m_s = limited_speed_m_s * along
     rim_m_s = turn_rad_s * parameters[P_HALF_TRACK_M, r]
     inverse_radius = parameters[P_INVERSE_WHEEL_RADIUS_PER_M, r]
@@ -209,7 +212,6 @@ def _forward_factors(
 
 @compiled
 def _wheel_speeds(
-    heading_gain_per_s: float,
     error_rad: FloatArray,
     limited_speed_m_s: FloatArray,
     along: FloatArray,
@@ -220,7 +222,7 @@ def _wheel_speeds(
     """Step 3."""
     for r in range(error_rad.shape[0]):
         left_rad_s[r], right_rad_s[r] = wheel_pair(
-            heading_gain_per_s, error_rad[r], limited_speed_m_s[r], along[r], parameters, r
+            error_rad[r], limited_speed_m_s[r], along[r], parameters, r
         )
 
 
@@ -243,7 +245,6 @@ def _scatter(
 
 @compiled
 def _wheel_speeds_into_pairs(
-    heading_gain_per_s: float,
     error_rad: FloatArray,
     limited_speed_m_s: FloatArray,
     along: FloatArray,
@@ -263,7 +264,7 @@ def _wheel_speeds_into_pairs(
     pair_value = value[first_joint : first_joint + 2 * count]
     for r in range(count):
         left_rad_s, right_rad_s = wheel_pair(
-            heading_gain_per_s, error_rad[r], limited_speed_m_s[r], along[r], parameters, r
+            error_rad[r], limited_speed_m_s[r], along[r], parameters, r
         )
         pair_mode[2 * r] = _VELOCITY
         pair_mode[2 * r + 1] = _VELOCITY
@@ -276,7 +277,6 @@ def _wheel_speeds_into_pairs(
 
 @compiled
 def write_velocity_kernel(
-    heading_gain_per_s: float,
     attitude_rpy_rad: FloatArray,
     heading_rad: FloatArray,
     speed_m_s: FloatArray,
@@ -304,7 +304,6 @@ def write_velocity_kernel(
     _forward_factors(error_rad, limited_speed_m_s, along)
     if first_pair_joint >= 0:
         _wheel_speeds_into_pairs(
-            heading_gain_per_s,
             error_rad,
             limited_speed_m_s,
             along,
@@ -317,7 +316,6 @@ def write_velocity_kernel(
     wheels_rad_s = np.empty((2, index.shape[1]))
     left_rad_s, right_rad_s = wheels_rad_s[0], wheels_rad_s[1]
     _wheel_speeds(
-        heading_gain_per_s,
         error_rad,
         limited_speed_m_s,
         along,
@@ -330,7 +328,6 @@ def write_velocity_kernel(
 
 @compiled
 def wheel_speeds_kernel(
-    heading_gain_per_s: float,
     yaw_rad: FloatArray,
     heading_rad: FloatArray,
     speed_m_s: FloatArray,
@@ -344,7 +341,6 @@ def wheel_speeds_kernel(
     _direct_errors(yaw_rad, heading_rad, speed_m_s, parameters, error_rad, limited_speed_m_s)
     _forward_factors(error_rad, limited_speed_m_s, along)
     _wheel_speeds(
-        heading_gain_per_s,
         error_rad,
         limited_speed_m_s,
         along,
@@ -362,11 +358,8 @@ def warm_kernels() -> None:
     """
     no_robots = np.zeros(0)
     no_parameters = np.zeros((N_PARAMETERS, 0))
-    wheel_speeds_kernel(
-        1.0, no_robots, no_robots, no_robots, no_parameters, np.zeros(0), np.zeros(0)
-    )
+    wheel_speeds_kernel(no_robots, no_robots, no_robots, no_parameters, np.zeros(0), np.zeros(0))
     write_velocity_kernel(
-        1.0,
         np.zeros((0, 3)),
         no_robots,
         no_robots,

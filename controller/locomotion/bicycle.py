@@ -68,6 +68,9 @@ balancing and coasts straight (stopping a bicycle is falling over).
 Cost
 ----
 
+Each bicycle may have its own gains (:class:`BicycleLocomotion` takes one set for all or
+one per robot): they are packed once into a table the compiled pass reads row by row.
+
 The laws run as one compiled pass over the bicycles per tick (numba, the PD law of
 :func:`herdsman.controller.joint.pd_efforts` inlined): for a handful of riders the same laws
 as whole-array numpy operations cost many times as much, a noticeable part of the whole
@@ -80,6 +83,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -96,7 +100,7 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from herdsman.controller.locomotion._indexing import model_joints
+from herdsman.controller.locomotion._indexing import gain_table, model_joints, robot_gains
 from herdsman.controller.locomotion._scalar import clip, pd_effort
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import BICYCLE, CRANK, LEAN, LEG_LEFT, LEG_RIGHT, STEER
@@ -202,7 +206,7 @@ _P_LEFT_LIMIT, _P_RIGHT_LIMIT, _P_TURN_RATE, _P_STEER_LIMIT, _P_LEAN_LIMIT = ran
 _N_PARAMETERS: Final = 5
 _M_INTEGRAL, _M_CRANK_TORQUE, _M_ROLL_TARGET, _M_STEER_TARGET = range(4)
 _N_MEMORY: Final = 4
-# Scalar gains, in this order, in the kernel's gain vector.
+# Gains, in this order, in each row of the kernel's (R, G) gain table.
 _GAIN_FIELDS: Final = (
     "speed_gain_n_m_s",
     "speed_integral_gain_n_m",
@@ -241,19 +245,22 @@ def _bicycle_kernel(
     mode: Int8Array,
     value: FloatArray,
 ) -> None:
-    """The module docstring's laws for every bicycle; writes ``mode``/``value`` in place."""
-    speed_gain, integral_gain, torque_limit = gains[0], gains[1], gains[2]
-    heading_gain, max_roll, roll_gain_factor, roll_rate_factor = (
-        gains[3],
-        gains[4],
-        gains[5],
-        gains[6],
-    )
-    max_steer, min_speed = gains[7], gains[8]
-    steer_k, steer_b, lean_k, lean_b = gains[9], gains[10], gains[11], gains[12]
-    crank_length, wheelbase, tilt = gains[13], gains[14], gains[15]
-    cos_tilt = math.cos(tilt)
+    """The module docstring's laws for every bicycle; writes ``mode``/``value`` in place.
+
+    ``gains`` is (R, G): row r holds bicycle r's gains, in the order of ``_GAIN_FIELDS``.
+    """
     for r in range(index.shape[1]):
+        speed_gain, integral_gain, torque_limit = gains[r, 0], gains[r, 1], gains[r, 2]
+        heading_gain, max_roll, roll_gain_factor, roll_rate_factor = (
+            gains[r, 3],
+            gains[r, 4],
+            gains[r, 5],
+            gains[r, 6],
+        )
+        max_steer, min_speed = gains[r, 7], gains[r, 8]
+        steer_k, steer_b, lean_k, lean_b = gains[r, 9], gains[r, 10], gains[r, 11], gains[r, 12]
+        crank_length, wheelbase, tilt = gains[r, 13], gains[r, 14], gains[r, 15]
+        cos_tilt = math.cos(tilt)
         robot = index[_I_ROBOT, r]
         steer_joint, crank_joint = index[_I_STEER, r], index[_I_CRANK, r]
         left_joint, right_joint, lean_joint = (
@@ -362,7 +369,7 @@ def _warm_kernel() -> None:
         no_joints,
         no_joints,
         np.zeros((_N_INDEX, 0), dtype=np.intp),
-        np.zeros(len(_GAIN_FIELDS)),
+        np.zeros((0, len(_GAIN_FIELDS))),
         np.zeros((_N_PARAMETERS, 0)),
         np.zeros((_N_MEMORY, 0)),
         np.zeros(0, dtype=np.int8),
@@ -378,19 +385,28 @@ class BicycleLocomotion:
 
     Args:
         spec: The plant's spec; its ``bicycle`` robots are driven.
-        gains: Gains and geometry (defaults: the ``road`` bicycle's).
+        gains: Gains and geometry: None for the defaults (the ``road`` bicycle's), one set
+            for every bicycle, or a sequence with one set per robot of the spec (N entries;
+            those of robots that are not bicycles are not read), so that riders of one
+            group can have different gains.
 
     Raises:
         SpecError: a bicycle robot without one of the joints ``steer``, ``crank``,
             ``leg_left``, ``leg_right``, ``lean``.
+        ValueError: a sequence of gains without one entry per robot of the spec.
+        TypeError: a bicycle's entry of the sequence is not a :class:`BicycleGains`.
     """
 
-    def __init__(self, spec: PlantSpec, *, gains: BicycleGains | None = None) -> None:
-        self._gains = gains if gains is not None else BicycleGains()
-        g = self._gains
+    def __init__(
+        self,
+        spec: PlantSpec,
+        *,
+        gains: BicycleGains | Sequence[BicycleGains] | None = None,
+    ) -> None:
         self._spec = spec
         robots = spec.robots_with_model(BICYCLE)
         self._robots = robots
+        self._robot_gains = robot_gains(spec, robots, gains, BicycleGains(), "gains")
         steer = model_joints(spec, robots, STEER, BICYCLE)
         crank = model_joints(spec, robots, CRANK, BICYCLE)
         left = model_joints(spec, robots, LEG_LEFT, BICYCLE)
@@ -400,7 +416,7 @@ class BicycleLocomotion:
         self._index = np.ascontiguousarray(
             np.stack((robots, steer, crank, left, right, lean)), np.intp
         )
-        self._gain_vector = np.array([float(getattr(g, name)) for name in _GAIN_FIELDS])
+        self._gain_table = gain_table(self._robot_gains, _GAIN_FIELDS)
         parameters = np.empty((_N_PARAMETERS, n))
         parameters[_P_LEFT_LIMIT] = spec.joint_effort_limit[left]
         parameters[_P_RIGHT_LIMIT] = spec.joint_effort_limit[right]
@@ -419,8 +435,22 @@ class BicycleLocomotion:
 
     @property
     def gains(self) -> BicycleGains:
-        """The gains in use."""
-        return self._gains
+        """The gains every bicycle uses (the defaults when the spec has no bicycles).
+
+        Raises:
+            ValueError: the bicycles have different gains (see :attr:`robot_gains`).
+        """
+        if not self._robot_gains:
+            return BicycleGains()
+        first = self._robot_gains[0]
+        if any(entry != first for entry in self._robot_gains):
+            raise ValueError("the bicycles have different gains; see robot_gains")
+        return first
+
+    @property
+    def robot_gains(self) -> tuple[BicycleGains, ...]:
+        """(R,) gains of each bicycle, in the order of :attr:`robot_indices`."""
+        return self._robot_gains
 
     @property
     def crank_torque_n_m(self) -> FloatArray:
@@ -494,7 +524,7 @@ class BicycleLocomotion:
             desired.heading_rad,
             desired.speed_m_s,
             self._index,
-            self._gain_vector,
+            self._gain_table,
             self._parameters,
             self._memory,
             commands.mode,

@@ -3,7 +3,8 @@
 For every differential-drive robot at once:
 
 * heading error ``e = wrap(heading_d − yaw)`` (into [−π, π));
-* yaw rate ``ω = clip(heading_gain · e, ±max_turn_rate)`` (a proportional heading loop);
+* yaw rate ``ω = clip(heading_gain · e, ±max_turn_rate)`` (a proportional heading loop; the
+  gain is one for all robots or one per robot);
 * forward speed ``v = clip(speed_d, 0, max_speed) · max(cos e, 0)``: the part of the desired
   velocity along the robot's heading, so a robot facing away turns on the spot instead of
   driving off the wrong way;
@@ -84,6 +85,46 @@ def _robot_array(values: npt.ArrayLike, shape: tuple[int]) -> FloatArray:
     return contiguous
 
 
+def heading_gains_per_s(
+    spec: PlantSpec, robots: IntArray, heading_gain_per_s: float | npt.ArrayLike
+) -> FloatArray:
+    """(R,) heading gain of each of ``robots`` from one gain or an (N,) array of them.
+
+    Args:
+        spec: The plant's spec.
+        robots: (R,) indices of the differential-drive robots.
+        heading_gain_per_s: One gain (1/s) for every robot, or one per robot of the spec.
+
+    Returns:
+        (R,) contiguous float64 gains, in the order of ``robots``.
+
+    Raises:
+        ValueError: an array without one entry per robot of the spec, or a gain of one of
+            ``robots`` that is not positive and finite.
+    """
+    values = np.asarray(heading_gain_per_s, dtype=np.float64)
+    if values.ndim == 0:
+        gain = float(values)
+        if not (math.isfinite(gain) and gain > 0.0):
+            raise ValueError(f"heading_gain_per_s must be positive and finite, got {gain}")
+        shared: FloatArray = np.full(robots.size, gain)
+        return shared
+    if values.shape != (spec.n_robots,):
+        raise ValueError(
+            f"heading_gain_per_s needs one gain per robot of the spec ({spec.n_robots}), "
+            f"got an array of shape {values.shape}"
+        )
+    gains: FloatArray = np.ascontiguousarray(values[robots])
+    bad = robots[~(np.isfinite(gains) & (gains > 0.0))]
+    if bad.size:
+        robot = int(bad[0])
+        raise ValueError(
+            f"heading_gain_per_s[{robot}] (robot {spec.robots[robot].name!r}) must be "
+            f"positive and finite, got {float(values[robot])}"
+        )
+    return gains
+
+
 @functools.cache
 def _warm_kernels() -> None:
     """Load the compiled kernels once per process (not in the first control tick)."""
@@ -98,21 +139,22 @@ class DiffDriveLocomotion:
 
     Args:
         spec: The plant's spec; its ``diff_drive`` robots are driven.
-        heading_gain_per_s: Proportional gain from heading error (rad) to yaw rate (rad/s).
+        heading_gain_per_s: Proportional gain from heading error (rad) to yaw rate (rad/s):
+            one for every robot, or an (N,) array with one per robot of the spec (the
+            entries of robots that are not differential drives are not read).
 
     Raises:
-        ValueError: a gain that is not positive and finite.
+        ValueError: a gain of a differential drive that is not positive and finite, or
+            an array of gains without one entry per robot of the spec.
         SpecError: a differential-drive robot without both wheel joints, or with a
             non-positive wheel radius, track width or wheel velocity limit.
     """
 
-    def __init__(self, spec: PlantSpec, *, heading_gain_per_s: float) -> None:
-        if not (math.isfinite(heading_gain_per_s) and heading_gain_per_s > 0.0):
-            raise ValueError(
-                f"heading_gain_per_s must be positive and finite, got {heading_gain_per_s}"
-            )
+    def __init__(self, spec: PlantSpec, *, heading_gain_per_s: float | npt.ArrayLike) -> None:
         robots = spec.robots_with_model(DIFF_DRIVE)
         self._robots = robots
+        # (R,): each driven robot's gain.
+        self._heading_gain_per_s = heading_gains_per_s(spec, robots, heading_gain_per_s)
         left = model_joints(spec, robots, WHEEL_LEFT, DIFF_DRIVE)
         right = model_joints(spec, robots, WHEEL_RIGHT, DIFF_DRIVE)
         wheel_radius_m = np.array([spec.robots[i].wheel_radius_m for i in robots], float)
@@ -127,7 +169,6 @@ class DiffDriveLocomotion:
             if bad.size:
                 name = spec.robots[int(bad[0])].name
                 raise SpecError(f"{DIFF_DRIVE} robot {name!r} needs {what}")
-        self._heading_gain_per_s = float(heading_gain_per_s)
         self._max_speed_m_s = spec.max_speed_m_s[robots]
         self._max_turn_rate_rad_s = spec.max_turn_rate_rad_s[robots]
         self._half_track_m = track_width_m / 2.0
@@ -143,6 +184,7 @@ class DiffDriveLocomotion:
             kernel.P_INVERSE_WHEEL_RADIUS_PER_M: self._inverse_wheel_radius_per_m,
             kernel.P_INVERSE_LEFT_LIMIT_S_RAD: self._inverse_left_limit_s_rad,
             kernel.P_INVERSE_RIGHT_LIMIT_S_RAD: self._inverse_right_limit_s_rad,
+            kernel.P_HEADING_GAIN_PER_S: self._heading_gain_per_s,
         }
         self._parameters = np.empty((kernel.N_PARAMETERS, robots.size))
         for row, values in rows.items():
@@ -160,6 +202,12 @@ class DiffDriveLocomotion:
     def robot_indices(self) -> IntArray:
         """Indices of the robots this controller drives."""
         return self._robots
+
+    @property
+    def heading_gain_per_s(self) -> FloatArray:
+        """(R,) heading gain of each robot (1/s), in the order of :attr:`robot_indices`; a copy."""
+        gains: FloatArray = self._heading_gain_per_s.copy()
+        return gains
 
     @property
     def commanded_joint_indices(self) -> IntArray:
@@ -192,9 +240,7 @@ class DiffDriveLocomotion:
         )
         left = np.empty(shape)
         right = np.empty(shape)
-        kernel.wheel_speeds_kernel(
-            self._heading_gain_per_s, yaw, heading, speed, self._parameters, left, right
-        )
+        kernel.wheel_speeds_kernel(yaw, heading, speed, self._parameters, left, right)
         return left, right
 
     def write(self, state: PlantState, desired: DesiredVelocity, commands: JointCommands) -> None:
@@ -224,7 +270,6 @@ class DiffDriveLocomotion:
                 f"of {self._robot_shape[0]} robots and {self._joint_shape[0]} joints"
             )
         kernel.write_velocity_kernel(
-            self._heading_gain_per_s,
             attitude,
             heading,
             speed,

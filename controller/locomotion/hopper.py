@@ -41,6 +41,9 @@ A hopper whose desired heading or speed is not finite is asked to hop in place f
 current yaw; a hip joint whose state is not finite gets zero effort, as from
 :func:`herdsman.controller.joint.pd_efforts`.
 
+Each hopper may have its own gains (:class:`HopperLocomotion` takes one set for all or one
+per robot): they are packed once into a table the compiled pass reads row by row.
+
 The four parts run as one compiled pass over the hoppers (numba), the law of
 :func:`herdsman.controller.joint.pd_efforts` inlined for the hips: a fraction of the cost of
 the same laws as whole-array numpy operations (``tests/locomotion/hopper_reference.py``
@@ -52,6 +55,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -69,7 +73,7 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     PlantState,
 )
-from herdsman.controller.locomotion._indexing import model_joints
+from herdsman.controller.locomotion._indexing import gain_table, model_joints, robot_gains
 from herdsman.controller.locomotion._scalar import clip, pd_effort
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import HIP_PITCH, HIP_ROLL, HOPPER, LEG, YAW_WHEEL
@@ -200,7 +204,7 @@ _N_PARAMETERS: Final = 10
     _M_INTEGRAL_Y,
 ) = range(9)
 _N_MEMORY: Final = 9
-# Scalar gains, in this order, in the kernel's gain vector.
+# Gains, in this order, in each row of the kernel's (R, G) gain table.
 _GAIN_FIELDS: Final = (
     "hop_height_m",
     "thrust_gain_n_per_m",
@@ -262,24 +266,25 @@ def _hopper_kernel(
 
     The operations (and their order) are those of the whole-array numpy formulation this
     kernel replaced, kept in ``tests/locomotion/hopper_reference.py``; the tests check
-    both agree along a hopping run.
+    both agree along a hopping run. ``gains`` is (R, G): row r holds hopper r's gains, in
+    the order of ``_GAIN_FIELDS``.
     """
-    hop_height = gains[0]
-    thrust_gain = gains[1]
-    thrust_loss_gain = gains[2]
-    speed_gain = gains[3]
-    integral_gain = gains[4]
-    bound = gains[5]
-    max_foot_offset = gains[6]
-    flight_k, flight_b = gains[7], gains[8]
-    stance_k, stance_b = gains[9], gains[10]
-    yaw_k, yaw_b = gains[11], gains[12]
-    wheel_b = gains[13]
-    touchdown_compression = gains[14]
-    liftoff_compression = gains[15]
     integrate = math.isfinite(elapsed_s) and elapsed_s > 0.0
-    integral_step = integral_gain * elapsed_s
     for r in range(index.shape[1]):
+        hop_height = gains[r, 0]
+        thrust_gain = gains[r, 1]
+        thrust_loss_gain = gains[r, 2]
+        speed_gain = gains[r, 3]
+        integral_gain = gains[r, 4]
+        bound = gains[r, 5]
+        max_foot_offset = gains[r, 6]
+        flight_k, flight_b = gains[r, 7], gains[r, 8]
+        stance_k, stance_b = gains[r, 9], gains[r, 10]
+        yaw_k, yaw_b = gains[r, 11], gains[r, 12]
+        wheel_b = gains[r, 13]
+        touchdown_compression = gains[r, 14]
+        liftoff_compression = gains[r, 15]
+        integral_step = integral_gain * elapsed_s
         robot = index[_I_ROBOT, r]
         j_roll, j_pitch = index[_I_ROLL, r], index[_I_PITCH, r]
         j_leg, j_wheel = index[_I_LEG, r], index[_I_WHEEL, r]
@@ -481,7 +486,7 @@ def _warm_kernel() -> None:
         no_joints,
         no_joints,
         np.zeros((5, 0), dtype=np.intp),
-        np.zeros(len(_GAIN_FIELDS)),
+        np.zeros((0, len(_GAIN_FIELDS))),
         np.zeros((_N_PARAMETERS, 0)),
         np.zeros((_N_MEMORY, 0)),
         np.zeros(0, dtype=np.bool_),
@@ -498,10 +503,14 @@ class HopperLocomotion:
 
     Args:
         spec: The plant's spec; its ``hopper`` robots are driven.
-        gains: Controller gains.
+        gains: Controller gains: None for the defaults, one set for every hopper, or a
+            sequence with one set per robot of the spec (N entries; those of robots that
+            are not hoppers are not read).
 
     Raises:
         SpecError: a hopper without its four joints.
+        ValueError: a sequence of gains without one entry per robot of the spec.
+        TypeError: a hopper's entry of the sequence is not a :class:`HopperGains`.
 
     Attributes:
         in_stance: (R,) whether each hopper is in stance.
@@ -512,26 +521,34 @@ class HopperLocomotion:
             height (m), NaN before the first apex.
     """
 
-    def __init__(self, spec: PlantSpec, *, gains: HopperGains | None = None) -> None:
-        self._gains = gains if gains is not None else HopperGains()
-        g = self._gains
+    def __init__(
+        self,
+        spec: PlantSpec,
+        *,
+        gains: HopperGains | Sequence[HopperGains] | None = None,
+    ) -> None:
         self._spec = spec
         robots = spec.robots_with_model(HOPPER)
         self._robots = robots
+        self._robot_gains = robot_gains(spec, robots, gains, HopperGains(), "gains")
+        per_robot = self._robot_gains
         roll = model_joints(spec, robots, HIP_ROLL, HOPPER)
         pitch = model_joints(spec, robots, HIP_PITCH, HOPPER)
         leg = model_joints(spec, robots, LEG, HOPPER)
         wheel = model_joints(spec, robots, YAW_WHEEL, HOPPER)
         n = robots.size
         self._index = np.ascontiguousarray(np.stack((robots, roll, pitch, leg, wheel)), np.intp)
-        self._gain_vector = np.array([getattr(g, name) for name in _GAIN_FIELDS])
+        self._gain_table = gain_table(per_robot, _GAIN_FIELDS)
         parameters = np.empty((_N_PARAMETERS, n))
         parameters[_P_LEG_MAX] = spec.joint_position_max[leg]
         parameters[_P_ROLL_MIN] = spec.joint_position_min[roll]
         parameters[_P_PITCH_MIN] = spec.joint_position_min[pitch]
         parameters[_P_ROLL_MAX] = spec.joint_position_max[roll]
         parameters[_P_PITCH_MAX] = spec.joint_position_max[pitch]
-        parameters[_P_THRUST_MAX] = g.thrust_max_fraction * spec.joint_effort_limit[leg]
+        parameters[_P_THRUST_MAX] = (
+            np.array([entry.thrust_max_fraction for entry in per_robot], dtype=np.float64)
+            * spec.joint_effort_limit[leg]
+        )
         parameters[_P_ROLL_LIMIT] = spec.joint_effort_limit[roll]
         parameters[_P_PITCH_LIMIT] = spec.joint_effort_limit[pitch]
         parameters[_P_WHEEL_LIMIT] = spec.joint_effort_limit[wheel]
@@ -540,8 +557,11 @@ class HopperLocomotion:
         # Per-hopper memory: one table the kernel updates in place; the public attributes
         # are views of its rows.
         memory = np.zeros((_N_MEMORY, n))
-        memory[_M_STANCE_TIME] = g.stance_time_s
-        memory[_M_THRUST] = np.minimum(g.thrust_initial_n, parameters[_P_THRUST_MAX])
+        memory[_M_STANCE_TIME] = [entry.stance_time_s for entry in per_robot]
+        memory[_M_THRUST] = np.minimum(
+            np.array([entry.thrust_initial_n for entry in per_robot], dtype=np.float64),
+            parameters[_P_THRUST_MAX],
+        )
         memory[_M_THRUST_LOSS] = memory[_M_THRUST]
         memory[_M_APEX_HEIGHT] = np.nan
         memory[_M_LIFTOFF_Z] = np.nan
@@ -561,8 +581,22 @@ class HopperLocomotion:
 
     @property
     def gains(self) -> HopperGains:
-        """The controller's gains."""
-        return self._gains
+        """The gains every hopper uses (the defaults when the spec has no hoppers).
+
+        Raises:
+            ValueError: the hoppers have different gains (see :attr:`robot_gains`).
+        """
+        if not self._robot_gains:
+            return HopperGains()
+        first = self._robot_gains[0]
+        if any(entry != first for entry in self._robot_gains):
+            raise ValueError("the hoppers have different gains; see robot_gains")
+        return first
+
+    @property
+    def robot_gains(self) -> tuple[HopperGains, ...]:
+        """(R,) gains of each hopper, in the order of :attr:`robot_indices`."""
+        return self._robot_gains
 
     def write(self, state: PlantState, desired: DesiredVelocity, commands: JointCommands) -> None:
         """Write EFFORT commands for every hopper joint into ``commands``.
@@ -610,7 +644,7 @@ class HopperLocomotion:
             desired.heading_rad,
             desired.speed_m_s,
             self._index,
-            self._gain_vector,
+            self._gain_table,
             self._parameters,
             self._memory,
             self.in_stance,
