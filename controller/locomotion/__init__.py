@@ -64,6 +64,14 @@ class ModelLocomotion(Protocol):
         ...
 
 
+def _check_per_robot_count(count: int, n_robots: int, parameter: str, gains_name: str) -> None:
+    """ValueError naming ``parameter`` unless a per-robot sequence has ``n_robots`` entries."""
+    if count != n_robots:
+        raise ValueError(
+            f"{parameter} needs one {gains_name} per robot of the spec ({n_robots}), got {count}"
+        )
+
+
 class LocomotionController:
     """Joint commands for every robot of a plant from their desired velocities.
 
@@ -100,17 +108,11 @@ class LocomotionController:
                 f"heading_gain_per_s needs one gain for all robots or one per robot of the "
                 f"spec ({n}), got an array of shape {heading_shape}"
             )
-        for gains, gains_type, parameter in (
-            (bicycle_gains, BicycleGains, "bicycle_gains"),
-            (hopper_gains, HopperGains, "hopper_gains"),
-        ):
-            if gains is not None and not isinstance(gains, gains_type):
-                count = len(gains)
-                if count != n:
-                    raise ValueError(
-                        f"{parameter} needs one {gains_type.__name__} per robot of the spec "
-                        f"({n}), got {count}"
-                    )
+        # Checked here, under this class's parameter names, whatever models are present.
+        if isinstance(bicycle_gains, Sequence):
+            _check_per_robot_count(len(bicycle_gains), n, "bicycle_gains", "BicycleGains")
+        if isinstance(hopper_gains, Sequence):
+            _check_per_robot_count(len(hopper_gains), n, "hopper_gains", "HopperGains")
         parts: list[ModelLocomotion] = []
         if spec.robots_with_model(DIFF_DRIVE).size:
             parts.append(DiffDriveLocomotion(spec, heading_gain_per_s=heading_gain_per_s))
