@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from herdsman.config import ConfigError, ResolvedRobot, TeamConfig
+from herdsman.config import ConfigError, ResolvedRobot, TeamConfig, TypeGainsConfig
 from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, ScheduledFault, SimOptions
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
 from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
@@ -37,6 +37,7 @@ from herdsman.controller.navigation.terms import NavigationTerm
 from herdsman.controller.robot_models import build_spec, joints_for
 from herdsman.controller.runtime.loop import LoopRates
 from herdsman.drivers.options import HardwareOptions
+from herdsman.service import gains as type_gains
 from herdsman.sim_backend.emulated_options import EmulatedHardwareOptions
 
 
@@ -87,6 +88,10 @@ class Team:
         rates: Loop rates.
         obstacles: Static obstacles and characters of the team file.
         parts: One entry per backend the robots use (several make a composite plant).
+        path_offset_xy_m: (N, 2) where each robot's copy of the course lies, for
+            side-by-side copies of a scenario in one plant; None: the course as it is.
+        robot_gains: Each robot's gains table, for robots of one type with different
+            gains (side-by-side candidates); None: each robot's type's.
     """
 
     config: TeamConfig
@@ -97,6 +102,15 @@ class Team:
     rates: LoopRates
     obstacles: Obstacles = field(default_factory=Obstacles)
     parts: tuple[BackendPart, ...] = ()
+    path_offset_xy_m: FloatArray | None = None
+    robot_gains: tuple[TypeGainsConfig, ...] | None = None
+
+    @property
+    def gains_per_robot(self) -> tuple[TypeGainsConfig, ...]:
+        """Each robot's gains table (``robot_gains``, else its type's)."""
+        if self.robot_gains is not None:
+            return self.robot_gains
+        return type_gains.robot_gains(self.config, self.spec)
 
     @property
     def spacing_m(self) -> float | None:
@@ -115,9 +129,7 @@ class Team:
         built: list[CompositePart] = []
         try:
             for part in self.parts:
-                setup = split_setup(
-                    self.setup, part.robots, part.options, part.scheduled_faults
-                )
+                setup = split_setup(self.setup, part.robots, part.options, part.scheduled_faults)
                 plant = create_plant(part.backend, split_spec(self.spec, part.robots), setup)
                 built.append(CompositePart(plant=plant, robots=part.robots))
             return CompositePlant(self.spec, built)
@@ -177,7 +189,8 @@ class Team:
         Path following, plus herding and velocity matching
         (:mod:`herdsman.controller.navigation.herding`) when ``[navigation.herding]`` is enabled;
         robots herd within their group (``RobotSpec.group``) unless ``same_group_only`` is
-        false.
+        false. A robot type's ``[types.<name>.gains]`` replace the team's gains for its
+        robots (:mod:`herdsman.service.gains`).
         """
         nav = self.config.navigation
         terms: list[NavigationTerm] = []
@@ -185,21 +198,23 @@ class Team:
         if herding.enabled:
             groups = np.array([robot.group for robot in self.spec.robots], dtype=np.str_)
             _, group_index = np.unique(groups, return_inverse=True)
+            parameters = HerdingParameters(
+                spacing_m=herding.spacing_m,
+                n_neighbours=herding.n_neighbours,
+                view_radius_m=herding.view_radius_m,
+                fov_deg=herding.fov_deg,
+                kp_per_s=herding.kp_per_s,
+                kd=herding.kd,
+                weight=herding.weight,
+                velocity_matching_weight=herding.velocity_matching_weight,
+                speed_gain_per_s=herding.speed_gain_per_s,
+                same_group_only=herding.same_group_only,
+            )
             terms.extend(
                 herding_terms(
-                    HerdingParameters(
-                        spacing_m=herding.spacing_m,
-                        n_neighbours=herding.n_neighbours,
-                        view_radius_m=herding.view_radius_m,
-                        fov_deg=herding.fov_deg,
-                        kp_per_s=herding.kp_per_s,
-                        kd=herding.kd,
-                        weight=herding.weight,
-                        velocity_matching_weight=herding.velocity_matching_weight,
-                        speed_gain_per_s=herding.speed_gain_per_s,
-                        same_group_only=herding.same_group_only,
-                    ),
+                    parameters,
                     group_index=group_index,
+                    gains=type_gains.herding_gains(self.gains_per_robot, parameters),
                 )
             )
         herding_term = terms[0] if terms and isinstance(terms[0], HerdingTerm) else None
@@ -216,6 +231,10 @@ class Team:
                 keep_lane=nav.keep_lane,
             ),
             terms=terms,
+            lookahead_per_robot_s=type_gains.lookahead_per_robot_s(
+                self.config, self.gains_per_robot
+            ),
+            path_offset_xy_m=self.path_offset_xy_m,
         )
 
     def obstacle_terms(self, herding: HerdingTerm | None = None) -> list[NavigationTerm]:
@@ -250,9 +269,12 @@ class Team:
         ]
 
     def locomotion(self) -> LocomotionController:
-        """A fresh locomotion controller for this team."""
+        """A fresh locomotion controller for this team (with each type's own gains)."""
         return LocomotionController(
-            self.spec, heading_gain_per_s=self.config.navigation.heading_gain_per_s
+            self.spec,
+            heading_gain_per_s=type_gains.heading_gains_per_s(self.config, self.gains_per_robot),
+            bicycle_gains=type_gains.bicycle_gains(self.gains_per_robot, self.spec),
+            hopper_gains=type_gains.hopper_gains(self.gains_per_robot, self.spec),
         )
 
 
@@ -385,6 +407,12 @@ def assemble(config: TeamConfig) -> Team:
         AssemblyError: the course or an obstacle cannot be built.
         ConfigError: a hardware robot's devices do not match its model's joints.
     """
+    gain_problems = type_gains.locomotion_gain_problems(config)
+    if gain_problems:
+        where = config.source_path or "<team>"
+        raise AssemblyError(
+            "\n".join(f"{where}: key '{key}': {message}" for key, message in gain_problems)
+        )
     robots = config.resolved_robots()
     path = course_path(config)
     position, yaw = spawn_poses(config, path, robots)

@@ -54,6 +54,7 @@ from herdsman.config.schema.robots import (
     SpawnConfig,
     expanded_name_width,
 )
+from herdsman.config.schema.tuning import TuningConfig
 
 __all__ = ["TeamConfig", "place_in_team", "validate_team"]
 
@@ -113,6 +114,9 @@ class TeamConfig(ConfigModel):
     hardware: HardwareConfig = Field(
         default_factory=HardwareConfig,
         description="safety settings of the hardware robots ([hardware] table)",
+    )
+    tuning: TuningConfig = Field(
+        default_factory=TuningConfig, description="what herdsman tune changes ([tuning] table)"
     )
 
     _source_path: Path | None = PrivateAttr(default=None)
