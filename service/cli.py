@@ -261,6 +261,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--seed", type=_seed, metavar="N", help="override seed")
     run.add_argument("--realtime", action="store_true", help="pace the run to the wall clock")
+    _add_gains_argument(run)
     run.add_argument(
         "--threads",
         type=_threads,
@@ -273,10 +274,15 @@ def _parser() -> argparse.ArgumentParser:
 
     check = commands.add_parser("check", help="validate a team file")
     check.add_argument("team", type=Path, help="team file, or the name of a shipped team")
+    _add_gains_argument(check)
     _add_hardware_arguments(check)
     _add_memory_argument(check)
 
     commands.add_parser("teams", help="list the shipped example teams and courses")
+
+    from herdsman.service.tuning import command as tune_command
+
+    tune_command.add_parser(commands)
 
     scan = commands.add_parser(
         "scan", help="find devices: Dynamixel servos, CAN nodes or Modbus units"
@@ -564,7 +570,7 @@ def _command_check(args: argparse.Namespace) -> int:
     from herdsman.service.resources import check_memory, format_bytes
 
     try:
-        config = _with_ports(load_team(_team_path(args.team)), args.port)
+        config = _with_ports(_with_gains(load_team(_team_path(args.team)), args.gains), args.port)
         estimate = check_memory(config, limit_bytes=args.memory_limit)
         _check_runnable(config, emulate=args.emulate, build=False)
     except _input_errors() as err:
@@ -659,6 +665,7 @@ def _command_run(args: argparse.Namespace) -> int:
             config = load_team(_team_path(args.team)).with_overrides(
                 duration_s=args.duration, seed=args.seed
             )
+            config = _with_gains(config, args.gains)
             config = _with_ports(config, args.port)
             check_memory(config, limit_bytes=args.memory_limit)
             team = _check_runnable(config, emulate=args.emulate)
@@ -788,6 +795,24 @@ def _command_scan_can(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_gains_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--gains",
+        type=Path,
+        metavar="FILE",
+        help="lay a gains file ([types.<name>.gains] tables, as herdsman tune writes) "
+        "over the team file",
+    )
+
+
+def _with_gains(config: TeamConfig, gains: Path | None) -> TeamConfig:
+    if gains is None:
+        return config
+    from herdsman.service.gains import apply_gains_file
+
+    return apply_gains_file(config, gains)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``herdsman`` console script; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -807,6 +832,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from herdsman.service import emulate
 
         return emulate.run(args)
+    if args.command == "tune":
+        from herdsman.service.tuning import command as tune_command
+
+        return tune_command.run(args)
     if args.command == "serve":
         from herdsman.service import serve
 

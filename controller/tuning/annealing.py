@@ -129,6 +129,7 @@ class AnnealingResult:
         step: Steps done.
         evaluations: Candidates evaluated (chains × steps, plus the starts).
         history: Best value after each step.
+        current: Each chain's current value.
     """
 
     best: dict[str, float]
@@ -136,6 +137,7 @@ class AnnealingResult:
     step: int
     evaluations: int
     history: list[float] = field(default_factory=list)
+    current: list[float] = field(default_factory=list)
 
 
 Objective = Callable[[FloatArray], FloatArray]
@@ -151,6 +153,9 @@ class BatchAnnealer:
         schedule: Temperatures, steps and restarts.
         chains: Chains run side by side (the batch size).
         seed: Seed of every draw.
+        relative_temperature: Read the schedule's temperatures as fractions of the start's
+            value (its magnitude; 1 if it is 0 or not finite), so one schedule suits
+            objectives of any scale.
 
     Raises:
         ValueError: no parameters, duplicate names, or fewer than 1 chain.
@@ -164,6 +169,7 @@ class BatchAnnealer:
         schedule: AnnealingSchedule,
         chains: int = 8,
         seed: int = 0,
+        relative_temperature: bool = False,
     ) -> None:
         if not parameters:
             raise ValueError("nothing to tune: no parameters")
@@ -188,6 +194,12 @@ class BatchAnnealer:
         self._best_x = self._x[best].copy()
         self._best_f = float(self._f[best])
         self._history: list[float] = []
+        magnitude = abs(self._best_f)
+        self._temperature_unit = (
+            magnitude
+            if relative_temperature and math.isfinite(magnitude) and magnitude > 0
+            else 1.0
+        )
 
     # --- running -----------------------------------------------------------------------------
 
@@ -222,8 +234,8 @@ class BatchAnnealer:
             # A restart: every chain from the best point so far.
             self._x[:] = self._best_x
             self._f[:] = self._best_f
-        temperature = schedule.temperature(self._step)
-        shrink = math.sqrt(temperature / schedule.initial_temperature)
+        temperature = schedule.temperature(self._step) * self._temperature_unit
+        shrink = math.sqrt(schedule.temperature(self._step) / schedule.initial_temperature)
         step = self._rng.normal(0.0, 1.0, self._x.shape) * (self._sigma * shrink)
         candidate = _reflect(self._x + step, self._low, self._high)
         value = self._evaluate(candidate)
@@ -259,6 +271,7 @@ class BatchAnnealer:
             step=self._step,
             evaluations=self._evaluations,
             history=list(self._history),
+            current=self._f.tolist(),
         )
 
     # --- checkpoints -------------------------------------------------------------------------
@@ -277,6 +290,7 @@ class BatchAnnealer:
             "best_f": self._best_f if math.isfinite(self._best_f) else None,
             "history": [v if math.isfinite(v) else None for v in self._history],
             "rng": self._rng.bit_generator.state,
+            "temperature_unit": self._temperature_unit,
         }
         temporary = path.with_name(path.name + ".tmp")
         temporary.write_text(json.dumps(state))
@@ -312,6 +326,7 @@ class BatchAnnealer:
         self._best_f = math.inf if state["best_f"] is None else float(state["best_f"])
         self._history = floats(state["history"]).tolist()
         self._rng.bit_generator.state = state["rng"]
+        self._temperature_unit = float(state["temperature_unit"])
 
 
 def _reflect(values: FloatArray, low: FloatArray, high: FloatArray) -> FloatArray:
