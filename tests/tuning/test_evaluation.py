@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
-from collections.abc import Iterator
+import subprocess
+import sys
 from multiprocessing import resource_tracker
 from pathlib import Path
 
@@ -24,14 +26,13 @@ _DURATION_S = 6.0
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _resource_tracker_running() -> Iterator[None]:
+def _resource_tracker_running() -> None:
     """multiprocessing's resource tracker, process-wide, started before fds are counted.
 
     Worker processes started with ``spawn`` start it once for the life of this process;
     its pipe is not a leak of the test that happened to start it.
     """
     resource_tracker.ensure_running()
-    yield
 
 
 def _team(**herding: float) -> TeamConfig:
@@ -136,3 +137,44 @@ def test_a_type_the_team_lacks_is_refused() -> None:
 def test_objectives_are_finite() -> None:
     results = evaluate_scenarios(_team(), _scenarios()[:2])
     assert all(math.isfinite(r.objective) for r in results)
+
+
+_RAY_CHILD = """
+import json, sys
+from tests.tuning.test_evaluation import _DURATION_S, _scenarios, _team
+from herdsman.controller.tuning.objective import ObjectiveWeights
+from herdsman.service.tuning.executors import RayExecutor
+
+executor = RayExecutor(2)
+try:
+    results = executor.evaluate(
+        _team(), _scenarios()[:4], duration_s=_DURATION_S, weights=ObjectiveWeights()
+    )
+finally:
+    executor.close()
+json.dump([r.summary for r in results], sys.stdout)
+"""
+
+
+def test_a_local_ray_instance_gives_the_results_of_worker_processes() -> None:
+    pytest.importorskip("ray", reason="the test extra installs Ray")
+    # Ray's in-process core worker keeps its descriptors and threads for the life of the
+    # process, even after ray.shutdown(): the Ray side runs in a child process.
+    child = subprocess.run(
+        [sys.executable, "-c", _RAY_CHILD],
+        capture_output=True,
+        text=True,
+        timeout=100,
+        cwd=Path(__file__).resolve().parents[2],
+        check=False,
+    )
+    assert child.returncode == 0, child.stderr[-2000:]
+    on_ray = json.loads(child.stdout)
+    processes = ProcessExecutor(2)
+    try:
+        pooled = processes.evaluate(
+            _team(), _scenarios()[:4], duration_s=_DURATION_S, weights=ObjectiveWeights()
+        )
+    finally:
+        processes.close()
+    assert on_ray == [r.summary for r in pooled]
