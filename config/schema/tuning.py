@@ -22,7 +22,7 @@ class TuningConfig(ConfigModel):
     types: list[str] = Field(
         default_factory=list, description="robot types to tune (empty: every type used)"
     )
-    bounds: dict[str, tuple[float, float]] = Field(
+    bounds: dict[str, list[float]] = Field(
         default_factory=dict,
         description='bounds of tuned parameters, e.g. { "walker.kp_per_s" = [0.1, 2.0] }',
     )
@@ -36,11 +36,16 @@ class TuningConfig(ConfigModel):
 
     @field_validator("bounds")
     @classmethod
-    def _ordered(cls, value: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    def _ordered(cls, value: dict[str, list[float]]) -> dict[str, list[float]]:
         problems: list[tuple[Loc, str]] = [
             ((name,), f"must be [low, high] with low < high, finite; got {list(pair)!r}")
             for name, pair in value.items()
-            if not (math.isfinite(pair[0]) and math.isfinite(pair[1]) and pair[0] < pair[1])
+            if not (
+                len(pair) == 2
+                and math.isfinite(pair[0])
+                and math.isfinite(pair[1])
+                and pair[0] < pair[1]
+            )
         ]
         if problems:
             raise rule_error(problems)

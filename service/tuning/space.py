@@ -150,7 +150,7 @@ def gain_space(
     config: TeamConfig,
     *,
     types: Sequence[str] | None = None,
-    bounds: Mapping[str, tuple[float, float]] | None = None,
+    bounds: Mapping[str, Sequence[float]] | None = None,
     scale: float = 0.15,
 ) -> GainSpace:
     """The parameters to tune for ``config``'s robot types.
@@ -177,7 +177,7 @@ def gain_space(
     for type_name in chosen:
         for key, (low, high) in _default_bounds(config, type_name).items():
             name = f"{type_name}.{key}"
-            low, high = wanted.pop(name, (low, high))
+            low, high = (float(v) for v in wanted.pop(name, (low, high)))
             if not low < high:
                 raise TuningError(f"bounds of {name} must be low < high, got [{low}, {high}]")
             if key.startswith("locomotion."):
