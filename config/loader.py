@@ -318,13 +318,21 @@ def _build_team(
     team_types = data.get("types", {})
     if isinstance(team_types, Mapping):
         data["types"] = {**_shipped_types(), **team_types}
-    return validate_team(
+    team = validate_team(
         data,
         path=path,
         source_path=source_path,
         earlier=problems,
         course_reported=course_reported,
     )
+    if team.gains_file is not None:
+        from herdsman.config.gains_file import apply_gains_file
+
+        gains_path = base_dir / team.gains_file
+        if not gains_path.exists():
+            raise ConfigError(path, f"no such gains file: {gains_path}", key="gains_file")
+        team = apply_gains_file(team, gains_path)
+    return team
 
 
 def _course_from_file(

@@ -808,7 +808,7 @@ def _add_gains_argument(parser: argparse.ArgumentParser) -> None:
 def _with_gains(config: TeamConfig, gains: Path | None) -> TeamConfig:
     if gains is None:
         return config
-    from herdsman.service.gains import apply_gains_file
+    from herdsman.config.gains_file import apply_gains_file
 
     return apply_gains_file(config, gains)
 

@@ -24,8 +24,19 @@ def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
     source = where / "source"
     shutil.copytree(ROOT, source, ignore=_SKIP)
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-         "--no-index", "--quiet", "--wheel-dir", str(where), str(source)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "--quiet",
+            "--wheel-dir",
+            str(where),
+            str(source),
+        ],
         check=True,
         capture_output=True,
         timeout=300,
@@ -60,8 +71,18 @@ def test_installed_only_herdsman_is_importable_and_data_is_found(
 ) -> None:
     target = tmp_path / "site"
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "--quiet",
-         "--target", str(target), str(wheel)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-index",
+            "--quiet",
+            "--target",
+            str(target),
+            str(wheel),
+        ],
         check=True,
         capture_output=True,
         timeout=300,

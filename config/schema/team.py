@@ -115,6 +115,12 @@ class TeamConfig(ConfigModel):
         default_factory=HardwareConfig,
         description="safety settings of the hardware robots ([hardware] table)",
     )
+    gains_file: str | None = Field(
+        default=None,
+        min_length=1,
+        description="a gains file ([types.<name>.gains] tables, as herdsman tune writes) "
+        "laid over the types, relative to this file",
+    )
     tuning: TuningConfig = Field(
         default_factory=TuningConfig, description="what herdsman tune changes ([tuning] table)"
     )

@@ -71,9 +71,7 @@ def test_the_checker_lists_every_broken_part_of_the_contract() -> None:
         check_plant(_subject(_UnfilteredPlant))
     failures = caught.value.failures
     assert "NaN or inf reached the actuators" in failures["write_returns_the_filtered_commands"]
-    assert "raised" in failures[
-        "emergency_stop_is_allowed_in_every_state_never_raises_and_latches"
-    ]
+    assert "raised" in failures["emergency_stop_is_allowed_in_every_state_never_raises_and_latches"]
     assert "a_backend_is_a_plant" not in failures
     assert str(caught.value).startswith(f"{len(failures)} plant check(s) failed")
 

@@ -226,9 +226,7 @@ def test_a_tick_that_leaves_the_fast_path_gets_the_references_commands(
     _same(got, want)
     assert np.isfinite(got.value).all()
     health = np.where(enabled, Health.OK, Health.FAULT).astype(np.int8)
-    by_health = filter_commands_by_health(
-        spec, commands, measured_position=measured, health=health
-    )
+    by_health = filter_commands_by_health(spec, commands, measured_position=measured, health=health)
     _same_bits(by_health, general)
 
 

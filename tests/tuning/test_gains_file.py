@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from herdsman.config import ConfigError, TeamConfig, team_from_dict
+from herdsman.config import ConfigError, TeamConfig, load_team, team_from_dict
+from herdsman.config.gains_file import apply_gains_file
 from herdsman.controller.locomotion import DiffDriveLocomotion
 from herdsman.controller.navigation.herding import HerdingTerm
 from herdsman.service.assembly import AssemblyError, assemble
-from herdsman.service.gains import apply_gains_file
 from herdsman.service.tuning.session import gains_toml
 
 
@@ -120,3 +120,16 @@ def test_a_locomotion_gain_the_model_lacks_is_located() -> None:
     config = _team({"glider": _type("point_mass", locomotion={"speed_gain_s": 0.1})})
     with pytest.raises(AssemblyError, match=r"types.glider.gains.locomotion"):
         assemble(config)
+
+
+def test_a_team_file_takes_up_its_gains_file(tmp_path: Path) -> None:
+    (tmp_path / "tuned.toml").write_text("[types.point_mass.gains]\nkd = 0.75\n")
+    team = tmp_path / "team.toml"
+    team.write_text(
+        'name = "t"\ngains_file = "tuned.toml"\n[course]\nfile = "oval"\n'
+        '[[groups]]\nname = "dots"\ntype = "point_mass"\ncount = 2\n'
+    )
+    assert load_team(team).types["point_mass"].gains.kd == 0.75
+    (tmp_path / "tuned.toml").unlink()
+    with pytest.raises(ConfigError, match="gains_file.*no such gains file"):
+        load_team(team)

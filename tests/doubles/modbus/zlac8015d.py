@@ -315,7 +315,10 @@ class ZlacDoubleLine:
                 id=uid,
                 simdata=[
                     SimData(
-                        address, count=count, values=0, datatype=DataType.REGISTERS,
+                        address,
+                        count=count,
+                        values=0,
+                        datatype=DataType.REGISTERS,
                         readonly=readonly,
                     )
                     for address, count, readonly in _BLOCKS

@@ -279,9 +279,7 @@ class ODriveDoubleBus:
         else:
             return
         self._end.send(
-            can.Message(
-                arbitration_id=axis.node_id << 5 | command, is_extended_id=False, data=data
-            )
+            can.Message(arbitration_id=axis.node_id << 5 | command, is_extended_id=False, data=data)
         )
         self._sent += 1
 

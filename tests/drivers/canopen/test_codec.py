@@ -90,16 +90,33 @@ def test_pack_into_refuses_values_that_do_not_fit() -> None:
 
 
 def test_drive_state_is_the_first_cia_402_pattern_that_matches_for_every_word() -> None:
-    patterns = [(0x4F, 0x00), (0x4F, 0x40), (0x6F, 0x21), (0x6F, 0x23), (0x6F, 0x27),
-                (0x6F, 0x07), (0x4F, 0x0F), (0x4F, 0x08)]
-    states = [DriveState.NOT_READY_TO_SWITCH_ON, DriveState.SWITCH_ON_DISABLED,
-              DriveState.READY_TO_SWITCH_ON, DriveState.SWITCHED_ON,
-              DriveState.OPERATION_ENABLED, DriveState.QUICK_STOP_ACTIVE,
-              DriveState.FAULT_REACTION_ACTIVE, DriveState.FAULT]
+    patterns = [
+        (0x4F, 0x00),
+        (0x4F, 0x40),
+        (0x6F, 0x21),
+        (0x6F, 0x23),
+        (0x6F, 0x27),
+        (0x6F, 0x07),
+        (0x4F, 0x0F),
+        (0x4F, 0x08),
+    ]
+    states = [
+        DriveState.NOT_READY_TO_SWITCH_ON,
+        DriveState.SWITCH_ON_DISABLED,
+        DriveState.READY_TO_SWITCH_ON,
+        DriveState.SWITCHED_ON,
+        DriveState.OPERATION_ENABLED,
+        DriveState.QUICK_STOP_ACTIVE,
+        DriveState.FAULT_REACTION_ACTIVE,
+        DriveState.FAULT,
+    ]
     for word in range(0x10000):
         expected = next(
-            (state for (mask, value), state in zip(patterns, states, strict=True)
-             if word & mask == value),
+            (
+                state
+                for (mask, value), state in zip(patterns, states, strict=True)
+                if word & mask == value
+            ),
             None,
         )
         assert drive_state(word) is expected

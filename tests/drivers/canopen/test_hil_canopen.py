@@ -312,9 +312,7 @@ def test_the_interface_and_channel_come_from_the_file_never_the_environment(
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", "from-the-environment")
     slots = [SlotSpec(device_id=1, mode="velocity", model=None, min_firmware=None, label="x")]
-    config = BusConfig(
-        name="can", protocol="canopen", interface="no-such-interface", port="can7"
-    )
+    config = BusConfig(name="can", protocol="canopen", interface="no-such-interface", port="can7")
     bus = CanOpenBus(config, slots, settings=HardwareConfig())
     with pytest.raises(BusOpenError, match="'can7' on interface 'no-such-interface'"):
         bus.open()

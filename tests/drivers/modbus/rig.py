@@ -20,7 +20,10 @@ WHEEL_RAD_S = 5.0
 
 
 def layout(
-    spec: PlantSpec, *, protocol: str = "modbus_tcp", settings: HardwareConfig | None = None,
+    spec: PlantSpec,
+    *,
+    protocol: str = "modbus_tcp",
+    settings: HardwareConfig | None = None,
     **bus: Any,
 ) -> HardwareLayout:
     """Robot k on unit k + 1: left wheel axis 0, right wheel axis 1 (mirrored)."""
@@ -36,7 +39,11 @@ def layout(
     return HardwareLayout(
         buses=(
             BusConfig(
-                name="line", protocol=protocol, port=port, baud_rate=115200, **bus  # type: ignore[arg-type]
+                name="line",
+                protocol=protocol,
+                port=port,
+                baud_rate=115200,
+                **bus,  # type: ignore[arg-type]
             ),
         ),
         devices=devices,

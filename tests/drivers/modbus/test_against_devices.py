@@ -199,7 +199,12 @@ def test_slow_but_answered_replies_make_the_robots_stale_not_slower(kind: str) -
     # watchdog (0.5 s) is fed by every frame, so it must never be re-enabled.
     settings = HardwareConfig(watchdog_s=0.5)
     with modbus_rig(
-        kind, n=1, wall=True, settings=settings, timeout_s=0.05, retries=0,
+        kind,
+        n=1,
+        wall=True,
+        settings=settings,
+        timeout_s=0.05,
+        retries=0,
         cycle_overrun_margin_s=0.03,
     ) as rig:
         plant = rig.plant

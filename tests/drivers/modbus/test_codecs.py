@@ -27,8 +27,12 @@ from herdsman.drivers.modbus.register_map import (
     parse_map,
 )
 
-RANGES = {"u16": (0, 0xFFFF), "i16": (-0x8000, 0x7FFF), "u32": (0, 0xFFFFFFFF),
-          "i32": (-0x80000000, 0x7FFFFFFF)}
+RANGES = {
+    "u16": (0, 0xFFFF),
+    "i16": (-0x8000, 0x7FFF),
+    "u32": (0, 0xFFFFFFFF),
+    "i32": (-0x80000000, 0x7FFFFFFF),
+}
 
 
 @given(st.sampled_from(sorted(RANGES)), st.sampled_from(["big", "little"]), st.data())

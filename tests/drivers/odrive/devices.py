@@ -131,8 +131,9 @@ def odrive_rig(
             stack.callback(double.close)
             handle, port = double, double.port
         slots = [
-            SlotSpec(device_id=node, mode="velocity", model=None, min_firmware=None,
-                     label=f"axis {node}")
+            SlotSpec(
+                device_id=node, mode="velocity", model=None, min_firmware=None, label=f"axis {node}"
+            )
             for node in NODES
         ]
         bus = ODriveCanBus(config, slots, settings=HardwareConfig(), port=port)

@@ -82,9 +82,7 @@ def test_setpoint_frames_carry_what_encode_gives() -> None:
                 arbitration_id(3, Command.SET_INPUT_VEL): encode(
                     Command.SET_INPUT_VEL, velocity, 0.0
                 ),
-                arbitration_id(4, Command.SET_INPUT_POS): encode(
-                    Command.SET_INPUT_POS, hold, 0, 0
-                ),
+                arbitration_id(4, Command.SET_INPUT_POS): encode(Command.SET_INPUT_POS, hold, 0, 0),
                 arbitration_id(5, Command.SET_INPUT_TORQUE): encode(
                     Command.SET_INPUT_TORQUE, torque
                 ),
