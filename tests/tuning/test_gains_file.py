@@ -131,5 +131,5 @@ def test_a_team_file_takes_up_its_gains_file(tmp_path: Path) -> None:
     )
     assert load_team(team).types["point_mass"].gains.kd == 0.75
     (tmp_path / "tuned.toml").unlink()
-    with pytest.raises(ConfigError, match="gains_file.*no such gains file"):
+    with pytest.raises(ConfigError, match=r"gains_file.*no such gains file"):
         load_team(team)
