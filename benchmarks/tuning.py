@@ -12,8 +12,12 @@ Prints one JSON object per line:
   search's final best, over the budget (target ≤ 0.5), and both bests' objective on
   held-out seeds. One line per search seed, and a summary line.
 
+On the articulated characters (``--character-team peloton``) a scenario's figures change a
+little beside others (one MuJoCo model, one contact solver): ``objective_drift_max`` is the
+largest relative change of a scenario's objective.
+
 Run: ``python benchmarks/tuning.py [--team wheeled_herd] [--duration 20] [--batch 16]
-[--steps 15 --chains 8 --seeds 2 --searches 3]``
+[--steps 15 --chains 8 --seeds 2 --searches 3] [--character-team peloton]``
 """
 
 from __future__ import annotations
@@ -93,6 +97,10 @@ def _timed_evaluation(
         finally:
             executor.close()
     same = all(a.summary == b.summary for a, b in zip(alone, batched, strict=True))
+    drift = max(
+        abs(b.objective - a.objective) / max(abs(a.objective), 1e-12)
+        for a, b in zip(alone, batched, strict=True)
+    )
     count = len(scenarios)
     return {
         "workers": workers,
@@ -101,6 +109,7 @@ def _timed_evaluation(
         "batched_evaluations_per_s": round(count / batch_s, 3),
         "ratio": round(one_s / batch_s, 2),
         "same_figures": same,
+        "objective_drift_max": round(drift, 6),
     }
 
 
@@ -154,6 +163,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--searches", type=int, default=3, help="search seeds")
     parser.add_argument("--workers", type=int, default=2, help="workers of the search runs")
     parser.add_argument("--skip-search", action="store_true")
+    parser.add_argument(
+        "--character-team",
+        help="also time a MuJoCo team's scenarios (e.g. peloton), one worker, --character-batch",
+    )
+    parser.add_argument("--character-batch", type=int, default=4)
+    parser.add_argument("--character-duration", type=float, default=10.0)
     parser.add_argument("--out", type=Path, default=Path("runs/benchmark-tuning"))
     args = parser.parse_args(argv)
     machine = describe_machine()
@@ -169,6 +184,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "case": "evaluation",
                     "team": config.name,
                     "duration_s": args.duration,
+                    "machine": machine,
+                    **line,
+                }
+            ),
+            flush=True,
+        )
+    if args.character_team:
+        characters = load_team(_team_path(Path(args.character_team)))
+        batch = _scenarios(characters, args.character_batch, seed=7)
+        _one(characters, batch[0], 0.5)
+        line = _timed_evaluation(characters, batch, args.character_duration, 1)
+        print(
+            json.dumps(
+                {
+                    "benchmark": "tuning",
+                    "case": "evaluation",
+                    "team": characters.name,
+                    "duration_s": args.character_duration,
                     "machine": machine,
                     **line,
                 }

@@ -13,6 +13,8 @@ simulated annealing", Science 1983).
 * **Proposals** are Gaussian per parameter, with standard deviation ``scale × (high − low)``
   shrunk by ``sqrt(T_k / T_0)`` as the chains cool, and reflected at the bounds, so every
   candidate is inside them.
+* **Starts**: every chain at the parameters' starts, or (``spread_starts``) the first one
+  there and the others drawn uniformly within the bounds.
 * **Restarts**: after each restart's steps every chain starts again from the best point
   found so far, at the initial temperature (the best so far is always kept).
 * **Reproducible and resumable**: all draws come from one seeded generator; after every
@@ -156,6 +158,9 @@ class BatchAnnealer:
         relative_temperature: Read the schedule's temperatures as fractions of the start's
             value (its magnitude; 1 if it is 0 or not finite), so one schedule suits
             objectives of any scale.
+        spread_starts: Start the first chain at the parameters' starts and every other
+            chain at a point drawn uniformly within the bounds, so the chains explore the
+            whole box before they cool instead of all leaving from one point.
 
     Raises:
         ValueError: no parameters, duplicate names, or fewer than 1 chain.
@@ -170,6 +175,7 @@ class BatchAnnealer:
         chains: int = 8,
         seed: int = 0,
         relative_temperature: bool = False,
+        spread_starts: bool = False,
     ) -> None:
         if not parameters:
             raise ValueError("nothing to tune: no parameters")
@@ -189,6 +195,9 @@ class BatchAnnealer:
         self._step = 0
         self._evaluations = 0
         self._x = np.tile([p.initial for p in parameters], (chains, 1)).astype(np.float64)
+        if spread_starts and chains > 1:
+            draws = self._rng.random((chains - 1, len(self.parameters)))
+            self._x[1:] = self._low + draws * (self._high - self._low)
         self._f = self._evaluate(self._x)
         best = int(np.argmin(self._f))
         self._best_x = self._x[best].copy()

@@ -263,6 +263,7 @@ def tune_team(
         chains=plan.chains,
         seed=plan.seed,
         relative_temperature=True,
+        spread_starts=True,
     )
     if resume and checkpoint.exists():
         try:

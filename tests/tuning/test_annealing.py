@@ -110,3 +110,20 @@ def test_bad_settings_are_refused() -> None:
         BatchAnnealer([PARAMETERS[0], PARAMETERS[0]], bowl, schedule=AnnealingSchedule())
     with pytest.raises(ValueError, match="shape"):
         BatchAnnealer(PARAMETERS, lambda c: np.zeros(1), schedule=AnnealingSchedule(), chains=3)
+
+
+def test_spread_starts_put_one_chain_at_the_start_and_the_others_across_the_bounds() -> None:
+    seen: list[np.ndarray] = []
+
+    def objective(candidates: np.ndarray) -> np.ndarray:
+        seen.append(candidates.copy())
+        return np.zeros(candidates.shape[0])
+
+    parameters = [TunedParameter("a", 0.0, 10.0, start=1.0), TunedParameter("b", -1.0, 1.0)]
+    BatchAnnealer(
+        parameters, objective, schedule=AnnealingSchedule(), chains=50, spread_starts=True
+    )
+    starts = seen[0]
+    assert starts[0].tolist() == [1.0, 0.0]
+    assert starts[1:, 0].min() < 2.0 < 8.0 < starts[1:, 0].max()
+    assert ((starts[:, 1] >= -1.0) & (starts[:, 1] <= 1.0)).all()

@@ -76,6 +76,7 @@ def test_an_interrupted_run_resumes_to_the_same_end(tmp_path: Path) -> None:
         chains=2,
         seed=5,
         relative_temperature=True,
+        spread_starts=True,
     ).run(checkpoint=folder / session.CHECKPOINT_FILE, max_steps=2)
     resumed = tune_team(_sluggish_team(), short, InProcessExecutor(), folder, resume=True)
     assert resumed.annealing.best == whole.annealing.best
