@@ -67,12 +67,13 @@ def run(args: argparse.Namespace) -> int:
     from herdsman.config import ConfigError, load_team
     from herdsman.service.assembly import AssemblyError
     from herdsman.service.cli import _team_path
-    from herdsman.service.tuning.evaluation import TuningError
+    from herdsman.service.tuning.evaluation import TuningError, check_tunable
     from herdsman.service.tuning.executors import make_executor
     from herdsman.service.tuning.session import TuningPlan, tune_team
 
     try:
         config = load_team(_team_path(args.team))
+        check_tunable(config)
         tuning = config.tuning
         plan = TuningPlan(
             steps=args.steps,

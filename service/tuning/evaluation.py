@@ -46,6 +46,7 @@ __all__ = [
     "Scenario",
     "ScenarioResult",
     "TuningError",
+    "check_tunable",
     "evaluate_scenarios",
     "scenario_config",
     "slot_offset_xy_m",
@@ -124,7 +125,8 @@ def slot_offset_xy_m(slot: int, square_m: float) -> FloatArray:
     return np.array([column * square_m, row * square_m], dtype=np.float64)
 
 
-def _check_tunable(base: TeamConfig) -> None:
+def check_tunable(base: TeamConfig) -> None:
+    """Raise TuningError unless every robot of ``base`` is on one simulated backend."""
     robots = base.resolved_robots()
     backends = {robot.backend for robot in robots}
     if HARDWARE_BACKEND in backends or not backends <= _SIMULATED_BACKENDS:
@@ -147,7 +149,7 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     slots = [scenario.slot for scenario in scenarios]
     if len(set(slots)) != len(slots) or min(slots) < 0:
         raise TuningError("each scenario needs its own slot, from 0")
-    _check_tunable(base)
+    check_tunable(base)
     teams = [assemble(scenario_config(base, s.gains, s.seed)) for s in scenarios]
     first = teams[0]
     square_m = _course_extent_m(first) + _SCENARIO_GAP_M

@@ -30,7 +30,12 @@ from herdsman.config import TeamConfig, TypeGainsConfig
 from herdsman.controller.hal.types import FloatArray
 from herdsman.controller.tuning.annealing import AnnealingResult, AnnealingSchedule, BatchAnnealer
 from herdsman.controller.tuning.objective import ObjectiveWeights
-from herdsman.service.tuning.evaluation import Scenario, ScenarioResult, TuningError
+from herdsman.service.tuning.evaluation import (
+    Scenario,
+    ScenarioResult,
+    TuningError,
+    check_tunable,
+)
 from herdsman.service.tuning.executors import Executor
 from herdsman.service.tuning.report import plot_report
 from herdsman.service.tuning.space import GainSpace, gain_space
@@ -250,6 +255,7 @@ def tune_team(
     Raises:
         TuningError: the team cannot be tuned as asked.
     """
+    check_tunable(config)
     tuning = config.tuning
     space = gain_space(config, types=tuning.types or None, bounds=tuning.bounds or None)
     seeds = [config.seed + i for i in range(plan.seeds)]
