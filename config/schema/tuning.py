@@ -22,6 +22,11 @@ class TuningConfig(ConfigModel):
     types: list[str] = Field(
         default_factory=list, description="robot types to tune (empty: every type used)"
     )
+    keys: list[str] = Field(
+        default_factory=list,
+        description="gains keys to tune, e.g. ['kp_per_s', 'locomotion.speed_gain_n_m_s'] "
+        "(empty: every key of the type's model)",
+    )
     bounds: dict[str, list[float]] = Field(
         default_factory=dict,
         description='bounds of tuned parameters, e.g. { "walker.kp_per_s" = [0.1, 2.0] }',

@@ -257,7 +257,9 @@ def tune_team(
     """
     check_tunable(config)
     tuning = config.tuning
-    space = gain_space(config, types=tuning.types or None, bounds=tuning.bounds or None)
+    space = gain_space(
+        config, types=tuning.types or None, keys=tuning.keys or None, bounds=tuning.bounds or None
+    )
     seeds = [config.seed + i for i in range(plan.seeds)]
     folder.mkdir(parents=True, exist_ok=True)
     objective = _CandidateObjective(config, space, seeds, plan, executor)

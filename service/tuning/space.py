@@ -23,6 +23,7 @@ key                               default bounds              for
 ``locomotion.speed_integral…``    0 … 3 × the default         hopper
 ================================  ==========================  =============================
 
+``[tuning] keys`` limits the keys tuned (``["kp_per_s", "locomotion.speed_gain_n_m_s"]``),
 ``[tuning] bounds`` in the team file replaces a default (``"bicycle_alien.kp_per_s" = [0.1,
 1.0]``) and ``[tuning] types`` says which types are tuned (default: every type a robot
 uses). Chains start from the team's current gains, clipped into the bounds.
@@ -150,6 +151,7 @@ def gain_space(
     config: TeamConfig,
     *,
     types: Sequence[str] | None = None,
+    keys: Sequence[str] | None = None,
     bounds: Mapping[str, Sequence[float]] | None = None,
     scale: float = 0.15,
 ) -> GainSpace:
@@ -158,6 +160,8 @@ def gain_space(
     Args:
         config: The team file.
         types: Types to tune (default: every type a robot of the team uses).
+        keys: Keys to tune (default: every key of the module docstring's table that
+            applies to the type's model).
         bounds: ``<type>.<key>`` → (low, high), replacing the default bounds.
         scale: Each parameter's proposal scale, as a fraction of its range.
 
@@ -174,8 +178,16 @@ def gain_space(
         )
     wanted = dict(bounds or {})
     parameters: list[TunedParameter] = []
+    known_keys = {key for name in chosen for key in _default_bounds(config, name)}
+    missing = [key for key in keys or () if key not in known_keys]
+    if missing:
+        raise TuningError(
+            f"no tuned key {missing[0]!r} for these types; keys: {', '.join(sorted(known_keys))}"
+        )
     for type_name in chosen:
         for key, (low, high) in _default_bounds(config, type_name).items():
+            if keys and key not in keys:
+                continue
             name = f"{type_name}.{key}"
             low, high = (float(v) for v in wanted.pop(name, (low, high)))
             if not low < high:

@@ -103,3 +103,11 @@ def test_the_space_starts_at_the_teams_gains_within_the_bounds() -> None:
     assert start["diff_drive.heading_gain_per_s"] == config.navigation.heading_gain_per_s
     gains = space.gains_of(space.start)["diff_drive"]
     assert gains.kp_per_s == 0.05
+
+
+def test_keys_limit_what_is_tuned() -> None:
+    config = _sluggish_team()
+    space = gain_space(config, keys=["kp_per_s", "heading_gain_per_s"])
+    assert space.names == ("diff_drive.kp_per_s", "diff_drive.heading_gain_per_s")
+    with pytest.raises(TuningError, match="no tuned key 'locomotion.speed_gain_s'"):
+        gain_space(config, keys=["locomotion.speed_gain_s"])
