@@ -31,7 +31,8 @@ from herdsman.config import TeamConfig
 from herdsman.controller.character_metrics import CharacterMetrics
 from herdsman.controller.formation_metrics import FormationMetrics
 from herdsman.controller.hal.plant import Plant
-from herdsman.controller.metrics import GroupMetrics
+from herdsman.controller.hal.types import IntArray
+from herdsman.controller.metrics import GroupMetrics, ProjectionSource
 from herdsman.controller.runtime.loop import ControlLoop, CycleObserver, LoopResult
 from herdsman.controller.runtime.status import CycleStatusLog
 from herdsman.service.assembly import Team, assemble
@@ -101,6 +102,33 @@ def team_description(team: Team) -> dict[str, Any]:
     }
 
 
+def group_metrics(
+    team: Team, navigation: ProjectionSource, *, partition: IntArray | None = None
+) -> tuple[GroupMetrics, FormationMetrics]:
+    """The group and formation observers of a run of ``team`` navigated by ``navigation``.
+
+    ``partition``: (N,) part of each robot, for side-by-side copies of a scenario
+    (:meth:`FormationMetrics.summary_of`); None: one group.
+    """
+    nominal_speed_m_s = team.config.navigation.nominal_speed_m_s
+    group = GroupMetrics(
+        team.spec,
+        navigation,
+        nominal_speed_m_s=nominal_speed_m_s,
+        path_length_m=team.path.length_m,
+        half_width_m=team.path.half_width_m,
+        obstacles=team.obstacles,
+    )
+    formation = FormationMetrics(
+        team.spec,
+        spacing_m=team.spacing_m,
+        nominal_speed_m_s=nominal_speed_m_s,
+        navigation_period_s=team.rates.navigation_period_s,
+        partition=partition,
+    )
+    return group, formation
+
+
 def run_team(
     config: TeamConfig | Team,
     folder: Path,
@@ -138,20 +166,7 @@ def run_team(
     rates = config.rates
     cycles_per_sample = max(1, round(rates.control_hz / rates.telemetry_hz))
     navigation = team.navigation()
-    metrics = GroupMetrics(
-        team.spec,
-        navigation,
-        nominal_speed_m_s=config.navigation.nominal_speed_m_s,
-        path_length_m=team.path.length_m,
-        half_width_m=team.path.half_width_m,
-        obstacles=team.obstacles,
-    )
-    formation = FormationMetrics(
-        team.spec,
-        spacing_m=team.spacing_m,
-        nominal_speed_m_s=config.navigation.nominal_speed_m_s,
-        navigation_period_s=team.rates.navigation_period_s,
-    )
+    metrics, formation = group_metrics(team, navigation)
     trajectories = TrajectoryRecorder(team.spec, cycles_per_sample=cycles_per_sample)
     characters = CharacterMetrics(team.spec, cycles_per_sample=cycles_per_sample)
     telemetry_path = folder / TELEMETRY_FILE

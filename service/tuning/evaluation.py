@@ -33,14 +33,13 @@ import numpy as np
 
 from herdsman.config import TeamConfig, TypeGainsConfig
 from herdsman.config.hardware import HARDWARE_BACKEND
-from herdsman.controller.formation_metrics import FormationMetrics
 from herdsman.controller.hal.types import FloatArray, IntArray, RobotSpec
-from herdsman.controller.metrics import GroupMetrics
 from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.robot_models import build_spec
 from herdsman.controller.runtime.loop import ControlLoop
 from herdsman.controller.tuning.objective import ObjectiveWeights, objective_value
 from herdsman.service.assembly import BackendPart, Team, assemble
+from herdsman.service.run import group_metrics
 
 __all__ = [
     "Scenario",
@@ -227,25 +226,10 @@ def evaluate_scenarios(
         raise TuningError(f"duration_s must be positive, got {duration}")
     team, members = batched_team(base, scenarios)
     navigation = team.navigation()
-    config = team.config
     partition = np.empty(team.spec.n_robots, dtype=np.intp)
     for index, robots in enumerate(members):
         partition[robots] = index
-    group = GroupMetrics(
-        team.spec,
-        navigation,
-        nominal_speed_m_s=config.navigation.nominal_speed_m_s,
-        path_length_m=team.path.length_m,
-        half_width_m=team.path.half_width_m,
-        obstacles=team.obstacles,
-    )
-    formation = FormationMetrics(
-        team.spec,
-        spacing_m=team.spacing_m,
-        nominal_speed_m_s=config.navigation.nominal_speed_m_s,
-        navigation_period_s=team.rates.navigation_period_s,
-        partition=partition,
-    )
+    group, formation = group_metrics(team, navigation, partition=partition)
     with team.create_plant() as plant:
         plant.configure()
         plant.activate()
