@@ -93,8 +93,8 @@ class TuningPlan:
     duration_s: float = 30.0
     restarts: int = 1
     seed: int = 0
-    initial_temperature: float = 0.05
-    final_temperature: float = 0.0005
+    initial_temperature: float = 0.02
+    final_temperature: float = 0.0002
     weights: ObjectiveWeights = field(default_factory=ObjectiveWeights)
 
     def __post_init__(self) -> None:

@@ -153,7 +153,7 @@ def gain_space(
     types: Sequence[str] | None = None,
     keys: Sequence[str] | None = None,
     bounds: Mapping[str, Sequence[float]] | None = None,
-    scale: float = 0.15,
+    scale: float = 0.25,
 ) -> GainSpace:
     """The parameters to tune for ``config``'s robot types.
 
