@@ -230,7 +230,9 @@ def canopen_scenario() -> dict[str, Any]:
         driver.open()
         driver.read(0.0)
         driver.activate(0.0)
-        reads = _can_cycles(driver, emulator, clock_s, frames, _CAN_KINDS, scale=3.0, between=between)
+        reads = _can_cycles(
+            driver, emulator, clock_s, frames, _CAN_KINDS, scale=3.0, between=between
+        )
     finally:
         driver.stop()
         driver.close()
@@ -270,7 +272,9 @@ def odrive_scenario() -> dict[str, Any]:
         _wait_for(lambda: _all_seen(driver))
         driver.read(0.0)
         driver.activate(0.0)
-        reads = _can_cycles(driver, emulator, clock_s, frames, _CAN_KINDS, scale=3.0, between=between)
+        reads = _can_cycles(
+            driver, emulator, clock_s, frames, _CAN_KINDS, scale=3.0, between=between
+        )
     finally:
         driver.stop()
         driver.close()
