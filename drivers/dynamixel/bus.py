@@ -59,9 +59,11 @@ from herdsman.drivers.dynamixel.control_table import (
 from herdsman.drivers.dynamixel.port import SerialPortHandler
 from herdsman.drivers.dynamixel.protocol import (
     BROADCAST_ID,
+    HEADER,
     Instruction,
     Packet,
     PacketParser,
+    crc16,
     encode_instruction,
     parse_fast_read_status,
     sync_read_parameters,
@@ -91,6 +93,19 @@ _GOAL_4: Final = struct.Struct("<Bi")
 _GOAL_2: Final = struct.Struct("<Bh")
 _NO_READING: Final = (0, 0, 0)
 _SYNC_HEADER: Final = struct.Struct("<HH")  # SYNC_WRITE: start address, data length
+# A FAST_SYNC_READ combined status from its first error byte on, one record per servo
+# (e-manual, Fast Sync Read): error, id, the 10-byte block, the segment's CRC.
+_FAST_RECORD: Final = np.dtype(
+    [
+        ("error", "u1"),
+        ("id", "u1"),
+        ("current", "<i2"),
+        ("velocity", "<i4"),
+        ("position", "<i4"),
+        ("crc", "<u2"),
+    ]
+)
+_STUFFING_PATTERN: Final = b"\xff\xff\xfd"
 _FLUSH_LIMIT_S: Final = 0.05  # longest wait for late replies to stop (see _flush_late_replies)
 
 _MODE_REGISTER: Final = {
@@ -111,6 +126,92 @@ STALL_TIME_S: Final = 0.5
 # Goals below this (rad/s) are "stand still": a servo holding zero cannot be stalled.
 _STALL_MIN_GOAL_RAD_S: Final = 0.5
 _STALL_FRACTION: Final = 0.2
+
+
+@dataclass(frozen=True, eq=False)
+class _SyncWritePlan:
+    """One SYNC_WRITE of a cycle's goals, framed once: only the goal values change.
+
+    Attributes:
+        slots: The slots whose goals it carries, in packet order.
+        records: ``id, value`` per slot as the packet carries them (ids filled in).
+        instruction_and_header: Instruction byte, start address and data length: the first
+            bytes of the body, before the records.
+        head: Header, broadcast id and LEN of the packet without byte stuffing.
+        head_crc: CRC-16 of ``head`` followed by ``instruction_and_header``.
+    """
+
+    slots: np.ndarray
+    records: np.ndarray
+    instruction_and_header: bytes
+    head: bytes
+    head_crc: int
+
+    @classmethod
+    def build(cls, ids: Sequence[int], slots: Sequence[int], address: int, size: int) -> Any:
+        """The plan of one goal register (``size`` bytes at ``address``) for ``slots``."""
+        records = np.zeros(
+            len(slots), dtype=[("id", "u1"), ("value", "<i4" if size == 4 else "<i2")]
+        )
+        records["id"] = [ids[slot] for slot in slots]
+        body = bytes((Instruction.SYNC_WRITE,)) + _SYNC_HEADER.pack(address, size)
+        length = len(body) + records.nbytes + 2  # instruction, parameters and CRC
+        head = HEADER + bytes((BROADCAST_ID, length & 0xFF, length >> 8))
+        return cls(
+            slots=np.asarray(slots, dtype=np.intp),
+            records=records,
+            instruction_and_header=body,
+            head=head,
+            head_crc=crc16(body, crc16(head)),
+        )
+
+    def packet(self, units: FloatArray) -> bytes:
+        """The stuffed, CRC'd packet with these goals (register values, whole numbers).
+
+        The same bytes :func:`~herdsman.drivers.dynamixel.protocol.encode_instruction` gives:
+        a body that needs byte stuffing (rare: ``FF FF FD`` among the values) is encoded by
+        it; any other is the precomputed head, the records and the CRC continued from
+        ``head_crc``.
+        """
+        records = self.records
+        records["value"] = units[self.slots]
+        values = records.tobytes()
+        body = self.instruction_and_header + values
+        if _STUFFING_PATTERN in body:
+            return encode_instruction(BROADCAST_ID, Instruction.SYNC_WRITE, body[1:])
+        return self.head + body + crc16(values, self.head_crc).to_bytes(2, "little")
+
+
+@dataclass(frozen=True, eq=False)
+class _ReadPlan:
+    """The cycle's read of some slots, built once: its packet, reply budget and ids.
+
+    Attributes:
+        slots: The slots read, in request order.
+        index: The same as an index array.
+        request: The whole instruction packet (FAST_SYNC_READ or SYNC_READ).
+        budget_ms: How long to wait for the replies.
+        ids: The servos' ids in request order, as bytes (a fast-read status lists them so).
+    """
+
+    slots: tuple[int, ...]
+    index: np.ndarray
+    request: bytes
+    budget_ms: float
+    ids: bytes
+
+
+def _fast_records(packet: Packet, count: int) -> np.ndarray | None:
+    """The per-servo records of a combined fast-read status, or ``None`` if it is not ``count``.
+
+    The parser strips the packet's CRC (the last record's) and has checked it: it covers
+    every byte, the records' own CRCs included, so they are not checked again.
+    """
+    parameters = packet.parameters
+    if packet.error is None or len(parameters) != _FAST_RECORD.itemsize * count - 3:
+        return None
+    stream = bytes((packet.error,)) + parameters + b"\x00\x00"
+    return np.frombuffer(stream, dtype=_FAST_RECORD)
 
 
 def open_port_handler(
@@ -217,6 +318,9 @@ class DynamixelBus(BusBase):
         self.late_reply_flushes = 0
         """Times the driver waited out late replies after an incomplete read."""
         self._late_replies_possible = False
+        # Per-cycle packets, built once per set of servos (see _goal_packets, _read_plan).
+        self._write_plans: dict[tuple[int, ...], list[_SyncWritePlan]] = {}
+        self._read_plans: dict[tuple[tuple[int, ...], bool], _ReadPlan] = {}
 
     # -- DeviceBus ----------------------------------------------------------------------
 
@@ -340,6 +444,9 @@ class DynamixelBus(BusBase):
             info.model.fields[_MODE_GOAL_ITEM[mode]]
             for info, mode in zip(infos, modes, strict=True)
         ]
+        # Models, limits or return delays may have changed (a re-arm re-identifies).
+        self._write_plans = {}
+        self._read_plans = {}
 
     def _identify(self, device_id: int) -> ServoInfo:
         """Ping and read the settings of one servo (with the bus's retries)."""
@@ -476,43 +583,19 @@ class DynamixelBus(BusBase):
         Raises:
             BusLostError: the port or socket is gone (pyserial's errors, ``OSError``).
         """
-        n = self.n_slots
-        raw: list[bytes | None] = [None] * n
-        errors = [0] * n
-        # A servo that missed missed_reads_to_fault reads in a row is given up on until it
-        # is re-armed: asking it every cycle would cost a timeout (and a flush) per cycle.
-        slots = [s for s in range(n) if self._misses[s] < self._settings.missed_reads_to_fault]
         if self._port is None:
             raise self._lost_error("port closed")
         try:
             with self._lock:
-                if not slots:
-                    pass
-                elif self._fast and not any(self._fault[s] for s in slots):
-                    if not self._fast_read(slots, raw, errors):
-                        self.fast_read_fallbacks += 1
-                        raw = [None] * n
-                        self._sync_read(slots, raw, errors)
-                else:
-                    self._sync_read(slots, raw, errors)
-                for slot in range(n):
-                    if (
-                        raw[slot] is not None
-                        and errors[slot] & _ALERT_BIT
-                        and not self._fault[slot]
-                    ):
+                units, ok, errors = self._read_present()
+                # An alert bit: read Hardware Error Status (in slot order).
+                for slot in np.flatnonzero(ok & ((errors & _ALERT_BIT) != 0)).tolist():
+                    if not self._fault[slot]:
                         self._check_hardware_error(slot)
         except self.transport_errors as err:
             if not self.is_transport_error(err):
                 raise
             raise self._lost_error(err) from err
-        ok = np.fromiter((data is not None for data in raw), dtype=bool, count=n)
-        # Unpack every reply in C, then scale whole arrays (missing slots read as 0 here and
-        # are marked ok = False: never passed on as values).
-        units = np.array(
-            [_PRESENT.unpack(data) if data is not None else _NO_READING for data in raw],
-            dtype=np.float64,
-        ).reshape(n, 3)
         effort = units[:, 0] * self._effort_n_m_per_unit
         velocity = units[:, 1] * self._velocity_rad_s_per_unit
         position = units[:, 2] * self._position_rad_per_tick
@@ -527,6 +610,77 @@ class DynamixelBus(BusBase):
             ok=ok,
             fault=tuple(self._fault),
         )
+
+    def _read_plan(self) -> _ReadPlan:
+        """The read of the servos still asked (lock held).
+
+        A servo that missed ``missed_reads_to_fault`` reads in a row is given up on until it
+        is re-armed: asking it every cycle would cost a timeout (and a flush) per cycle.
+        """
+        asked = self._misses < self._settings.missed_reads_to_fault
+        key = asked.tobytes()
+        plan = self._read_plans.get(key)
+        if plan is None:
+            slots = tuple(int(s) for s in np.flatnonzero(asked))
+            ids = bytes(self._ids[slot] for slot in slots)
+            fast = self._fast
+            instruction = Instruction.FAST_SYNC_READ if fast else Instruction.SYNC_READ
+            plan = _ReadPlan(
+                slots=slots,
+                index=np.asarray(slots, dtype=np.intp),
+                request=encode_instruction(
+                    BROADCAST_ID, instruction, sync_read_parameters(_READ_START, _READ_LENGTH, ids)
+                )
+                if slots
+                else b"",
+                budget_ms=self._reply_budget_ms(slots, fast=fast),
+                ids=ids,
+            )
+            self._read_plans[key] = plan
+        return plan
+
+    def _read_present(self) -> tuple[FloatArray, np.ndarray, np.ndarray]:
+        """Present current, velocity and position of every slot in register units (lock held).
+
+        Returns ``(units, ok, errors)``: an ``n × 3`` array (0 where ``ok`` is false: never
+        passed on as values), which slots answered, and each reply's error byte.
+        """
+        n = self.n_slots
+        plan = self._read_plan()
+        slots = plan.slots
+        raw: list[bytes | None] = [None] * n
+        error_bytes = [0] * n
+        if not slots:
+            pass
+        elif self._fast and not any(self._fault[s] for s in slots):
+            packet = self._fast_read_packet(plan)
+            records = None if packet is None else _fast_records(packet, len(slots))
+            if records is not None and records["id"].tobytes() == plan.ids:
+                # The usual cycle: every servo answered, in request order. Decoded as whole
+                # arrays straight from the packet.
+                units = np.zeros((n, 3))
+                ok = np.zeros(n, dtype=bool)
+                errors = np.zeros(n, dtype=np.int64)
+                index = plan.index
+                units[index, 0] = records["current"]
+                units[index, 1] = records["velocity"]
+                units[index, 2] = records["position"]
+                ok[index] = True
+                errors[index] = records["error"]
+                return units, ok, errors
+            if packet is None or not self._fast_entries(packet, slots, raw, error_bytes):
+                self.fast_read_fallbacks += 1
+                raw = [None] * n
+                self._sync_read(slots, raw, error_bytes)
+        else:
+            self._sync_read(slots, raw, error_bytes)
+        ok = np.fromiter((data is not None for data in raw), dtype=bool, count=n)
+        # Unpack every reply in C, then scale whole arrays (missing slots read as 0 here).
+        units = np.array(
+            [_PRESENT.unpack(data) if data is not None else _NO_READING for data in raw],
+            dtype=np.float64,
+        ).reshape(n, 3)
+        return units, ok, np.array(error_bytes, dtype=np.int64)
 
     def _supervise_stalls(self, velocity_rad_s: FloatArray, ok: np.ndarray, now_s: float) -> None:
         goal = self._goal_rad_s
@@ -558,11 +712,15 @@ class DynamixelBus(BusBase):
 
     def _send(self, instruction: Instruction, parameters: bytes | bytearray) -> None:
         """Broadcast one instruction packet, built (and byte-stuffed) by our codec."""
+        self._send_packet(encode_instruction(BROADCAST_ID, instruction, bytes(parameters)))
+
+    def _send_packet(self, packet: bytes) -> None:
+        """Put one whole instruction packet on the line (lock held)."""
         port = self._port
         if self._late_replies_possible:
             self._flush_late_replies()
         port.clearPort()
-        port.writePort(encode_instruction(BROADCAST_ID, instruction, bytes(parameters)))
+        port.writePort(packet)
 
     def _flush_late_replies(self) -> None:
         """Discard replies that come in after a read gave up on them (lock held).
@@ -610,10 +768,16 @@ class DynamixelBus(BusBase):
     def _sync_read(self, slots: Sequence[int], raw: list[bytes | None], errors: list[int]) -> None:
         ids = [self._ids[slot] for slot in slots]
         slot_of = {self._ids[slot]: slot for slot in slots}
-        self._send(Instruction.SYNC_READ, sync_read_parameters(_READ_START, _READ_LENGTH, ids))
-        # The budget counts each servo's Return Delay Time (the SDK's timeout does not:
-        # at 500 µs × 24 servos the delays are longer than the bytes).
-        for packet in self._receive(len(ids), self._reply_budget_ms(slots, fast=False)):
+        plan = self._read_plan()
+        if not self._fast and plan.slots == tuple(slots):
+            self._send_packet(plan.request)  # the same packet, built once
+            budget_ms = plan.budget_ms
+        else:
+            self._send(Instruction.SYNC_READ, sync_read_parameters(_READ_START, _READ_LENGTH, ids))
+            # The budget counts each servo's Return Delay Time (the SDK's timeout does not:
+            # at 500 µs × 24 servos the delays are longer than the bytes).
+            budget_ms = self._reply_budget_ms(slots, fast=False)
+        for packet in self._receive(len(ids), budget_ms):
             slot = slot_of.get(packet.device_id)
             if slot is None or raw[slot] is not None or len(packet.parameters) != _READ_LENGTH:
                 continue
@@ -639,19 +803,28 @@ class DynamixelBus(BusBase):
         latency_ms = float(self._port.latency_timer_ms)
         return reply_bytes * byte_ms + delay_us / 1000.0 + 2.0 * latency_ms + 2.0
 
-    def _fast_read(self, slots: Sequence[int], raw: list[bytes | None], errors: list[int]) -> bool:
-        n = len(slots)
-        ids = [self._ids[slot] for slot in slots]
-        self._send(Instruction.FAST_SYNC_READ, sync_read_parameters(_READ_START, _READ_LENGTH, ids))
+    def _fast_read_packet(self, plan: _ReadPlan) -> Packet | None:
+        """Send the plan's FAST_SYNC_READ; its combined status, or ``None`` (lock held)."""
+        self._send_packet(plan.request)
         # One combined status; a missing servo leaves it short, and the parser never
         # completes it: the read times out and the caller falls back to SYNC_READ.
-        packets = self._receive(1, self._reply_budget_ms(slots, fast=True))
+        packets = self._receive(1, plan.budget_ms)
         if not packets or not packets[0].is_fast_read_status:
-            return False
+            return None
+        return packets[0]
+
+    def _fast_entries(
+        self,
+        packet: Packet,
+        slots: Sequence[int],
+        raw: list[bytes | None],
+        errors: list[int],
+    ) -> bool:
+        """Split a combined status by id into ``raw`` and ``errors``; whether all answered."""
         try:
             # The parser checked the packet's final CRC, which covers the segments' own.
             entries = parse_fast_read_status(
-                packets[0], [_READ_LENGTH] * n, check_segment_crcs=False
+                packet, [_READ_LENGTH] * len(slots), check_segment_crcs=False
             )
         except ValueError:
             return False
@@ -687,13 +860,30 @@ class DynamixelBus(BusBase):
                 if self._watchdog_may_have_tripped(now_s):
                     self._rearm_watchdogs()
                 units = self._goal_array(kind, goal)
-                live = [s for s in range(self.n_slots) if not (self._stopped[s] or self._fault[s])]
-                self._sync_write_goals(live, units)
+                for plan in self._goal_plans():
+                    self._send_packet(plan.packet(units))
         except self.transport_errors as err:
             if not self.is_transport_error(err):
                 raise
             raise self._lost_error(err) from err
         self._last_write_s = now_s
+
+    def _goal_plans(self) -> list[_SyncWritePlan]:
+        """The SYNC_WRITE plans of the servos that take goals now (stopped and faulted don't)."""
+        key = self._stopped.tobytes() + bytes(map(bool, self._fault))
+        plans = self._write_plans.get(key)
+        if plans is None:
+            live = [s for s in range(self.n_slots) if not (self._stopped[s] or self._fault[s])]
+            groups: dict[tuple[int, int], list[int]] = {}
+            for slot in live:
+                field = self._goal_field[slot]
+                groups.setdefault((field.address, field.size), []).append(slot)
+            plans = [
+                _SyncWritePlan.build(self._ids, slots, address, size)
+                for (address, size), slots in groups.items()
+            ]
+            self._write_plans[key] = plans
+        return plans
 
     def _sync_write_goals(self, slots: Sequence[int], units: FloatArray) -> None:
         """One SYNC_WRITE per goal register among ``slots`` (lock held)."""
