@@ -148,7 +148,9 @@ class _SyncWritePlan:
     head_crc: int
 
     @classmethod
-    def build(cls, ids: Sequence[int], slots: Sequence[int], address: int, size: int) -> Any:
+    def build(
+        cls, ids: Sequence[int], slots: Sequence[int], address: int, size: int
+    ) -> _SyncWritePlan:
         """The plan of one goal register (``size`` bytes at ``address``) for ``slots``."""
         records = np.zeros(
             len(slots), dtype=[("id", "u1"), ("value", "<i4" if size == 4 else "<i2")]
@@ -319,8 +321,8 @@ class DynamixelBus(BusBase):
         """Times the driver waited out late replies after an incomplete read."""
         self._late_replies_possible = False
         # Per-cycle packets, built once per set of servos (see _goal_packets, _read_plan).
-        self._write_plans: dict[tuple[int, ...], list[_SyncWritePlan]] = {}
-        self._read_plans: dict[tuple[tuple[int, ...], bool], _ReadPlan] = {}
+        self._write_plans: dict[bytes, list[_SyncWritePlan]] = {}
+        self._read_plans: dict[bytes, _ReadPlan] = {}
 
     # -- DeviceBus ----------------------------------------------------------------------
 
