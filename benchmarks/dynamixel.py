@@ -20,9 +20,18 @@ Printed per case (JSON lines):
 * ``achieved_hz_without_emulator``: the same with the emulator's CPU time subtracted; it
   can read above the limit, because the emulator partly computes while the previous
   packet is still on the (modelled) wire;
-* ``driver_cpu_us``: the driver's CPU time per cycle, measured with replies instant (wire
-  time off), the emulator's time taken out; ``driver_cpu_fraction_of_wire``: that over the
-  cycle's wire time (target ≤ 0.10 at 1 Mbps);
+* ``driver_cpu_us``: the driver's time per cycle (median) against a *replaying* port: each
+  request is answered at once with the bytes the emulator gave for that request (recorded
+  in a warm-up), so no emulator work is in it at all, only the driver, dynamixel-sdk's
+  ``PortHandler`` and a port that hands bytes over; ``driver_cpu_fraction_of_wire``: that
+  over the cycle's wire time (target ≤ 0.10);
+* ``driver_cpu_us_emulator_subtracted``: the same cycle against the emulator with replies
+  instant (wire time off), the emulator's own time (its time step and its answer) taken
+  out, mean; the in-process port's bookkeeping stays in;
+* ``transport_floor_us``: the same run's baseline: the same packets (prebuilt) written and
+  the same replies read through the same ``PortHandler`` and replaying port, with no
+  driver; ``driver_cpu_to_floor``: ``driver_cpu_us`` over it (1.0 would be a driver that
+  costs nothing beyond moving the bytes);
 * ``table_hz``: the figure of the table in buses.md (4-byte reads, SYNC_READ), for scale.
 
 Run: ``python benchmarks/dynamixel.py [--cycles 400] [--plain-sync-read]``
@@ -32,8 +41,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +99,17 @@ def wire_time_s(n: int, baud: int, rdt_us: float, *, fast: bool) -> float:
     return (write + request + reply) * 10.0 / baud + delays * rdt_us * 1e-6
 
 
-def _bus(n: int, baud: int, rdt_us: float, *, wire_time: bool, fast: bool) -> tuple[Any, Any]:
+def _bus(
+    n: int,
+    baud: int,
+    rdt_us: float,
+    *,
+    wire_time: bool,
+    fast: bool,
+    clock: Any = time.perf_counter,
+) -> tuple[Any, Any]:
+    """The driver open and active on ``n`` emulated servos; the emulator's time is counted
+    in the returned one-element list, on ``clock``."""
     model = model_by_name("XM430-W350")
     servos = [
         EmulatedServo(i + 1, model, baud_rate_bps=baud, return_delay_time_s=rdt_us * 1e-6)
@@ -100,13 +121,25 @@ def _bus(n: int, baud: int, rdt_us: float, *, wire_time: bool, fast: bool) -> tu
     respond = chain.respond
 
     def timed_respond(*args: Any, **kwargs: Any) -> Any:
-        start = time.perf_counter()
+        start = clock()
         try:
             return respond(*args, **kwargs)
         finally:
-            emulator_s[0] += time.perf_counter() - start
+            emulator_s[0] += clock() - start
 
     chain.respond = timed_respond  # type: ignore[method-assign]
+    advance = chain.advance
+
+    def timed_advance(*args: Any, **kwargs: Any) -> Any:
+        # The emulated servos' time step (the port advances them before every request):
+        # emulator work, not the driver's.
+        start = clock()
+        try:
+            return advance(*args, **kwargs)
+        finally:
+            emulator_s[0] += clock() - start
+
+    chain.advance = timed_advance  # type: ignore[method-assign]
     config = BusConfig(
         name="bench",
         protocol="dynamixel",
@@ -125,22 +158,133 @@ def _bus(n: int, baud: int, rdt_us: float, *, wire_time: bool, fast: bool) -> tu
     return bus, emulator_s
 
 
-def _measure(bus: Any, emulator_s: list[float], n: int, cycles: int) -> tuple[float, float]:
-    """(wall seconds per cycle, the same with the emulator's CPU time taken out)."""
+def _measure(
+    bus: Any, emulator_s: list[float], n: int, cycles: int, *, clock: Any = time.perf_counter
+) -> tuple[float, float]:
+    """(seconds per cycle on ``clock``, the same with the emulator's time taken out)."""
     kind = np.full(n, GoalKind.VELOCITY, dtype=np.int8)
     goal = np.linspace(-2.0, 2.0, n)
     for _ in range(20):  # warm-up
         bus.write(kind, goal, 0.0)
         bus.read(0.0)
     emulator_s[0] = 0.0
-    wall0 = time.perf_counter()
+    wall0 = clock()
     for _ in range(cycles):
         bus.write(kind, goal, 0.0)
         sample = bus.read(0.0)
         if not sample.ok.all():
             raise RuntimeError("a servo did not answer during the benchmark")
-    wall = time.perf_counter() - wall0
+    wall = clock() - wall0
     return wall / cycles, (wall - emulator_s[0]) / cycles
+
+
+class ReplayingSerial:
+    """A serial-like port that answers each request with the emulator's recorded reply.
+
+    While :attr:`recording`, requests go to ``inner`` (the emulator's in-process port) and
+    the reply bytes are kept per request kind (id, length and instruction: a cycle's
+    SYNC_WRITE, FAST_SYNC_READ or SYNC_READ); afterwards every request is answered at once
+    with those bytes and the emulator is not run at all.
+    """
+
+    def __init__(self, inner: InProcessSerial) -> None:
+        self.inner = inner
+        self.recording = True
+        self.port = "replay"
+        self.baudrate = inner.baudrate
+        self.timeout: float | None = 0.0
+        self.is_open = True
+        self._replies: dict[bytes, bytes] = {}
+        self._received = bytearray()
+
+    def open(self) -> None:
+        """Nothing to open."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+    def write(self, data: bytes | bytearray | Iterable[int]) -> int:
+        """Answer ``data`` (record the emulator's answer first while recording)."""
+        payload = bytes(data)
+        key = payload[4:8]
+        if self.recording:
+            self.inner.write(payload)
+            self._replies[key] = self.inner.read(1 << 16)
+        self._received += self._replies.get(key, b"")
+        return len(payload)
+
+    def read(self, size: int = 1) -> bytes:
+        """Up to ``size`` bytes of the replies."""
+        chunk = bytes(self._received[:size])
+        del self._received[:size]
+        return chunk
+
+    @property
+    def in_waiting(self) -> int:
+        """Bytes not read yet."""
+        return len(self._received)
+
+    def reset_input_buffer(self) -> None:
+        """Drop what was not read."""
+        self._received.clear()
+
+    def reset_output_buffer(self) -> None:
+        """Nothing is buffered."""
+
+    def flush(self) -> None:
+        """Nothing is buffered."""
+
+
+def _replayed_cycle_s(
+    n: int, baud: int, rdt_us: float, *, fast: bool, cycles: int
+) -> tuple[float, float]:
+    """(driver CPU seconds per cycle, transport floor per cycle), medians, replaying port."""
+    bus, _ = _bus(n, baud, rdt_us, wire_time=False, fast=fast)
+    replay = ReplayingSerial(bus._port.ser)
+    bus._port.ser = replay
+    kind = np.full(n, GoalKind.VELOCITY, dtype=np.int8)
+    goal = np.linspace(-2.0, 2.0, n)
+    written: list[bytes] = []
+    write = replay.write
+
+    def keep(data: Any) -> int:
+        written.append(bytes(data))
+        return write(data)
+
+    replay.write = keep  # type: ignore[method-assign]
+    for _ in range(20):  # warm-up, recording the emulator's replies
+        bus.write(kind, goal, 0.0)
+        if not bus.read(0.0).ok.all():
+            raise RuntimeError("a servo did not answer during the benchmark")
+    replay.recording = False
+    replay.write = write  # type: ignore[method-assign]
+    requests = written[-2:]  # the last cycle's SYNC_WRITE and read request
+    reply_bytes = len(replay._replies[requests[1][4:8]])
+    clock = time.thread_time  # CPU time: other processes on the machine do not count
+    samples = []
+    for _ in range(cycles):
+        start = clock()
+        bus.write(kind, goal, 0.0)
+        bus.read(0.0)
+        samples.append(clock() - start)
+    port = bus._port
+    floor = []
+    for _ in range(cycles):
+        start = clock()
+        for request in requests:
+            port.clearPort()
+            port.writePort(request)
+        port.setPacketTimeoutMillis(10.0)
+        got = 0
+        while got < reply_bytes:
+            available = port.getBytesAvailable()
+            if available:
+                got += len(port.readPort(available))
+            elif port.isPacketTimeout():
+                raise RuntimeError("the replaying port gave no reply")
+        floor.append(clock() - start)
+    bus.close()
+    return statistics.median(samples), statistics.median(floor)
 
 
 def main() -> None:
@@ -157,10 +301,13 @@ def main() -> None:
             cycle_s, cycle_without_emulator_s = _measure(bus, emulator_s, n, args.cycles)
             used_fast = bus.uses_fast_sync_read
             bus.close()
-            # CPU of the driver: the same cycle with replies instant (no wire to wait for).
-            bus, emulator_s = _bus(n, baud, rdt_us, wire_time=False, fast=fast)
-            _, instant_s = _measure(bus, emulator_s, n, args.cycles)
+            # CPU of the driver: the same cycle with replies instant (no wire to wait for),
+            # CPU time (this thread's), so that other processes on the machine do not count.
+            cpu = time.thread_time
+            bus, emulator_s = _bus(n, baud, rdt_us, wire_time=False, fast=fast, clock=cpu)
+            _, instant_s = _measure(bus, emulator_s, n, args.cycles, clock=cpu)
             bus.close()
+            driver_s, floor_s = _replayed_cycle_s(n, baud, rdt_us, fast=fast, cycles=args.cycles)
             wire_s = wire_time_s(n, baud, rdt_us, fast=used_fast)
             print(
                 json.dumps(
@@ -173,8 +320,14 @@ def main() -> None:
                         "achieved_hz": round(1.0 / cycle_s, 1),
                         "fraction_of_wire_limit": round(wire_s / cycle_s, 3),
                         "achieved_hz_without_emulator": round(1.0 / cycle_without_emulator_s, 1),
-                        "driver_cpu_us": round(instant_s * 1e6, 1),
-                        "driver_cpu_fraction_of_wire": round(instant_s / wire_s, 3),
+                        "driver_cpu_us": round(driver_s * 1e6, 1),
+                        "driver_cpu_fraction_of_wire": round(driver_s / wire_s, 3),
+                        "driver_cpu_us_emulator_subtracted": round(instant_s * 1e6, 1),
+                        "driver_cpu_fraction_of_wire_emulator_subtracted": round(
+                            instant_s / wire_s, 3
+                        ),
+                        "transport_floor_us": round(floor_s * 1e6, 1),
+                        "driver_cpu_to_floor": round(driver_s / floor_s, 2),
                         "table_hz": TABLE_HZ.get((n, baud, rdt_us)),
                     }
                 ),
