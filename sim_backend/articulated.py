@@ -147,6 +147,7 @@ from herdsman.sim_backend.faults import (
     checked_robot_index,
     resolve_scheduled_faults,
 )
+from herdsman.sim_backend.terrain import height_grid, load_heights, start_heights_m
 
 __all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
 
@@ -266,14 +267,21 @@ class ArticulatedPlant(FaultingPlant):
         n = spec.n_robots
         self._rng = np.random.default_rng(setup.seed)
         position = setup.initial_position_world_m.astype(np.float64, copy=True)
-        # The ground is the plane z = 0 (no terrain yet): a course's elevation is for
-        # navigation only, so every robot stands on the plane below its start point.
-        position[:, 2] = 0.0
         yaw = setup.initial_yaw_rad.astype(np.float64, copy=True)
         if options.initial_position_noise_m > 0.0:
             position[:, :2] += self._rng.normal(0.0, options.initial_position_noise_m, (n, 2))
         if options.initial_yaw_noise_rad > 0.0:
             yaw += self._rng.normal(0.0, options.initial_yaw_noise_rad, n)
+        # Every robot stands on the ground below its start point: the level plane, or the
+        # highest point of the terrain under its footprint.
+        grid = height_grid(setup.terrain)
+        level_m = 0.0
+        if grid is not None:
+            position[:, 2] = start_heights_m(grid, position[:, :2], spec.radius_m)
+        else:
+            if setup.terrain is not None and setup.terrain.level_height_m is not None:
+                level_m = setup.terrain.level_height_m
+            position[:, 2] = level_m
         robot_rngs = self._rng.spawn(n)
         fragments = [
             self._characters[robot.model].fragment(
@@ -295,11 +303,15 @@ class ArticulatedPlant(FaultingPlant):
                 solver_iterations=options.solver_iterations,
                 explicit_damping=explicit,
             ),
+            terrain=grid,
+            level_m=level_m,
         )
         try:
             model = mujoco.MjModel.from_xml_string(xml)
         except ValueError as err:
             raise SpecError(f"MuJoCo refused the group's model: {err}") from err
+        if grid is not None:
+            load_heights(model, grid)
         if explicit and not explicit_damping_is_accurate(model):
             # A character's claim the model does not bear out: integrate implicitly.
             model.opt.integrator = int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)

@@ -20,6 +20,7 @@ from herdsman.sim_backend.characters.base import (
     COLLISION_ROBOT,
     CharacterFragment,
 )
+from herdsman.sim_backend.terrain import HeightGrid, ground_mjcf
 
 GROUND_FRICTION: Final = (1.0, 0.005, 0.0001)
 """Sliding, torsional and rolling friction of the ground (MuJoCo's defaults, as for dry
@@ -52,8 +53,18 @@ def _fmt(value: float) -> str:
     return repr(float(value))
 
 
-def group_mjcf(fragments: Sequence[CharacterFragment], options: PhysicsOptions) -> str:
+def group_mjcf(
+    fragments: Sequence[CharacterFragment],
+    options: PhysicsOptions,
+    *,
+    terrain: HeightGrid | None = None,
+    level_m: float = 0.0,
+) -> str:
     """One MJCF document with the ground and every fragment.
+
+    The ground is the plane z = ``level_m``, or with a ``terrain`` its height field
+    (:func:`herdsman.sim_backend.terrain.ground_mjcf`; the heights are written into the
+    compiled model by :func:`herdsman.sim_backend.terrain.load_heights`).
 
     The integrator is ``implicitfast`` (velocity-dependent actuator forces, the wheels'
     velocity servos, are integrated implicitly, so stiff servos stay stable at 1–2 ms), or
@@ -67,6 +78,8 @@ def group_mjcf(fragments: Sequence[CharacterFragment], options: PhysicsOptions) 
     Args:
         fragments: One fragment per robot, in robot order.
         options: Global settings.
+        terrain: The height grid of a course with elevation, or None for a plane.
+        level_m: Height of the plane (m), without a terrain.
 
     Returns:
         The document as a string.
@@ -89,10 +102,14 @@ def group_mjcf(fragments: Sequence[CharacterFragment], options: PhysicsOptions) 
         "tendon": [fragment.tendon_xml for fragment in fragments],
     }
     ground_friction = " ".join(_fmt(value) for value in GROUND_FRICTION)
-    ground = (
-        f'<geom name="ground" type="plane" size="0 0 1" friction="{ground_friction}" '
-        f'contype="{COLLISION_GROUND}" conaffinity="{COLLISION_GROUND | COLLISION_ROBOT}"/>'
+    asset, ground = ground_mjcf(
+        terrain,
+        friction=ground_friction,
+        contype=COLLISION_GROUND,
+        conaffinity=COLLISION_GROUND | COLLISION_ROBOT,
     )
+    if terrain is None and level_m != 0.0:
+        ground = ground.replace('size="0 0 1"', f'size="0 0 1" pos="0 0 {_fmt(level_m)}"')
     integrator = "Euler" if options.explicit_damping else "implicitfast"
     flags = '<flag eulerdamp="disable"/>' if options.explicit_damping else ""
     parts = [
@@ -104,6 +121,8 @@ def group_mjcf(fragments: Sequence[CharacterFragment], options: PhysicsOptions) 
     ]
     if defaults:
         parts += ["<default>", *defaults, "</default>"]
+    if asset:
+        parts += ["<asset>", asset, "</asset>"]
     parts += ["<worldbody>", ground, *sections.pop("worldbody"), "</worldbody>"]
     for name, texts in sections.items():
         body = [text for text in texts if text.strip()]

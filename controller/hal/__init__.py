@@ -22,7 +22,13 @@ if TYPE_CHECKING:
         LifecycleError,
         SpecError,
     )
-    from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState, Plant, PlantSetup
+    from herdsman.controller.hal.plant import (
+        LifecyclePlant,
+        LifecycleState,
+        Plant,
+        PlantSetup,
+        Terrain,
+    )
     from herdsman.controller.hal.registry import (
         available_backends,
         create_plant,
@@ -69,6 +75,7 @@ _MODULE_OF: dict[str, str] = {
     "PlantState": "types",
     "RobotSpec": "types",
     "SpecError": "errors",
+    "Terrain": "plant",
     "available_backends": "registry",
     "create_plant": "registry",
     "filter_commands": "safety",
@@ -100,6 +107,7 @@ __all__ = [
     "PlantState",
     "RobotSpec",
     "SpecError",
+    "Terrain",
     "available_backends",
     "create_plant",
     "filter_commands",

@@ -76,6 +76,7 @@ def split_setup(
         physics_step_s=setup.physics_step_s,
         options=options,
         scheduled_faults=scheduled_faults,
+        terrain=setup.terrain,
     )
 
 

@@ -57,6 +57,57 @@ _CONFIGURED = (LifecycleState.INACTIVE, LifecycleState.ACTIVE)
 
 
 @dataclass(frozen=True, kw_only=True)
+class Terrain:
+    """The ground of a course with elevation, for the simulated plants to build.
+
+    The ground's height at a point is the elevation of the course's centre line at that
+    point's nearest centre-line point (so it is constant across the road and follows the
+    road's profile along it), blended smoothly into the surroundings; a simulated plant
+    turns it into its ground (the MuJoCo plant: a height field; the reduced-order plant:
+    heights and slopes). Side-by-side copies of a scenario each get a copy of the ground.
+
+    Attributes:
+        course_points_xyz_m: (M, 3) control points of the course's centre line (x, y,
+            elevation z), as :class:`~herdsman.controller.navigation.path.CatmullRomPath`
+            takes them.
+        closed: Whether the course is a loop.
+        half_width_m: Distance from the centre line to either edge of the road (m).
+        copies_offset_xy_m: (K, 2) where each copy of the ground lies (m); one copy at
+            the origin by default.
+    """
+
+    course_points_xyz_m: FloatArray
+    closed: bool
+    half_width_m: float
+    copies_offset_xy_m: FloatArray = field(default_factory=lambda: np.zeros((1, 2)))
+
+    def __post_init__(self) -> None:
+        points = np.array(self.course_points_xyz_m, dtype=np.float64)
+        offsets = np.array(self.copies_offset_xy_m, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
+            raise SpecError(f"terrain points must be a finite (M, 3) array, got {points.shape}")
+        if offsets.ndim != 2 or offsets.shape[1] != 2 or not len(offsets):
+            raise SpecError(f"terrain copies must be a (K, 2) array, got {offsets.shape}")
+        if not np.isfinite(offsets).all():
+            raise SpecError("terrain copies must be finite")
+        if not (math.isfinite(self.half_width_m) and self.half_width_m > 0.0):
+            raise SpecError(f"terrain half width must be positive, got {self.half_width_m}")
+        points.setflags(write=False)
+        offsets.setflags(write=False)
+        object.__setattr__(self, "course_points_xyz_m", points)
+        object.__setattr__(self, "copies_offset_xy_m", offsets)
+
+    @property
+    def level_height_m(self) -> float | None:
+        """The ground's height when every control point has the same elevation, else None.
+
+        Such a ground is a level plane: plants keep their flat ground for it.
+        """
+        z = self.course_points_xyz_m[:, 2]
+        return float(z[0]) if bool(np.all(z == z[0])) else None
+
+
+@dataclass(frozen=True, kw_only=True)
 class PlantSetup:
     """What a backend needs besides the spec to build a plant.
 
@@ -70,6 +121,8 @@ class PlantSetup:
             same keys, which the backend validates with :meth:`options_as`.
         scheduled_faults: Robots that fail at given plant times (``[[faults]]``), for
             backends that simulate faults.
+        terrain: The ground of a course with elevation, for simulated backends; None: the
+            level plane z = 0.
     """
 
     initial_position_world_m: FloatArray
@@ -78,6 +131,7 @@ class PlantSetup:
     physics_step_s: float = 0.005
     options: BackendOptions | Mapping[str, Any] = field(default_factory=dict)
     scheduled_faults: tuple[ScheduledFault, ...] = ()
+    terrain: Terrain | None = None
 
     def options_as(self, model: type[_Options]) -> _Options:
         """The options as the backend's model ``model``, validated.
