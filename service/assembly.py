@@ -19,7 +19,7 @@ from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, Schedule
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
 from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
 from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
-from herdsman.controller.hal.plant import Plant, PlantSetup
+from herdsman.controller.hal.plant import Plant, PlantSetup, Terrain
 from herdsman.controller.hal.registry import create_plant
 from herdsman.controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
 from herdsman.controller.locomotion import LocomotionController
@@ -315,6 +315,21 @@ def course_path(config: TeamConfig) -> CatmullRomPath:
         raise AssemblyError(f"course {course.name!r}: {err}") from err
 
 
+def course_terrain(config: TeamConfig) -> Terrain | None:
+    """The ground of a course with elevation, or None for a flat one (every z is 0).
+
+    Simulated plants build their ground from it (the MuJoCo plant a height field, the
+    reduced-order plant heights and slopes); a flat course keeps the plane z = 0.
+    """
+    course = config.course
+    points = np.asarray(course.points_xyz_m(), dtype=np.float64)
+    if not np.any(points[:, 2]):
+        return None
+    return Terrain(
+        course_points_xyz_m=points, closed=course.closed, half_width_m=course.half_width_m
+    )
+
+
 def team_obstacles(config: TeamConfig) -> Obstacles:
     """The team file's ``[[obstacles]]`` as controller obstacles.
 
@@ -425,6 +440,7 @@ def assemble(config: TeamConfig) -> Team:
         physics_step_s=config.rates.physics_step_s,
         options=parts[0].options if len(parts) == 1 else {},
         scheduled_faults=parts[0].scheduled_faults if len(parts) == 1 else (),
+        terrain=course_terrain(config),
     )
     rates = LoopRates(navigation_hz=config.rates.navigation_hz, control_hz=config.rates.control_hz)
     return Team(

@@ -172,12 +172,19 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     spec = build_spec(robots)
     options = first.parts[0].options
     part = BackendPart(first.parts[0].backend, np.arange(start, dtype=np.intp), options, ())
+    terrain = first.setup.terrain
+    if terrain is not None:
+        # Every scenario rides its own copy of the course's ground.
+        terrain = dataclasses.replace(
+            terrain, copies_offset_xy_m=np.array([offset[0] for offset in offsets])
+        )
     setup = dataclasses.replace(
         first.setup,
         initial_position_world_m=np.concatenate(positions),
         initial_yaw_rad=np.concatenate(yaws),
         options=options,
         scheduled_faults=(),
+        terrain=terrain,
     )
     robot_gains = tuple(
         team.config.types[robot.robot_type].gains for team in teams for robot in team.spec.robots

@@ -16,6 +16,7 @@ from herdsman.sim_backend.reduced_order.diff_drive_kernels import (
     _half_angle_series_of,
 )
 from herdsman.sim_backend.reduced_order.group import (
+    _VELOCITY_CODE,
     _ModelGroup,
     _PlantRecords,
     _rotate,
@@ -24,7 +25,7 @@ from herdsman.sim_backend.reduced_order.group import (
     _StepCoefficients,
     _take_commands_kernel,
 )
-from herdsman.sim_backend.reduced_order.options import ROLLING_DAMPING_1_S
+from herdsman.sim_backend.reduced_order.options import GRAVITY_M_S2, ROLLING_DAMPING_1_S
 
 _NO_NOISE: Final = np.zeros((2, 1))
 """Stands in for the noise array of a step without noise (never read)."""
@@ -171,6 +172,9 @@ class _DiffDriveGroup(_ModelGroup):
         force_n = (self.effort_goal[0] + self.effort_goal[1]) * self._per_wheel_radius
         yaw_torque_n_m = (self.effort_goal[1] - self.effort_goal[0]) * half_track_m / radius_m
         accel_m_s2 = force_n / self.mass_kg - ROLLING_DAMPING_1_S * speed_before_m_s
+        if self.terrain is not None:
+            # Uphill, gravity pulls back along the track: the torque must supply it.
+            accel_m_s2 -= GRAVITY_M_S2 * self.sin_slope()
         yaw_accel_rad_s2 = (
             yaw_torque_n_m / self.yaw_inertia_kg_m2 - ROLLING_DAMPING_1_S * yaw_rate_before_rad_s
         )
@@ -291,6 +295,22 @@ class _DiffDriveGroup(_ModelGroup):
         self._yaw_rate_before_rad_s = yaw_rate_before_rad_s
         self.speed_m_s = speed_m_s
         self.yaw_rate_rad_s = yaw_rate_rad_s
+
+    def sin_slope(self) -> FloatArray:
+        """(M,) sin θ of the ground's slope along each robot's heading (uphill > 0)."""
+        assert self.terrain is not None
+        dh_dx, dh_dy = self.terrain.slope_at(self.x_m, self.y_m)
+        rise = dh_dx * self.heading_cos + dh_dy * self.heading_sin
+        sine: FloatArray = rise / np.sqrt(1.0 + rise * rise)
+        return sine
+
+    def add_gravity_efforts(self, joint_effort: FloatArray) -> None:
+        """Each wheel in VELOCITY mode supplies half of m g sin θ at its rim: (m r / 2) g sin θ."""
+        torque_n_m = self._half_torque_per_accel * (GRAVITY_M_S2 * self.sin_slope())
+        for side in (0, 1):
+            velocity = self._mode_pairs[:, side] == _VELOCITY_CODE
+            index = np.asarray(2 * self.robots + side)[velocity]
+            joint_effort[index] += torque_n_m[velocity]
 
     def _read_kernel(self, records: _PlantRecords, out: _StateArrays) -> None:
         _diff_drive_read_kernel(

@@ -24,6 +24,7 @@ from herdsman.controller.hal.types import (
     PlantSpec,
     compact_index,
 )
+from herdsman.sim_backend.terrain import HeightGrid
 
 Index = slice | IntArray
 """Robots or joints of one model: a slice when they are evenly spaced (fast), else indices."""
@@ -356,6 +357,25 @@ class _ModelGroup(abc.ABC):
         self._heading_renormalised = False
         # Whether x_m and y_m are views of the plant-wide arrays (see bind_positions).
         self._positions_bound = False
+        # The ground's heights and slopes, for a course with elevation (see set_terrain).
+        self.terrain: HeightGrid | None = None
+
+    def set_terrain(self, grid: HeightGrid | None) -> None:
+        """Stand on ``grid`` (a course with elevation), or on level ground (None)."""
+        self.terrain = grid
+
+    @abc.abstractmethod
+    def add_gravity_efforts(self, joint_effort: FloatArray) -> None:
+        """Add to a read's efforts what the drives supply against gravity on a slope.
+
+        For the joints in VELOCITY mode, whose efforts are the inverse dynamics of the
+        velocity loop (``m (dv/dt + c v)``), the term ``m g sin θ`` of holding the speed on
+        the slope (split over the joints as the inverse dynamics is). Call only with a
+        terrain.
+
+        Args:
+            joint_effort: (J,) the read's joint efforts, modified in place.
+        """
 
     def bind_positions(self, plant_x_m: FloatArray, plant_y_m: FloatArray) -> None:
         """Keep the positions in the plant-wide arrays when the group's rows allow it.

@@ -19,6 +19,8 @@ from herdsman.controller.robot_models import (
 
 ROLLING_DAMPING_1_S: Final = 0.5
 """Linear rolling damping ``c`` (1/s) in EFFORT mode: free rolling speed decays as e^(−c t)."""
+GRAVITY_M_S2: Final = 9.81
+"""Gravitational acceleration g (m/s²) of the slope term on a course with elevation."""
 HEADING_MIN_SPEED_M_S: Final = 0.01
 """Below this speed a point mass keeps its heading (it has no direction of travel)."""
 

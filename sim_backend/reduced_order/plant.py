@@ -24,6 +24,7 @@ from herdsman.sim_backend.reduced_order.diff_drive import _DiffDriveGroup
 from herdsman.sim_backend.reduced_order.group import _ModelGroup, _PlantRecords, _StateArrays
 from herdsman.sim_backend.reduced_order.options import _STEP_TOLERANCE, _check_spec
 from herdsman.sim_backend.reduced_order.point_mass import _PointMassGroup
+from herdsman.sim_backend.terrain import HeightGrid, height_grid
 
 
 class ReducedOrderPlant(FaultingPlant):
@@ -99,6 +100,7 @@ class ReducedOrderPlant(FaultingPlant):
         self._x_m = np.zeros(n)
         self._y_m = np.zeros(n)
         self._z_m = np.zeros(n)
+        self._grid: HeightGrid | None = None  # the ground of a course with elevation
         self._faulted_joints = np.zeros(0, dtype=np.intp)  # joints of FAULT robots
         self._contacts = self._make_contact_tracker(spec)
         self.contact_events = 0
@@ -118,10 +120,13 @@ class ReducedOrderPlant(FaultingPlant):
         self._y_m = initial[:, 1].astype(np.float64, copy=True)
         self._z_m = initial[:, 2].astype(np.float64, copy=True)
         yaw_rad = np.asarray(self._setup.initial_yaw_rad, dtype=np.float64)
+        self._grid = height_grid(self._setup.terrain)
         for group in self._groups:
             rows = group.robots
             group.bind_positions(self._x_m, self._y_m)
             group.reset(self._x_m[rows], self._y_m[rows], yaw_rad[rows])
+            group.set_terrain(self._grid)
+        self._follow_ground()
         self._check_contacts()
         self._fire_due_faults(self._time_s)
 
@@ -163,6 +168,9 @@ class ReducedOrderPlant(FaultingPlant):
         )
         for group in self._groups:
             group.read_into(records, out)
+        if self._grid is not None:
+            for group in self._groups:
+                group.add_gravity_efforts(out.joint_effort)
         return PlantState.assemble(
             time_s=self._time_s,
             position_world_m=out.position_world_m,
@@ -219,7 +227,13 @@ class ReducedOrderPlant(FaultingPlant):
         if n_steps:
             for group in self._groups:
                 group.finish_advance(until_s - start_s, self._x_m, self._y_m)
+            self._follow_ground()
             self._check_contacts()
+
+    def _follow_ground(self) -> None:
+        """On a course with elevation, every robot's z is the ground's height under it."""
+        if self._grid is not None:
+            self._z_m[:] = self._grid.height_at(self._x_m, self._y_m)
 
     def _check_contacts(self) -> None:
         self._contacts.update(self._x_m, self._y_m)

@@ -21,7 +21,11 @@ from herdsman.sim_backend.reduced_order.group import (
     _StepCoefficients,
     _take_commands_kernel,
 )
-from herdsman.sim_backend.reduced_order.options import HEADING_MIN_SPEED_M_S, ROLLING_DAMPING_1_S
+from herdsman.sim_backend.reduced_order.options import (
+    GRAVITY_M_S2,
+    HEADING_MIN_SPEED_M_S,
+    ROLLING_DAMPING_1_S,
+)
 
 _NO_BODY_GOALS: Final = np.zeros(0)
 """Stands in for the body-goal arrays of a group without them (never read)."""
@@ -142,6 +146,9 @@ class _PointMassGroup(_ModelGroup):
         new_velocity += velocity
         if self.any_effort:
             accel = self.effort_goal / self.mass_kg - ROLLING_DAMPING_1_S * velocity
+            if self.terrain is not None:
+                # Down the slope's steepest descent: the drive force must supply it.
+                accel -= self.gravity_accel_m_s2()
             new_velocity = np.where(self.is_effort, velocity + accel * dt_s, new_velocity)
         if noise is not None:
             new_velocity += noise
@@ -206,6 +213,25 @@ class _PointMassGroup(_ModelGroup):
             )
         self.heading_cos, self.heading_sin = new_cos, new_sin
         self.yaw_rate_rad_s = turn_rad / elapsed_s
+
+    def gravity_accel_m_s2(self) -> FloatArray:
+        """(2, M) world components of gravity's pull down the slope, g ∇h / √(1 + |∇h|²).
+
+        Its size is g sin θ, θ the slope's angle, and it points up the steepest ascent
+        (the acceleration is its negative).
+        """
+        assert self.terrain is not None
+        dh_dx, dh_dy = self.terrain.slope_at(self.x_m, self.y_m)
+        scale = GRAVITY_M_S2 / np.sqrt(1.0 + dh_dx * dh_dx + dh_dy * dh_dy)
+        return np.stack((dh_dx * scale, dh_dy * scale))
+
+    def add_gravity_efforts(self, joint_effort: FloatArray) -> None:
+        """Each drive joint in VELOCITY mode supplies its component of m g ∇h / √(1 + |∇h|²)."""
+        force_n = self.mass_kg * self.gravity_accel_m_s2()
+        for axis in (0, 1):
+            velocity = self._mode_pairs[:, axis] == _VELOCITY_CODE
+            index = np.asarray(2 * self.robots + axis)[velocity]
+            joint_effort[index] += force_n[axis][velocity]
 
     def _read_kernel(self, records: _PlantRecords, out: _StateArrays) -> None:
         _point_mass_read_kernel(
