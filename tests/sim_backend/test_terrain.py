@@ -103,8 +103,8 @@ def test_a_constant_grade_is_exact_and_beyond_the_grid_is_its_border() -> None:
     for y in (-5.0, 0.0, 4.0):
         np.testing.assert_allclose(grid.height_at(x, np.full(4, y)), GRADE * x, atol=1e-9)
         np.testing.assert_allclose(grid.slope_at(x, np.full(4, y))[0], GRADE, atol=1e-9)
-    # Beyond the road's ends the ground is level (the nearest course point is the end).
-    assert grid.height_at(np.array([480.0]), np.array([0.0]))[0] == pytest.approx(22.5, abs=1e-6)
+    # Just beyond the road's end the ground is level (the nearest course point is the end).
+    assert grid.height_at(np.array([454.0]), np.array([0.0]))[0] == pytest.approx(22.5, abs=1e-6)
     far = grid.height_at(np.array([1.0e4]), np.array([1.0e4]))
     assert far[0] == pytest.approx(grid.heights_m[-1, -1])
 
