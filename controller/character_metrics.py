@@ -1,9 +1,9 @@
 """What a person watching the paper's characters wants to see: lean, pedalling, hopping.
 
 :class:`CharacterMetrics` is a loop observer. For bicycles it records each rider's lean
-(the frame's roll) and crank speed (the ``crank`` joint's velocity); for hoppers, the body
-height above the start height and each hop's apex. The series go into the run's plot, the
-summary into ``metrics.json``:
+(the frame's roll), crank speed (the ``crank`` joint's velocity), position, speed and the
+crank effort of the legs (below); for hoppers, the body height above the start height and
+each hop's apex. The series go into the run's plot, the summary into ``metrics.json``:
 
 * ``bicycle_lean_max_deg``: the largest |roll| any bicycle reached;
 * ``bicycle_crank_mean_rpm``: mean crank speed over the run (pedalling cadence);
@@ -12,6 +12,17 @@ summary into ``metrics.json``:
 * ``hopper_hops``: hops counted over every hopper.
 
 A team with neither model records nothing and adds nothing to the summary.
+
+Crank effort
+------------
+
+The legs drive the crank through their pushes on the pedals: their power is
+``P = f_l ℓ̇_l + f_r ℓ̇_r`` (each leg's force, its joint effort, times its extension rate,
+its joint velocity), and the mean crank torque they deliver over a stretch of riding is
+``⟨P⟩ / ⟨ω_c⟩`` (ω_c the crank speed). The power swings through every crank turn, so both
+means are taken over every control cycle between two samples (``leg_power_w``,
+``crank_rate_rad_s``) and a plot averages them further before dividing (see
+:func:`crank_torque_n_m`).
 """
 
 from __future__ import annotations
@@ -25,13 +36,16 @@ from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 from herdsman.controller.robot_models import BICYCLE, HOPPER
 from herdsman.controller.runtime.loop import CycleRecord
 
-__all__ = ["CharacterMetrics"]
+__all__ = ["CharacterMetrics", "crank_torque_n_m"]
 
 _CRANK: Final = "crank"
+_LEGS: Final = ("leg_left", "leg_right")
 _RAD_S_TO_RPM: Final = 60.0 / (2.0 * math.pi)
 # A hop's apex counts only if the body rose at least this much above the lowest point
 # before it: the body's small bobbing in stance is not a hop.
 _MIN_HOP_RISE_M: Final = 0.02
+_MIN_CRANK_RATE_RAD_S: Final = 0.5
+"""Below this mean crank speed the legs' crank torque is not computed (NaN)."""
 TRACED_HOPPERS: Final = 3
 """Hoppers whose body height is kept at every control cycle for the plot."""
 
@@ -50,10 +64,26 @@ class CharacterMetrics:
         self.bicycles = spec.robots_with_model(BICYCLE)
         self.hoppers = spec.robots_with_model(HOPPER)
         crank = spec.joint_indices(_CRANK)
-        self._crank = crank[self.bicycles] if self.bicycles.size else np.zeros(0, dtype=np.intp)
+        none = np.zeros(0, dtype=np.intp)
+        self._crank = crank[self.bicycles] if self.bicycles.size else none
+        self._legs = tuple(
+            spec.joint_indices(leg)[self.bicycles] if self.bicycles.size else none for leg in _LEGS
+        )
         self.time_s: list[float] = []
         self.lean_deg: list[FloatArray] = []
         self.crank_rpm: list[FloatArray] = []
+        self.position_xy_m: list[FloatArray] = []
+        """(B, 2) position of each bicycle at each sample."""
+        self.speed_m_s: list[FloatArray] = []
+        """(B,) speed of each bicycle at each sample."""
+        self.leg_power_w: list[FloatArray] = []
+        """(B,) mean power of each rider's legs on the pedals since the previous sample."""
+        self.crank_rate_rad_s: list[FloatArray] = []
+        """(B,) mean crank speed of each bicycle since the previous sample."""
+        b = self.bicycles.size
+        self._power_sum_w = np.zeros(b)
+        self._crank_rate_sum_rad_s = np.zeros(b)
+        self._cycles_summed = 0
         self.hop_height_m: list[FloatArray] = []
         self.traced_time_s: list[float] = []
         self.traced_height_m: list[FloatArray] = []
@@ -83,6 +113,12 @@ class CharacterMetrics:
             self._track_hops(state.position_world_m[self.hoppers, 2], state.health[self.hoppers])
             self.traced_time_s.append(state.time_s)
             self.traced_height_m.append(state.position_world_m[self.traced, 2].copy())
+        if self.bicycles.size:
+            effort, rate = state.joint_effort, state.joint_velocity
+            left, right = self._legs
+            self._power_sum_w += effort[left] * rate[left] + effort[right] * rate[right]
+            self._crank_rate_sum_rad_s += rate[self._crank]
+            self._cycles_summed += 1
         if record.index % self._every:
             return
         self.time_s.append(state.time_s)
@@ -92,6 +128,13 @@ class CharacterMetrics:
             ok = state.health[self.bicycles] != Health.FAULT
             self.lean_deg.append(lean)
             self.crank_rpm.append(rpm)
+            self.position_xy_m.append(state.position_xy_m[self.bicycles].copy())
+            self.speed_m_s.append(state.speed_m_s[self.bicycles])
+            self.leg_power_w.append(self._power_sum_w / self._cycles_summed)
+            self.crank_rate_rad_s.append(self._crank_rate_sum_rad_s / self._cycles_summed)
+            self._power_sum_w = np.zeros(self.bicycles.size)
+            self._crank_rate_sum_rad_s = np.zeros(self.bicycles.size)
+            self._cycles_summed = 0
             if ok.any():
                 self._lean_max_deg = max(self._lean_max_deg, float(np.abs(lean[ok]).max()))
                 self._crank_sum_rpm += float(np.abs(rpm[ok]).mean())
@@ -124,3 +167,31 @@ class CharacterMetrics:
             out["hopper_apex_mean_m"] = round(float(apexes.mean()), 4) if apexes.size else None
             out["hopper_apex_std_m"] = round(float(apexes.std()), 4) if apexes.size else None
         return out
+
+
+def crank_torque_n_m(
+    leg_power_w: FloatArray, crank_rate_rad_s: FloatArray, *, window: int
+) -> FloatArray:
+    """Mean crank torque the legs delivered: running ⟨P⟩ / ⟨ω_c⟩ over ``window`` samples.
+
+    Args:
+        leg_power_w: (T, B) the legs' mean power per sample (W).
+        crank_rate_rad_s: (T, B) the mean crank speed per sample (rad/s).
+        window: Samples in each running mean (centred; fewer at the ends).
+
+    Returns:
+        (T, B) torque (N·m); NaN where the crank barely turns (below 0.5 rad/s, about
+        5 rpm), where the ratio means nothing.
+    """
+    power = np.asarray(leg_power_w, dtype=np.float64)
+    rate = np.asarray(crank_rate_rad_s, dtype=np.float64)
+    if power.size == 0:
+        return np.zeros_like(power)
+    width = max(1, int(window))
+    kernel = np.ones(width)
+    counts = np.convolve(np.ones(power.shape[0]), kernel, mode="same")[:, None]
+    mean_power = np.apply_along_axis(np.convolve, 0, power, kernel, mode="same") / counts
+    mean_rate = np.apply_along_axis(np.convolve, 0, rate, kernel, mode="same") / counts
+    turning = mean_rate > _MIN_CRANK_RATE_RAD_S
+    torque: FloatArray = np.where(turning, mean_power / np.where(turning, mean_rate, 1.0), np.nan)
+    return torque

@@ -12,10 +12,11 @@ matplotlib.use("Agg")  # no screen on these machines; select before pyplot is im
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 from matplotlib.patches import Circle as MplCircle
 from matplotlib.patches import Polygon as MplPolygon
 
-from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.character_metrics import CharacterMetrics, crank_torque_n_m
 from herdsman.controller.formation_metrics import FormationSeries
 from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 from herdsman.controller.metrics import GroupTimeSeries
@@ -109,7 +110,9 @@ def plot_run(
     mean distance to the nearest robot of the same group (against the spacing D, if the
     team herds) and the mean heading tracking error. With bicycles or hoppers in the team,
     one more row: each bicycle's lean angle and crank speed, each hopper's body height (the
-    hops, over the start height).
+    hops, over the start height). Bicycles on a course with elevation also get, under the
+    map, the course's elevation profile against distance along it, with each rider's speed
+    and crank torque over it.
     """
     figure = plt.figure(figsize=(16, 9), dpi=100)
     # A long, thin course (a corridor) gets the full width on top, the figures below in two
@@ -118,6 +121,14 @@ def plot_run(
     extent = np.ptp(np.concatenate([left, right]), axis=0)
     wide = extent[0] > WIDE_COURSE_ASPECT * max(extent[1], 1e-9)
     show_characters = characters is not None and characters.active and bool(characters.time_s)
+    # Riders on a course with hills: their speed and crank effort against the profile.
+    profile = (
+        show_characters
+        and characters is not None
+        and characters.bicycles.size > 0
+        and float(np.ptp(course.control_points_m[:, 2])) > 0.0
+    )
+    profile_cells: tuple[Any, Any] | None = None
     if wide:
         grid = figure.add_gridspec(4, 2, height_ratios=(1.4, 1, 1, 1), hspace=0.5, wspace=0.4)
         ax_map = figure.add_subplot(grid[0, :])
@@ -126,9 +137,18 @@ def plot_run(
         rows = 6 if show_characters else 5
         figure.set_size_inches(16, 9 if rows == 5 else 10.5)
         grid = figure.add_gridspec(rows, 2, width_ratios=(1.6, 1.0), hspace=0.55, wspace=0.18)
-        ax_map = figure.add_subplot(grid[:, 0])
+        if profile:
+            # The map over the riders' elevation profile: speed, then crank effort.
+            figure.set_size_inches(16, 14)
+            left_column = grid[:, 0].subgridspec(3, 1, height_ratios=(2.2, 1, 1), hspace=0.3)
+            ax_map = figure.add_subplot(left_column[0])
+            profile_cells = (left_column[1], left_column[2])
+        else:
+            ax_map = figure.add_subplot(grid[:, 0])
         cells = [grid[row, 1] for row in range(rows)]
     _draw_course(ax_map, course)
+    if profile_cells is not None and characters is not None:
+        _draw_profile(figure, profile_cells, spec, course, characters)
     if obstacles is not None:
         _draw_obstacles(ax_map, obstacles, penetration_points_xy_m)
     _draw_tracks(ax_map, spec, trajectories, collision_points_xy_m)
@@ -232,6 +252,73 @@ def _draw_characters(ax: Axes, spec: PlantSpec, characters: CharacterMetrics) ->
         )
     ax.set_ylabel("body height (m)")
     ax.legend(fontsize=6, loc="upper left", ncol=3)
+
+
+PROFILE_TORQUE_WINDOW_S = 3.0
+"""The riders' crank torque in the profile is averaged over this long (a few crank turns)."""
+
+
+def _draw_profile(
+    figure: Figure,
+    cells: tuple[Any, Any],
+    spec: PlantSpec,
+    course: CatmullRomPath,
+    characters: CharacterMetrics,
+) -> None:
+    """Two panels against distance along the course, over the shaded elevation profile.
+
+    The first shows each rider's speed, the second each rider's crank torque (the legs'
+    mean power over the mean crank speed,
+    :func:`~herdsman.controller.character_metrics.crank_torque_n_m`).
+    """
+    xy = np.stack(characters.position_xy_m)
+    samples, riders = xy.shape[:2]
+    distance_m = course.project(xy.reshape(-1, 2)).s_m.reshape(samples, riders)
+    if course.closed:
+        # A rider crossing the start line keeps counting up instead of jumping back.
+        distance_m = np.unwrap(distance_m, period=course.length_m, axis=0)
+    time_s = np.asarray(characters.time_s)
+    period_s = float(np.median(np.diff(time_s))) if time_s.size > 1 else 1.0
+    window = max(1, round(PROFILE_TORQUE_WINDOW_S / max(period_s, 1e-9)))
+    torque = crank_torque_n_m(
+        np.stack(characters.leg_power_w), np.stack(characters.crank_rate_rad_s), window=window
+    )
+    speed = np.stack(characters.speed_m_s)
+    low, high = float(distance_m.min()), float(distance_m.max())
+    margin = max(0.02 * (high - low), 5.0)
+    along = np.linspace(low - margin, high + margin, 800)
+    elevation = course.elevation_at(course.wrap_s(along) if course.closed else along)
+    floor = float(elevation.min()) - max(1.0, 0.1 * float(np.ptp(elevation)))
+    names = [spec.robots[robot].name for robot in characters.bicycles]
+    colours = plt.get_cmap("tab10")
+    first: Axes | None = None
+    for cell, values, label in (
+        (cells[0], speed, "speed (m/s)"),
+        (cells[1], torque, f"crank torque (N·m, {PROFILE_TORQUE_WINDOW_S:.0f} s mean)"),
+    ):
+        ax = figure.add_subplot(cell, sharex=first)
+        first = first or ax
+        ax.fill_between(along, floor, elevation, color="0.86", linewidth=0, zorder=0)
+        ax.plot(along, elevation, color="0.45", linewidth=1.0)
+        ax.set_ylim(bottom=floor)
+        ax.set_xlim(along[0], along[-1])
+        ax.set_ylabel("elevation (m)", color="0.35")
+        values_axis = ax.twinx()
+        for column, name in enumerate(names):
+            values_axis.plot(
+                distance_m[:, column],
+                values[:, column],
+                color=colours(column % 10),
+                linewidth=0.9,
+                label=name,
+            )
+        values_axis.set_ylabel(label)
+        if label.startswith("speed"):
+            values_axis.set_ylim(bottom=0.0)
+            values_axis.legend(fontsize=7, loc="upper left", ncol=min(6, len(names)))
+            ax.set_title("riders over the course profile", fontsize=9, loc="left")
+        else:
+            ax.set_xlabel("distance along the course (m)")
 
 
 def _draw_course(ax: Axes, course: CatmullRomPath) -> None:

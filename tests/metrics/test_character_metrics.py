@@ -6,8 +6,9 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
-from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.character_metrics import CharacterMetrics, crank_torque_n_m
 from herdsman.controller.hal.types import JointCommands, PlantSpec, PlantState
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
@@ -82,3 +83,31 @@ def test_a_team_without_characters_records_nothing() -> None:
     metrics = CharacterMetrics(build_spec([diff_drive_robot("cart")]), cycles_per_sample=1)
     assert not metrics.active
     assert metrics.summary() == {}
+
+
+def test_the_legs_crank_torque_is_their_mean_power_over_the_mean_crank_speed() -> None:
+    spec = _spec()
+    metrics = CharacterMetrics(spec, cycles_per_sample=4)
+    left, right = (spec.joint_indices(leg)[1] for leg in ("leg_left", "leg_right"))
+    crank = spec.joint_indices("crank")[1]
+    # Each leg pushes half a turn: the power swings between the legs, 600 W on average.
+    for k in range(400):
+        record = _record(spec, k, hop_z_m=0.5, roll_rad=0.0, crank_rad_s=6.0)
+        phase = math.sin(k * 0.3)
+        record.state.joint_effort[left] = 400.0 * max(phase, 0.0)
+        record.state.joint_effort[right] = 400.0 * max(-phase, 0.0)
+        record.state.joint_velocity[left] = 1.5 * abs(phase) * 2.0
+        record.state.joint_velocity[right] = 1.5 * abs(phase) * 2.0
+        assert record.state.joint_velocity[crank] == 6.0
+        metrics.on_cycle(record)
+    assert len(metrics.leg_power_w) == 100
+    power = np.stack(metrics.leg_power_w)[:, 0]
+    rate = np.stack(metrics.crank_rate_rad_s)[:, 0]
+    np.testing.assert_allclose(rate, 6.0)
+    # 1200 W sin² on average is 600 W; over a long window the torque is 600 / 6.
+    torque = crank_torque_n_m(power[:, None], rate[:, None], window=60)
+    assert float(np.mean(power)) == pytest.approx(600.0, rel=0.02)
+    assert torque[50, 0] == pytest.approx(100.0, rel=0.03)
+    # A crank that barely turns has no torque to speak of.
+    still = crank_torque_n_m(power[:, None], np.full((100, 1), 0.1), window=10)
+    assert np.isnan(still).all()
