@@ -26,6 +26,13 @@ Physics
   relative difference of order h·b/m (0.02 for the hopper's leg) in a small force. It
   saves the factorisation of M + h·D in every step, a noticeable share of the physics
   time of a large group.
+* The ground is the plane z = 0, or for a course with elevation (``PlantSetup.terrain``)
+  a height field built from the course's profile, over a level floor
+  (:mod:`herdsman.sim_backend.terrain`: the road level across and following the profile
+  along it, a 2 m grid). Every robot starts on the highest ground under its footprint
+  (:func:`~herdsman.sim_backend.terrain.start_heights_m`). The field's geoms carry the
+  ground's contype/conaffinity bits, so feet, wheels and fallen bodies touch it as they
+  touch the plane; a flat course builds exactly the model it built without terrain.
 * ``advance(until_s)`` runs whole physics steps, in as few ``mujoco.mj_step(model, data,
   nstep=k)`` calls as possible (split only where a scheduled fault is due). Plant time is
   set to ``until_s`` exactly; physics time is the last whole step at or before it (the

@@ -26,7 +26,8 @@ Conventions every character follows
   ``f"{prefix}{name}{VELOCITY_ACTUATOR_SUFFIX}"``: a velocity servo whose ``ctrl`` is the
   goal velocity (see :mod:`herdsman.sim_backend.characters.diff_drive`).
 * **Where it stands.** ``position_world_m`` is the ground point the robot starts on (x, y
-  and the ground height z; the plant's ground is the plane z = 0). The character places its
+  and the ground height z: 0 on the plane, the height under the robot's footprint on a
+  course with elevation). The character places its
   root body so that the robot stands (or, for a hopper, is about to land) on that point,
   facing ``yaw_rad``, not interpenetrating the ground.
 * **Defaults.** ``<default class=…>`` blocks are emitted once per distinct text: class names

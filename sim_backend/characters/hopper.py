@@ -144,7 +144,10 @@ def _leg_inertials() -> tuple[str, str]:
     rod_z = UPPER_LEG_LENGTH_M / 2.0
     centre_z = rod_kg * rod_z / LOWER_LEG_MASS_KG
     across = (
-        rod_across + rod_kg * (rod_z - centre_z) ** 2 + foot_moment + FOOT_MASS_KG * centre_z**2
+        rod_across
+        + rod_kg * (rod_z - centre_z) ** 2
+        + foot_moment
+        + FOOT_MASS_KG * centre_z**2
     )
     lower = (
         f'<inertial pos="0 0 {centre_z!r}" mass="{LOWER_LEG_MASS_KG!r}" '

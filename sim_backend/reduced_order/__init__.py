@@ -81,8 +81,9 @@ wheel speeds is the same lag on (v, ω_z), and the wheels follow from it.
 What the state reports
 ----------------------
 
-* ``position_world_m``: x, y integrated; z stays at its initial value (flat ground);
-  roll = pitch = 0; yaw wrapped to (−π, π].
+* ``position_world_m``: x, y integrated; z stays at its initial value on a flat course, and
+  is the ground's height under the robot on a course with elevation (below); roll = pitch =
+  0 (the body is not tilted with the ground); yaw wrapped to (−π, π].
 * ``velocity_world_m_s``: the body velocity in the world frame; angular z = yaw rate.
 * ``joint_position``: wheel angle (rad, integrated) for a wheel; world x or y (m) for a
   point-mass drive joint. ``joint_velocity``: wheel speed (rad/s) / drive velocity (m/s).
@@ -94,6 +95,27 @@ What the state reports
   :mod:`herdsman.sim_backend.reduced_order.contacts`). This is a reduced-order plant:
   there is **no collision response**, robots pass through each other; contacts are
   reported and counted only.
+
+A course with elevation (``PlantSetup.terrain``)
+-------------------------------------------------
+
+The ground is the course's height grid (:mod:`herdsman.sim_backend.terrain`, the same one
+the MuJoCo plant builds its height field from): heights h(x, y), slopes ∇h. The plant keeps
+its horizontal kinematics (road grades are small: cos θ ≥ 0.99 up to 14 %, so v is both the
+speed along the ground and its horizontal projection) and adds gravity's pull along the
+ground::
+
+    diff drive   sin θ = t / √(1 + t²),  t = ∇h · (cos ψ, sin ψ)    (θ > 0 uphill)
+                 EFFORT:   dv/dt = F/m − c v − g sin θ
+    point mass   EFFORT:   du/dt = F/m − c u − g ∇h / √(1 + |∇h|²)
+    z            the ground's height h(x, y), after every advance
+
+In VELOCITY mode the velocity loop holds its goal on the slope too: the drive supplies the
+gravity term, and ``joint_effort`` reports it (the inverse-dynamics estimate gains
+``m g sin θ``, split over the wheels as ``(m r / 2) g sin θ``, or ``m g ∇h_k / √(1 + |∇h|²)``
+on a point mass's drive k). DISABLED drives brake as on the level. ``g`` is
+:data:`~herdsman.sim_backend.reduced_order.options.GRAVITY_M_S2`. Without a terrain, or with
+a level one, none of this runs: a flat course gives the same state to the bit.
 
 Options (``PlantSetup.options``)
 --------------------------------
