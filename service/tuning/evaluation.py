@@ -152,6 +152,7 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     first = teams[0]
     square_m = _course_extent_m(first) + _SCENARIO_GAP_M
     robots, positions, yaws, offsets, obstacles, members = [], [], [], [], [], []
+    slots_xy_m: list[FloatArray] = []
     start = 0
     for scenario, team in zip(scenarios, teams, strict=True):
         offset = slot_offset_xy_m(scenario.slot, square_m)
@@ -166,6 +167,7 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
         yaws.append(team.setup.initial_yaw_rad)
         n = team.spec.n_robots
         offsets.append(np.tile(offset, (n, 1)))
+        slots_xy_m.append(offset)
         obstacles.append(team.obstacles.translated(offset))
         members.append(np.arange(start, start + n, dtype=np.intp))
         start += n
@@ -175,9 +177,7 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     terrain = first.setup.terrain
     if terrain is not None:
         # Every scenario rides its own copy of the course's ground.
-        terrain = dataclasses.replace(
-            terrain, copies_offset_xy_m=np.array([offset[0] for offset in offsets])
-        )
+        terrain = dataclasses.replace(terrain, copies_offset_xy_m=np.array(slots_xy_m))
     setup = dataclasses.replace(
         first.setup,
         initial_position_world_m=np.concatenate(positions),
