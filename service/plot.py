@@ -130,7 +130,15 @@ def plot_run(
     )
     profile_cells: tuple[Any, Any] | None = None
     if wide:
-        grid = figure.add_gridspec(4, 2, height_ratios=(1.4, 1, 1, 1), hspace=0.5, wspace=0.4)
+        if profile:
+            # One more row at the bottom: the riders' speed and crank effort over the profile.
+            figure.set_size_inches(16, 11.5)
+            grid = figure.add_gridspec(
+                5, 2, height_ratios=(1.4, 1, 1, 1, 1.2), hspace=0.5, wspace=0.4
+            )
+            profile_cells = (grid[4, 0], grid[4, 1])
+        else:
+            grid = figure.add_gridspec(4, 2, height_ratios=(1.4, 1, 1, 1), hspace=0.5, wspace=0.4)
         ax_map = figure.add_subplot(grid[0, :])
         cells = [grid[1, 0], grid[1, 1], grid[2, 0], grid[2, 1], grid[3, 0], grid[3, 1]]
     else:
@@ -313,12 +321,11 @@ def _draw_profile(
                 label=name,
             )
         values_axis.set_ylabel(label)
+        ax.set_xlabel("distance along the course (m)")
         if label.startswith("speed"):
             values_axis.set_ylim(bottom=0.0)
             values_axis.legend(fontsize=7, loc="upper left", ncol=min(6, len(names)))
             ax.set_title("riders over the course profile", fontsize=9, loc="left")
-        else:
-            ax.set_xlabel("distance along the course (m)")
 
 
 def _draw_course(ax: Axes, course: CatmullRomPath) -> None:
