@@ -144,7 +144,9 @@ def plot_run(
     else:
         rows = 6 if show_characters else 5
         figure.set_size_inches(16, 9 if rows == 5 else 10.5)
-        grid = figure.add_gridspec(rows, 2, width_ratios=(1.6, 1.0), hspace=0.55, wspace=0.18)
+        # Room between the columns for the profile panels' right-hand axis labels.
+        wspace = 0.3 if profile else 0.18
+        grid = figure.add_gridspec(rows, 2, width_ratios=(1.6, 1.0), hspace=0.55, wspace=wspace)
         if profile:
             # The map over the riders' elevation profile: speed, then crank effort.
             figure.set_size_inches(16, 14)
@@ -323,9 +325,17 @@ def _draw_profile(
         values_axis.set_ylabel(label)
         ax.set_xlabel("distance along the course (m)")
         if label.startswith("speed"):
-            values_axis.set_ylim(bottom=0.0)
-            values_axis.legend(fontsize=7, loc="upper left", ncol=min(6, len(names)))
-            ax.set_title("riders over the course profile", fontsize=9, loc="left")
+            ax.set_title("riders over the course profile (shaded)", fontsize=9, loc="right")
+            values_axis.legend(
+                fontsize=7,
+                loc="lower left",
+                bbox_to_anchor=(0.0, 1.0),
+                ncol=min(6, len(names)),
+                frameon=False,
+            )
+        else:
+            # Below zero the legs brake the fixed gear (downhill).
+            values_axis.axhline(0.0, color="0.3", linewidth=0.6, linestyle=":")
 
 
 def _draw_course(ax: Axes, course: CatmullRomPath) -> None:
