@@ -34,7 +34,7 @@ import numpy as np
 from herdsman.config import TeamConfig, TypeGainsConfig
 from herdsman.config.hardware import HARDWARE_BACKEND
 from herdsman.controller.formation_metrics import FormationMetrics
-from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.hal.types import FloatArray, IntArray, RobotSpec
 from herdsman.controller.metrics import GroupMetrics
 from herdsman.controller.navigation.obstacle_shapes import Obstacles
 from herdsman.controller.robot_models import build_spec
@@ -151,8 +151,13 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     teams = [assemble(scenario_config(base, s.gains, s.seed)) for s in scenarios]
     first = teams[0]
     square_m = _course_extent_m(first) + _SCENARIO_GAP_M
-    robots, positions, yaws, offsets, obstacles, members = [], [], [], [], [], []
+    robots: list[RobotSpec] = []
+    positions: list[FloatArray] = []
+    yaws: list[FloatArray] = []
+    offsets: list[FloatArray] = []
     slots_xy_m: list[FloatArray] = []
+    obstacles: list[Obstacles] = []
+    members: list[IntArray] = []
     start = 0
     for scenario, team in zip(scenarios, teams, strict=True):
         offset = slot_offset_xy_m(scenario.slot, square_m)
