@@ -26,6 +26,13 @@ Physics
   relative difference of order h·b/m (0.02 for the hopper's leg) in a small force. It
   saves the factorisation of M + h·D in every step, a noticeable share of the physics
   time of a large group.
+* The ground is the plane z = 0, or for a course with elevation (``PlantSetup.terrain``)
+  a height field built from the course's profile, over a level floor
+  (:mod:`herdsman.sim_backend.terrain`: the road level across and following the profile
+  along it, a 2 m grid). Every robot starts on the highest ground under its footprint
+  (:func:`~herdsman.sim_backend.terrain.start_heights_m`). The field's geoms carry the
+  ground's contype/conaffinity bits, so feet, wheels and fallen bodies touch it as they
+  touch the plane; a flat course builds exactly the model it built without terrain.
 * ``advance(until_s)`` runs whole physics steps, in as few ``mujoco.mj_step(model, data,
   nstep=k)`` calls as possible (split only where a scheduled fault is due). Plant time is
   set to ``until_s`` exactly; physics time is the last whole step at or before it (the
@@ -147,6 +154,7 @@ from herdsman.sim_backend.faults import (
     checked_robot_index,
     resolve_scheduled_faults,
 )
+from herdsman.sim_backend.terrain import height_grid, load_heights, start_heights_m
 
 __all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
 
@@ -266,14 +274,21 @@ class ArticulatedPlant(FaultingPlant):
         n = spec.n_robots
         self._rng = np.random.default_rng(setup.seed)
         position = setup.initial_position_world_m.astype(np.float64, copy=True)
-        # The ground is the plane z = 0 (no terrain yet): a course's elevation is for
-        # navigation only, so every robot stands on the plane below its start point.
-        position[:, 2] = 0.0
         yaw = setup.initial_yaw_rad.astype(np.float64, copy=True)
         if options.initial_position_noise_m > 0.0:
             position[:, :2] += self._rng.normal(0.0, options.initial_position_noise_m, (n, 2))
         if options.initial_yaw_noise_rad > 0.0:
             yaw += self._rng.normal(0.0, options.initial_yaw_noise_rad, n)
+        # Every robot stands on the ground below its start point: the level plane, or the
+        # highest point of the terrain under its footprint.
+        grid = height_grid(setup.terrain)
+        level_m = 0.0
+        if grid is not None:
+            position[:, 2] = start_heights_m(grid, position[:, :2], spec.radius_m)
+        else:
+            if setup.terrain is not None and setup.terrain.level_height_m is not None:
+                level_m = setup.terrain.level_height_m
+            position[:, 2] = level_m
         robot_rngs = self._rng.spawn(n)
         fragments = [
             self._characters[robot.model].fragment(
@@ -295,11 +310,15 @@ class ArticulatedPlant(FaultingPlant):
                 solver_iterations=options.solver_iterations,
                 explicit_damping=explicit,
             ),
+            terrain=grid,
+            level_m=level_m,
         )
         try:
             model = mujoco.MjModel.from_xml_string(xml)
         except ValueError as err:
             raise SpecError(f"MuJoCo refused the group's model: {err}") from err
+        if grid is not None:
+            load_heights(model, grid)
         if explicit and not explicit_damping_is_accurate(model):
             # A character's claim the model does not bear out: integrate implicitly.
             model.opt.integrator = int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)

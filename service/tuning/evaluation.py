@@ -156,6 +156,7 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
     positions: list[FloatArray] = []
     yaws: list[FloatArray] = []
     offsets: list[FloatArray] = []
+    slots_xy_m: list[FloatArray] = []
     obstacles: list[Obstacles] = []
     members: list[IntArray] = []
     start = 0
@@ -172,18 +173,24 @@ def batched_team(base: TeamConfig, scenarios: Sequence[Scenario]) -> tuple[Team,
         yaws.append(team.setup.initial_yaw_rad)
         n = team.spec.n_robots
         offsets.append(np.tile(offset, (n, 1)))
+        slots_xy_m.append(offset)
         obstacles.append(team.obstacles.translated(offset))
         members.append(np.arange(start, start + n, dtype=np.intp))
         start += n
     spec = build_spec(robots)
     options = first.parts[0].options
     part = BackendPart(first.parts[0].backend, np.arange(start, dtype=np.intp), options, ())
+    terrain = first.setup.terrain
+    if terrain is not None:
+        # Every scenario rides its own copy of the course's ground.
+        terrain = dataclasses.replace(terrain, copies_offset_xy_m=np.array(slots_xy_m))
     setup = dataclasses.replace(
         first.setup,
         initial_position_world_m=np.concatenate(positions),
         initial_yaw_rad=np.concatenate(yaws),
         options=options,
         scheduled_faults=(),
+        terrain=terrain,
     )
     robot_gains = tuple(
         team.config.types[robot.robot_type].gains for team in teams for robot in team.spec.robots
