@@ -109,5 +109,5 @@ def test_keys_limit_what_is_tuned() -> None:
     config = _sluggish_team()
     space = gain_space(config, keys=["kp_per_s", "heading_gain_per_s"])
     assert space.names == ("diff_drive.kp_per_s", "diff_drive.heading_gain_per_s")
-    with pytest.raises(TuningError, match="no tuned key 'locomotion.speed_gain_s'"):
+    with pytest.raises(TuningError, match=r"no tuned key 'locomotion\.speed_gain_s'"):
         gain_space(config, keys=["locomotion.speed_gain_s"])
