@@ -15,6 +15,10 @@ simulated annealing", Science 1983).
   candidate is inside them.
 * **Starts**: every chain at the parameters' starts, or (``spread_starts``) the first one
   there and the others drawn uniformly within the bounds.
+* **Population resampling** (``resample``): after each step the chains are drawn anew
+  from themselves with Boltzmann weights at the current temperature (population
+  annealing: Hukushima & Iba, "Population annealing and its application to a spin glass",
+  AIP Conf. Proc. 690, 2003), so the batch concentrates where the objective is low.
 * **Restarts**: after each restart's steps every chain starts again from the best point
   found so far, at the initial temperature (the best so far is always kept).
 * **Reproducible and resumable**: all draws come from one seeded generator; after every
@@ -161,6 +165,9 @@ class BatchAnnealer:
         spread_starts: Start the first chain at the parameters' starts and every other
             chain at a point drawn uniformly within the bounds, so the chains explore the
             whole box before they cool instead of all leaving from one point.
+        resample: After each step, draw the chains anew from themselves with weights
+            ``exp(−(f − f_min) / T)`` (population annealing): chains in poor regions are
+            replaced by copies of good ones, more so as the temperature falls.
 
     Raises:
         ValueError: no parameters, duplicate names, or fewer than 1 chain.
@@ -176,6 +183,7 @@ class BatchAnnealer:
         seed: int = 0,
         relative_temperature: bool = False,
         spread_starts: bool = False,
+        resample: bool = False,
     ) -> None:
         if not parameters:
             raise ValueError("nothing to tune: no parameters")
@@ -187,6 +195,7 @@ class BatchAnnealer:
         self.parameters = tuple(parameters)
         self.schedule = schedule
         self.chains = chains
+        self._resample = resample
         self._objective = objective
         self._low = np.array([p.low for p in parameters])
         self._high = np.array([p.high for p in parameters])
@@ -259,9 +268,25 @@ class BatchAnnealer:
         if value[best] < self._best_f:
             self._best_f = float(value[best])
             self._best_x = candidate[best].copy()
+        if self._resample:
+            self._resample_chains(temperature)
         self._step += 1
         self._history.append(self._best_f)
         return temperature
+
+    def _resample_chains(self, temperature: float) -> None:
+        """Systematic resampling of the chains by their Boltzmann weights."""
+        finite = np.isfinite(self._f)
+        if not finite.any():
+            return
+        excess = np.where(finite, self._f - self._f[finite].min(), np.inf)
+        weight = np.exp(-excess / temperature)
+        cumulative = np.cumsum(weight / weight.sum())
+        cumulative[-1] = 1.0
+        positions = (self._rng.random() + np.arange(self.chains)) / self.chains
+        chosen = np.searchsorted(cumulative, positions)
+        self._x = self._x[chosen].copy()
+        self._f = self._f[chosen].copy()
 
     def _evaluate(self, candidates: FloatArray) -> FloatArray:
         values = np.asarray(self._objective(candidates.copy()), dtype=np.float64)

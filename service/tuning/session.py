@@ -3,7 +3,11 @@
 1. **Anneal** the team's gain space (:mod:`herdsman.service.tuning.space`) with
    :class:`~herdsman.controller.tuning.BatchAnnealer`: each step proposes one candidate per
    chain and every candidate runs under every tuning seed, all as one batch; a candidate's
-   value is its mean objective over the seeds. The annealer's state is checkpointed after
+   value is its mean objective over the seeds. One chain starts at the team's gains, the
+   others spread over the bounds; temperatures are fractions of the start's objective;
+   after each step the chains are resampled by their Boltzmann weights (population
+   annealing), which on the shipped teams reached random search's final objective in
+   fewer evaluations than independent chains did. The annealer's state is checkpointed after
    every step, so an interrupted run resumes where it stopped.
 2. **Random search** spends the same number of evaluations on candidates drawn uniformly
    within the bounds (same batches, its own seeded draws): the baseline the paper's method
@@ -40,7 +44,7 @@ from herdsman.service.tuning.executors import Executor
 from herdsman.service.tuning.report import plot_report
 from herdsman.service.tuning.space import GainSpace, gain_space
 
-__all__ = ["TuningOutcome", "TuningPlan", "gains_toml", "tune_team"]
+__all__ = ["TuningOutcome", "TuningPlan", "gains_toml", "make_annealer", "tune_team"]
 
 GAINS_FILE: Final = "gains.toml"
 REPORT_JSON: Final = "report.json"
@@ -232,6 +236,22 @@ def gains_toml(team_name: str, gains: Mapping[str, TypeGainsConfig], comment: st
     return "\n".join(lines)
 
 
+def make_annealer(
+    space: GainSpace, objective: Callable[[FloatArray], FloatArray], plan: TuningPlan
+) -> BatchAnnealer:
+    """The annealer of a tuning run (the settings of the module docstring's step 1)."""
+    return BatchAnnealer(
+        space.parameters,
+        objective,
+        schedule=plan.schedule,
+        chains=plan.chains,
+        seed=plan.seed,
+        relative_temperature=True,
+        spread_starts=True,
+        resample=True,
+    )
+
+
 def tune_team(
     config: TeamConfig,
     plan: TuningPlan,
@@ -264,15 +284,7 @@ def tune_team(
     folder.mkdir(parents=True, exist_ok=True)
     objective = _CandidateObjective(config, space, seeds, plan, executor)
     checkpoint = folder / CHECKPOINT_FILE
-    annealer = BatchAnnealer(
-        space.parameters,
-        objective,
-        schedule=plan.schedule,
-        chains=plan.chains,
-        seed=plan.seed,
-        relative_temperature=True,
-        spread_starts=True,
-    )
+    annealer = make_annealer(space, objective, plan)
     if resume and checkpoint.exists():
         try:
             annealer.resume(checkpoint)
@@ -365,6 +377,9 @@ def _write_outputs(
             "seed": plan.seed,
             "initial_temperature": plan.initial_temperature,
             "final_temperature": plan.final_temperature,
+            "temperatures": "fractions of the start's objective",
+            "starts": "the team's gains and uniform draws within the bounds",
+            "population_resampling": True,
         },
         "parameters": [
             {"name": p.name, "low": p.low, "high": p.high, "start": p.initial}

@@ -127,3 +127,25 @@ def test_spread_starts_put_one_chain_at_the_start_and_the_others_across_the_boun
     assert starts[0].tolist() == [1.0, 0.0]
     assert starts[1:, 0].min() < 2.0 < 8.0 < starts[1:, 0].max()
     assert ((starts[:, 1] >= -1.0) & (starts[:, 1] <= 1.0)).all()
+
+
+def test_resampling_concentrates_the_chains_on_the_better_ones() -> None:
+    parameters = [TunedParameter("x", -1.0, 1.0, start=0.9)]
+    values = iter([np.array([5.0, 0.0, 5.0, 5.0])])
+
+    def objective(candidates: np.ndarray) -> np.ndarray:
+        try:
+            return next(values)
+        except StopIteration:
+            return np.full(candidates.shape[0], 100.0)  # every proposal worse: rejected
+
+    annealer = BatchAnnealer(
+        parameters,
+        objective,
+        schedule=AnnealingSchedule(initial_temperature=0.01, final_temperature=0.001),
+        chains=4,
+        spread_starts=True,
+        resample=True,
+    )
+    annealer.run(max_steps=1)
+    assert annealer.result().current == [0.0, 0.0, 0.0, 0.0]

@@ -61,7 +61,6 @@ def test_an_interrupted_run_resumes_to_the_same_end(tmp_path: Path) -> None:
     # The first two steps, as a run stopped after them leaves its checkpoint.
     short = TuningPlan(steps=4, chains=2, seeds=1, held_out_seeds=1, duration_s=4.0, seed=5)
     folder = tmp_path / "resumed"
-    from herdsman.controller.tuning.annealing import BatchAnnealer
     from herdsman.service.tuning import session
 
     space = gain_space(_sluggish_team(), bounds=_sluggish_team().tuning.bounds)
@@ -69,15 +68,9 @@ def test_an_interrupted_run_resumes_to_the_same_end(tmp_path: Path) -> None:
         _sluggish_team(), space, [11], short, InProcessExecutor()
     )
     folder.mkdir()
-    BatchAnnealer(
-        space.parameters,
-        objective,
-        schedule=short.schedule,
-        chains=2,
-        seed=5,
-        relative_temperature=True,
-        spread_starts=True,
-    ).run(checkpoint=folder / session.CHECKPOINT_FILE, max_steps=2)
+    session.make_annealer(space, objective, short).run(
+        checkpoint=folder / session.CHECKPOINT_FILE, max_steps=2
+    )
     resumed = tune_team(_sluggish_team(), short, InProcessExecutor(), folder, resume=True)
     assert resumed.annealing.best == whole.annealing.best
     assert resumed.annealing.history == whole.annealing.history
