@@ -24,8 +24,10 @@ from herdsman.controller.hal.registry import create_plant
 from herdsman.controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
 from herdsman.controller.locomotion import LocomotionController
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
+from herdsman.controller.navigation.flee import FleeParameters, FleeTerm
 from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
 from herdsman.controller.navigation.obstacle_shapes import (
+    Character,
     Circle,
     MovingObstacle,
     Obstacles,
@@ -33,6 +35,7 @@ from herdsman.controller.navigation.obstacle_shapes import (
 )
 from herdsman.controller.navigation.obstacles import AvoidanceParameters, ObstacleTerm
 from herdsman.controller.navigation.path import CatmullRomPath
+from herdsman.controller.navigation.pursuit import PursuingHerder, PursuitParameters
 from herdsman.controller.navigation.terms import NavigationTerm
 from herdsman.controller.robot_models import build_spec, joints_for
 from herdsman.controller.runtime.loop import LoopRates
@@ -92,6 +95,7 @@ class Team:
             side-by-side copies of a scenario in one plant; None: the course as it is.
         robot_gains: Each robot's gains table, for robots of one type with different
             gains (side-by-side candidates); None: each robot's type's.
+        corral: The ``[corral]`` region whose robots the run counts, or None.
     """
 
     config: TeamConfig
@@ -104,6 +108,19 @@ class Team:
     parts: tuple[BackendPart, ...] = ()
     path_offset_xy_m: FloatArray | None = None
     robot_gains: tuple[TypeGainsConfig, ...] | None = None
+    corral: Polygon | None = None
+
+    @property
+    def flee_parameters(self) -> FleeParameters:
+        """How robots flee the herders: the ``[herder]`` table's, else its defaults."""
+        herder = self.config.herder
+        if herder is None:
+            return FleeParameters()
+        return FleeParameters(
+            flight_distance_m=herder.flight_distance_m,
+            weight=herder.flee_weight,
+            flee_speed_m_s=herder.flee_speed_m_s,
+        )
 
     @property
     def gains_per_robot(self) -> tuple[TypeGainsConfig, ...]:
@@ -187,10 +204,13 @@ class Team:
         """A fresh navigation controller for this team.
 
         Path following, plus herding and velocity matching
-        (:mod:`herdsman.controller.navigation.herding`) when ``[navigation.herding]`` is enabled;
-        robots herd within their group (``RobotSpec.group``) unless ``same_group_only`` is
-        false. A robot type's ``[types.<name>.gains]`` replace the team's gains for its
-        robots (:mod:`herdsman.service.gains`).
+        (:mod:`herdsman.controller.navigation.herding`) when ``[navigation.herding]`` is
+        enabled; robots herd within their group (``RobotSpec.group``) unless
+        ``same_group_only`` is false. With herders (``[herder]``, or the one
+        ``herdsman serve --herder`` adds), robots flee them
+        (:mod:`herdsman.controller.navigation.flee`). A robot type's
+        ``[types.<name>.gains]`` replace the team's gains for its robots
+        (:mod:`herdsman.service.gains`).
         """
         nav = self.config.navigation
         terms: list[NavigationTerm] = []
@@ -218,6 +238,16 @@ class Team:
                 )
             )
         herding_term = terms[0] if terms and isinstance(terms[0], HerdingTerm) else None
+        herders = self.obstacles.herders
+        if herders:
+            # Before avoidance: this term moves a pursuing herder to where it is now.
+            terms.append(
+                FleeTerm(
+                    herders,
+                    max_speed_m_s=self.spec.max_speed_m_s,
+                    parameters=self.flee_parameters,
+                )
+            )
         terms.extend(self.obstacle_terms(herding_term))
         return NavigationController(
             self.path,
@@ -256,12 +286,14 @@ class Team:
                 self.obstacles,
                 radius_m=self.spec.radius_m,
                 max_speed_m_s=self.spec.max_speed_m_s,
+                max_accel_m_s2=self.spec.max_accel_m_s2,
                 parameters=AvoidanceParameters(
                     influence_m=avoidance.influence_m,
                     weight=avoidance.weight,
                     lookahead_s=avoidance.lookahead_s,
                     avoid_other_groups=avoidance.avoid_other_groups,
                     mate_clearance_m=avoidance.mate_clearance_m,
+                    character_lookahead_s=avoidance.character_lookahead_s,
                 ),
                 group=groups,
                 herding=herding,
@@ -315,10 +347,16 @@ def course_path(config: TeamConfig) -> CatmullRomPath:
         raise AssemblyError(f"course {course.name!r}: {err}") from err
 
 
-def team_obstacles(config: TeamConfig) -> Obstacles:
-    """The team file's ``[[obstacles]]`` as controller obstacles.
+def team_obstacles(config: TeamConfig, *, herder_start_xy_m: FloatArray | None = None) -> Obstacles:
+    """The team file's ``[[obstacles]]`` (and ``[herder]``) as controller obstacles.
 
-    An obstacle without a ``name`` is called ``obstacle #k`` (k from 1, in file order).
+    An obstacle without a ``name`` is called ``obstacle #k`` (k from 1, in file order). The
+    herder is the last character, and the obstacles' one herder.
+
+    Args:
+        config: The team file.
+        herder_start_xy_m: (2,) where a pursuing herder without ``start_m`` starts
+            (:func:`herder_start`); required then.
 
     Raises:
         AssemblyError: an obstacle the controller cannot use although the schema accepts
@@ -326,7 +364,7 @@ def team_obstacles(config: TeamConfig) -> Obstacles:
     """
     circles: list[Circle] = []
     polygons: list[Polygon] = []
-    characters: list[MovingObstacle] = []
+    characters: list[Character] = []
     for index, obstacle in enumerate(config.obstacles):
         name = obstacle.name or f"obstacle #{index + 1}"
         try:
@@ -346,7 +384,89 @@ def team_obstacles(config: TeamConfig) -> Obstacles:
                 )
         except ValueError as err:  # e.g. corners a nanometre apart, or 10¹⁰ m out
             raise AssemblyError(f"obstacle {name!r}: {err}") from err
-    return Obstacles(circles=circles, polygons=polygons, characters=characters)
+    herders: list[str] = []
+    if config.herder is not None:
+        characters.append(_herder(config, herder_start_xy_m))
+        herders.append(config.herder.name)
+    return Obstacles(
+        circles=circles, polygons=polygons, characters=characters, herder_names=herders
+    )
+
+
+def _herder(config: TeamConfig, start_xy_m: FloatArray | None) -> Character:
+    """The ``[herder]`` as a character: pursuing the group, or on its waypoints."""
+    herder = config.herder
+    assert herder is not None
+    try:
+        if herder.policy == "waypoints":
+            assert herder.waypoints_m is not None  # the schema requires them
+            return MovingObstacle(
+                herder.waypoints_m,
+                radius_m=herder.radius_m,
+                speed_m_s=herder.speed_m_s,
+                loop=herder.loop,
+                name=herder.name,
+            )
+        goal = herder.goal_m
+        if goal is None:
+            assert config.corral is not None  # the schema requires one or the other
+            goal = config.corral.centroid_m()
+        start = herder.start_m if herder.start_m is not None else start_xy_m
+        if start is None:
+            raise ValueError("no start_m, and no start was worked out from the robots")
+        return PursuingHerder(
+            start,
+            radius_m=herder.radius_m,
+            speed_m_s=herder.speed_m_s,
+            name=herder.name,
+            parameters=PursuitParameters(
+                goal_xy_m=goal,
+                interaction_distance_m=herder.interaction_distance_m,
+                drive_offset_m=herder.drive_offset_m,
+                collect_offset_m=herder.collect_offset_m,
+                cohesion_radius_m=herder.cohesion_radius_m,
+                goal_radius_m=herder.goal_radius_m,
+                stand_off_m=herder.stand_off_m,
+            ),
+        )
+    except ValueError as err:  # e.g. 10¹⁰ m out
+        raise AssemblyError(f"herder {herder.name!r}: {err}") from err
+
+
+HERDER_BEHIND_M = 2.0
+"""A pursuing herder without ``start_m`` starts this far behind the hindmost robot."""
+
+
+def herder_start(position_xy_m: FloatArray, yaw_rad: FloatArray) -> FloatArray:
+    """(2,) where a pursuing herder starts: :data:`HERDER_BEHIND_M` behind the group.
+
+    Behind means on the group's mean heading, from the robot furthest back along it.
+
+    Args:
+        position_xy_m: (N, 2) the robots' start positions.
+        yaw_rad: (N,) their start headings.
+    """
+    heading = float(np.arctan2(np.sin(yaw_rad).mean(), np.cos(yaw_rad).mean()))
+    forward = np.array([np.cos(heading), np.sin(heading)])
+    centre = position_xy_m.mean(axis=0)
+    back_m = float(np.max((centre - position_xy_m) @ forward, initial=0.0))
+    start: FloatArray = centre - (back_m + HERDER_BEHIND_M) * forward
+    return start
+
+
+def team_corral(config: TeamConfig) -> Polygon | None:
+    """The ``[corral]`` as a polygon, or None.
+
+    Raises:
+        AssemblyError: corners the geometry cannot use (a nanometre apart, 10¹⁰ m out).
+    """
+    corral = config.corral
+    if corral is None:
+        return None
+    try:
+        return Polygon(corral.points_m, name=corral.name)
+    except ValueError as err:
+        raise AssemblyError(f"corral {corral.name!r}: {err}") from err
 
 
 def spawn_poses(
@@ -434,8 +554,9 @@ def assemble(config: TeamConfig) -> Team:
         _backend_label(parts),
         path,
         rates,
-        obstacles=team_obstacles(config),
+        obstacles=team_obstacles(config, herder_start_xy_m=herder_start(position[:, :2], yaw)),
         parts=parts,
+        corral=team_corral(config),
     )
 
 

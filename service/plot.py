@@ -16,10 +16,15 @@ from matplotlib.patches import Circle as MplCircle
 from matplotlib.patches import Polygon as MplPolygon
 
 from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.corral_metrics import CorralMetrics
 from herdsman.controller.formation_metrics import FormationSeries
 from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 from herdsman.controller.metrics import GroupTimeSeries
-from herdsman.controller.navigation.obstacle_shapes import Obstacles, OperatedCharacter
+from herdsman.controller.navigation.obstacle_shapes import (
+    MovingObstacle,
+    Obstacles,
+    OperatedCharacter,
+)
 from herdsman.controller.navigation.path import CatmullRomPath
 from herdsman.controller.runtime.loop import CycleRecord
 from herdsman.controller.runtime.status import CycleStatusLog
@@ -96,6 +101,7 @@ def plot_run(
     obstacles: Obstacles | None = None,
     penetration_points_xy_m: FloatArray | None = None,
     characters: CharacterMetrics | None = None,
+    herding: CorralMetrics | None = None,
 ) -> None:
     """Draw the run's figure and save it as a PNG.
 
@@ -109,7 +115,8 @@ def plot_run(
     mean distance to the nearest robot of the same group (against the spacing D, if the
     team herds) and the mean heading tracking error. With bicycles or hoppers in the team,
     one more row: each bicycle's lean angle and crank speed, each hopper's body height (the
-    hops, over the start height).
+    hops, over the start height). With ``herding``, the corral's outline and each herder's
+    track on the map (:func:`draw_herding`).
     """
     figure = plt.figure(figsize=(16, 9), dpi=100)
     # A long, thin course (a corridor) gets the full width on top, the figures below in two
@@ -132,6 +139,8 @@ def plot_run(
     if obstacles is not None:
         _draw_obstacles(ax_map, obstacles, penetration_points_xy_m)
     _draw_tracks(ax_map, spec, trajectories, collision_points_xy_m)
+    if herding is not None:
+        draw_herding(ax_map, herding)
     _zoom_to_tracks(ax_map, trajectories, course_extent_m=float(extent.max()))
     ax_map.set_title(title, fontsize=11, loc="left")
 
@@ -276,8 +285,8 @@ def _draw_obstacles(
     for character in obstacles.characters:
         # An operated character draws the script it started on, if any.
         scripted = character.script if isinstance(character, OperatedCharacter) else character
-        if scripted is None:
-            continue
+        if not isinstance(scripted, MovingObstacle):
+            continue  # no script (a pursuing herder's track is drawn by draw_herding)
         track = scripted.track_xy_m
         ax.plot(track[:, 0], track[:, 1], color="0.2", linestyle="--", linewidth=1.0, label=label)
         ax.add_patch(
@@ -295,6 +304,38 @@ def _draw_obstacles(
             label="obstacle penetration",
             zorder=5,
         )
+
+
+def draw_herding(ax: Axes, herding: CorralMetrics) -> None:
+    """The corral's outline (green, dotted) and each herder's track (brown, start to end)."""
+    corral = herding.corral
+    if corral is not None:
+        ax.add_patch(
+            MplPolygon(
+                corral.vertices_xy_m,
+                fill=False,
+                edgecolor="tab:green",
+                linestyle=":",
+                linewidth=1.5,
+                zorder=3,
+                label=corral.name,
+            )
+        )
+    if not herding.herder_xy_m:
+        return
+    tracks = np.stack(herding.herder_xy_m)  # (T, H, 2)
+    for column, herder in enumerate(herding.herders):
+        track = tracks[:, column]
+        ax.plot(
+            track[:, 0],
+            track[:, 1],
+            color="saddlebrown",
+            linewidth=1.8,
+            zorder=4,
+            label=f"herder '{herder.name}'",
+        )
+        ax.plot(*track[0], marker="o", color="saddlebrown", zorder=4)
+        ax.plot(*track[-1], marker="s", color="saddlebrown", zorder=4)
 
 
 ZOOM_BELOW_FRACTION = 0.1

@@ -29,6 +29,7 @@ from typing import Any
 
 from herdsman.config import TeamConfig
 from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.corral_metrics import CorralMetrics
 from herdsman.controller.formation_metrics import FormationMetrics
 from herdsman.controller.hal.plant import Plant
 from herdsman.controller.metrics import GroupMetrics
@@ -154,6 +155,12 @@ def run_team(
     )
     trajectories = TrajectoryRecorder(team.spec, cycles_per_sample=cycles_per_sample)
     characters = CharacterMetrics(team.spec, cycles_per_sample=cycles_per_sample)
+    corral = CorralMetrics(
+        team.spec.n_robots,
+        corral=team.corral,
+        herders=team.obstacles.herders,
+        cycles_per_sample=cycles_per_sample,
+    )
     telemetry_path = folder / TELEMETRY_FILE
     result: LoopResult | None = None
     failure = ""
@@ -186,6 +193,8 @@ def run_team(
         observers: list[CycleObserver] = [metrics, formation, trajectories, telemetry]
         if characters.active:
             observers.append(characters)
+        if corral.corral is not None or corral.herders:
+            observers.append(corral)
         loop = ControlLoop(
             plant,
             navigation,
@@ -216,6 +225,7 @@ def run_team(
                 formation,
                 trajectories,
                 characters,
+                corral,
                 result,
                 failure,
                 wall_start_s,
@@ -231,6 +241,7 @@ def _write_outputs(
     formation: FormationMetrics,
     trajectories: TrajectoryRecorder,
     characters: CharacterMetrics,
+    corral: CorralMetrics,
     result: LoopResult | None,
     failure: str,
     wall_start_s: float,
@@ -272,6 +283,7 @@ def _write_outputs(
     summary.update(group)
     summary.update(formation.summary())
     summary.update(characters.summary())
+    summary.update(corral.summary())
     summary["robots"] = robots
     if estop_reason is not None:
         # Latched outside the loop (during setup, or after its last cycle): the run's end.
@@ -306,5 +318,6 @@ def _write_outputs(
         obstacles=team.obstacles,
         penetration_points_xy_m=metrics.penetration_points_xy_m,
         characters=characters,
+        herding=corral if corral.corral is not None or corral.herders else None,
     )
     return RunOutputs(folder, folder / TELEMETRY_FILE, metrics_path, plot_path, summary)

@@ -73,8 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--herder",
         action="store_true",
-        help="add a character named 'herder' that the operator drives from the console "
-        "(arrow keys or WASD; shift-click a target)",
+        help="let the operator drive the herder the robots flee from, from the console "
+        "(arrow keys or WASD; shift-click a target): the team's [herder], else an added "
+        "character named 'herder'",
     )
     parser.add_argument(
         "--gate-seconds",

@@ -14,6 +14,7 @@ One module per subject, each model with the rules among its own keys:
 * :mod:`~herdsman.config.schema.navigation` — ``[navigation]``, ``[navigation.herding]``,
   ``[avoidance]``;
 * :mod:`~herdsman.config.schema.obstacles` — ``[[obstacles]]``;
+* :mod:`~herdsman.config.schema.herder` — ``[herder]``, ``[corral]``;
 * :mod:`~herdsman.config.schema.robots` — ``[types.NAME]``, ``[[groups]]``, ``[[robots]]``,
   their limits and start poses, ``[spawn]``, ``[[faults]]``;
 * :mod:`herdsman.config.hardware` — ``[[buses]]``, ``[robots.devices.<joint>]``,
@@ -25,6 +26,7 @@ One module per subject, each model with the rules among its own keys:
 from __future__ import annotations
 
 from herdsman.config.schema.course import CourseConfig
+from herdsman.config.schema.herder import HERDER_POLICIES, CorralConfig, HerderConfig
 from herdsman.config.schema.navigation import AvoidanceConfig, HerdingConfig, NavigationConfig
 from herdsman.config.schema.obstacles import (
     MAX_OBSTACLE_POINTS,
@@ -56,15 +58,18 @@ from herdsman.config.schema.team import TeamConfig, validate_team
 __all__ = [
     "ARTICULATED_EFFORT_JOINTS",
     "ARTICULATED_SENSED_JOINTS",
+    "HERDER_POLICIES",
     "MAX_GROUP_COUNT",
     "MAX_OBSTACLE_POINTS",
     "OBSTACLE_SHAPES",
     "AvoidanceConfig",
     "CharacterConfig",
     "CircleObstacleConfig",
+    "CorralConfig",
     "CourseConfig",
     "FaultConfig",
     "GroupConfig",
+    "HerderConfig",
     "HerdingConfig",
     "LimitsOverride",
     "Name",

@@ -152,3 +152,11 @@ class AvoidanceConfig(ConfigModel):
             "(0: never; herding keeps the spacing, this stops contact in a squeeze)"
         ),
     )
+    character_lookahead_s: float = Field(
+        default=2.0,
+        ge=0,
+        description=(
+            "how far ahead in time a robot follows a moving character's predicted track "
+            "to get out of its way, in s"
+        ),
+    )

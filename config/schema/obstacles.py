@@ -13,6 +13,7 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_core import ErrorDetails
 
 from herdsman.config._messages import (
+    Loc,
     custom_error,
     describe,
     misplaced_top_level_key,
@@ -33,6 +34,7 @@ __all__ = [
     "ObstacleConfig",
     "PolygonObstacleConfig",
     "obstacle_message",
+    "polygon_problems",
 ]
 
 MAX_OBSTACLE_POINTS: Final = 256
@@ -150,37 +152,46 @@ class PolygonObstacleConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _simple_polygon(self) -> PolygonObstacleConfig:
-        points = self.points_m
-        if len(points) < 3:
-            raise rule_error(
-                [(("points_m",), f"a polygon needs at least 3 points; got {len(points)}")]
-            )
-        problems = repeated_points(
-            "points_m",
-            points,
-            closing="a polygon joins its last point to its first by itself, so drop the last point",
-        )
+        problems = polygon_problems(self.points_m)
         if problems:
             raise rule_error(problems)
-        # Consecutive points differ, so points 0 and 1 fix a line. A simple polygon off
-        # that line has an area; the crossing check below finds every other degenerate one.
-        if all(_turn(points[0], points[1], point) == 0 for point in points[2:]):
-            raise rule_error([(("points_m",), "encloses no area: the points lie on one line")])
-        crossing = _first_self_crossing(points)
-        if crossing is not None:
-            i, j = crossing
-            v = len(points)
-            raise rule_error(
-                [
-                    (
-                        ("points_m", j),
-                        f"the edge from points_m[{j}] to points_m[{(j + 1) % v}] meets the "
-                        f"edge from points_m[{i}] to points_m[{(i + 1) % v}]; a polygon's "
-                        "edges may meet only at their shared corners",
-                    )
-                ]
-            )
         return self
+
+
+def polygon_problems(
+    points: Sequence[tuple[float, float]], key: str = "points_m"
+) -> list[tuple[Loc, str]]:
+    """Why ``points`` (the corners at ``key``) are not a simple polygon; empty if they are.
+
+    At least 3 corners, no repeats (nor the first again at the end), an area, and edges
+    that meet only at their shared corners.
+    """
+    if len(points) < 3:
+        return [((key,), f"a polygon needs at least 3 points; got {len(points)}")]
+    problems = repeated_points(
+        key,
+        points,
+        closing="a polygon joins its last point to its first by itself, so drop the last point",
+    )
+    if problems:
+        return list(problems)
+    # Consecutive points differ, so points 0 and 1 fix a line. A simple polygon off
+    # that line has an area; the crossing check below finds every other degenerate one.
+    if all(_turn(points[0], points[1], point) == 0 for point in points[2:]):
+        return [((key,), "encloses no area: the points lie on one line")]
+    crossing = _first_self_crossing(points)
+    if crossing is not None:
+        i, j = crossing
+        v = len(points)
+        return [
+            (
+                (key, j),
+                f"the edge from {key}[{j}] to {key}[{(j + 1) % v}] meets the "
+                f"edge from {key}[{i}] to {key}[{(i + 1) % v}]; a polygon's "
+                "edges may meet only at their shared corners",
+            )
+        ]
+    return []
 
 
 class CharacterConfig(ConfigModel):

@@ -40,6 +40,7 @@ from herdsman.config.hardware import (
     HardwareConfig,
 )
 from herdsman.config.schema.course import COURSE_FORMS, CourseConfig
+from herdsman.config.schema.herder import CorralConfig, HerderConfig
 from herdsman.config.schema.navigation import AvoidanceConfig, NavigationConfig
 from herdsman.config.schema.obstacles import OBSTACLE_SHAPES, ObstacleConfig, obstacle_message
 from herdsman.config.schema.rates import RatesConfig
@@ -106,6 +107,14 @@ class TeamConfig(ConfigModel):
     avoidance: AvoidanceConfig = Field(
         default_factory=AvoidanceConfig,
         description="how robots avoid obstacles and other groups ([avoidance] table)",
+    )
+    herder: HerderConfig | None = Field(
+        default=None,
+        description="a character the robots flee from, pursuing them or scripted ([herder] table)",
+    )
+    corral: CorralConfig | None = Field(
+        default=None,
+        description="a region whose robots the run counts at the end ([corral] table)",
     )
     buses: list[BusConfig] = Field(
         default_factory=list,
@@ -271,6 +280,7 @@ def _team_problems(team: TeamConfig) -> list[tuple[Loc, str]]:
     problems.extend(_spawn_problems(team))
     problems.extend(_fault_problems(team))
     problems.extend(_obstacle_problems(team))
+    problems.extend(_herder_problems(team))
     problems.extend(_hardware_problems(team))
     margin_m = team.navigation.edge_margin_m
     if margin_m >= team.course.half_width_m:
@@ -384,6 +394,32 @@ def _obstacle_problems(team: TeamConfig) -> list[tuple[Loc, str]]:
                     ("obstacles", index, "name"),
                     f"{quote_name(obstacle.name)} is already the name of obstacle #{first + 1} "
                     f"(this is obstacle #{index + 1}); obstacle names must be unique",
+                )
+            )
+    return problems
+
+
+def _herder_problems(team: TeamConfig) -> list[tuple[Loc, str]]:
+    """A pursuing herder has a goal (its own or the corral's); its name is no obstacle's."""
+    herder = team.herder
+    if herder is None:
+        return []
+    problems: list[tuple[Loc, str]] = []
+    if herder.policy == "pursuit" and herder.goal_m is None and team.corral is None:
+        problems.append(
+            (
+                ("herder", "goal_m"),
+                "required with policy = 'pursuit' when the team has no [corral]: the point "
+                "[x, y] it drives the group to",
+            )
+        )
+    for index, obstacle in enumerate(team.obstacles):
+        if obstacle.name == herder.name:
+            problems.append(
+                (
+                    ("herder", "name"),
+                    f"{quote_name(herder.name)} is already the name of obstacle #{index + 1}; "
+                    "the herder's name must differ from every obstacle's",
                 )
             )
     return problems

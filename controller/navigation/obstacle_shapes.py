@@ -1,4 +1,4 @@
-"""Obstacles: static circles and polygons, scripted characters, and a team's set of them.
+"""Obstacles: static circles and polygons, moving characters, and a team's set of them.
 
 Geometry
 --------
@@ -27,12 +27,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
 
-from herdsman.controller.hal.types import FloatArray, IntArray
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray
 from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
 
 LARGEST_EXTENT_M: Final = 1e9
@@ -498,6 +498,55 @@ class _Grid:
 # --- moving obstacles ----------------------------------------------------------------------
 
 
+class Character(Protocol):
+    """Anything a team avoids that moves: scripted, driven by an operator, or herding.
+
+    What the avoidance term, the flee term and the metrics read of it: where it is and how
+    fast it goes at a plant time, its footprint and top speed, and its name.
+
+    Attributes:
+        name: Label for logs, plots and the API.
+        radius_m: Radius of its footprint (> 0).
+        speed_m_s: Top speed (> 0): bounds how far it can come within a look-ahead.
+    """
+
+    name: str
+    radius_m: float
+    speed_m_s: float
+
+    def position_at(self, time_s: float) -> FloatArray:
+        """(2,) centre at plant time ``time_s``."""
+        ...
+
+    def velocity_at(self, time_s: float) -> FloatArray:
+        """(2,) velocity at plant time ``time_s``."""
+        ...
+
+
+@runtime_checkable
+class ReactiveCharacter(Protocol):
+    """A character whose motion depends on the group's: told the group's state each update.
+
+    The navigation controller's flee term
+    (:class:`~herdsman.controller.navigation.flee.FleeTerm`) calls :meth:`observe` at every
+    navigation update, before any term reads the character, so that between two updates
+    its position stays a pure function of plant time.
+    """
+
+    def observe(
+        self, position_xy_m: FloatArray, active: BoolArray, time_s: float, period_s: float
+    ) -> None:
+        """Choose the motion until the next update from the robots' positions.
+
+        Args:
+            position_xy_m: (N, 2) robot positions.
+            active: (N,) robots that count (the others are ignored).
+            time_s: Plant time of the update.
+            period_s: Time until the next update.
+        """
+        ...
+
+
 class MovingObstacle:
     """A circle driving along waypoints at a constant speed: a scripted character.
 
@@ -596,10 +645,11 @@ class MovingObstacle:
 class OperatedCharacter:
     """A character an operator drives live (the console's keyboard or mouse).
 
-    It follows ``script`` (a :class:`MovingObstacle`, or stays at ``start_xy_m`` without
-    one) until the operator first commands it; from then on it moves at the velocity last
-    commanded, or towards the target last given at its top speed, stopping there. Motion
-    is integrated on plant time from the moment of each command, so the loop's thread sees
+    It follows ``script`` (a :class:`MovingObstacle` or any other :class:`Character`, or
+    stays at ``start_xy_m`` without one) until the operator first commands it; from then
+    on it moves at the velocity last commanded, or towards the target last given at its
+    top speed, stopping there. Motion is integrated on plant time from the moment of each
+    command, so the loop's thread sees
     a pure function of time between two commands; a command from another thread replaces
     one immutable record at once.
 
@@ -622,7 +672,7 @@ class OperatedCharacter:
         radius_m: float,
         speed_m_s: float,
         name: str = "",
-        script: MovingObstacle | None = None,
+        script: Character | None = None,
     ) -> None:
         for label, value in (("radius_m", radius_m), ("speed_m_s", speed_m_s)):
             if not 0.0 < value <= LARGEST_EXTENT_M:
@@ -646,6 +696,16 @@ class OperatedCharacter:
     def operated(self) -> bool:
         """Whether the operator has taken over."""
         return self._motion is not None
+
+    def observe(
+        self, position_xy_m: FloatArray, active: BoolArray, time_s: float, period_s: float
+    ) -> None:
+        """Pass the group's state on to a script that reacts to it, until taken over.
+
+        See :meth:`ReactiveCharacter.observe`.
+        """
+        if self._motion is None and isinstance(self.script, ReactiveCharacter):
+            self.script.observe(position_xy_m, active, time_s, period_s)
 
     def command_velocity(self, velocity_xy_m_s: npt.ArrayLike, time_s: float) -> None:
         """Move at ``velocity_xy_m_s`` (clamped to the top speed) from plant time ``time_s``.
@@ -705,10 +765,6 @@ class OperatedCharacter:
         return velocity.copy()
 
 
-Character = MovingObstacle | OperatedCharacter
-"""Anything a team avoids that moves: scripted or driven by an operator."""
-
-
 # --- the set of a team's obstacles ------------------------------------------------------------
 
 
@@ -720,7 +776,12 @@ class Obstacles:
     Args:
         circles: Static circles.
         polygons: Static polygons.
-        characters: Moving obstacles (scripted, or driven by an operator).
+        characters: Moving obstacles (scripted, driven by an operator, or herding).
+        herder_names: Names of the characters robots flee from (herders), besides
+            avoiding them like every character.
+
+    Raises:
+        ValueError: a herder name that is no character's.
     """
 
     def __init__(
@@ -729,11 +790,23 @@ class Obstacles:
         circles: Sequence[Circle] = (),
         polygons: Sequence[Polygon] = (),
         characters: Sequence[Character] = (),
+        herder_names: Sequence[str] = (),
     ) -> None:
         self.static = StaticObstacles(circles, polygons)
         """The obstacles that do not move."""
         self.characters: tuple[Character, ...] = tuple(characters)
         """The moving obstacles: scripted characters and ones an operator drives."""
+        known = {character.name for character in self.characters}
+        unknown = [name for name in herder_names if name not in known]
+        if unknown:
+            raise ValueError(f"herders {unknown!r} are not characters ({sorted(known)!r})")
+        self.herder_names: tuple[str, ...] = tuple(dict.fromkeys(herder_names))
+        """Names of the characters robots flee from."""
+
+    @property
+    def herders(self) -> tuple[Character, ...]:
+        """The characters robots flee from, in character order."""
+        return tuple(c for c in self.characters if c.name in self.herder_names)
 
     def translated(self, offset_xy_m: npt.ArrayLike) -> Obstacles:
         """The same obstacles moved by ``offset_xy_m`` (a copy of a scene elsewhere).
@@ -754,7 +827,10 @@ class Obstacles:
         characters: list[Character] = []
         for character in self.characters:
             if not isinstance(character, MovingObstacle):
-                raise ValueError(f"character {character.name!r} is operated: it cannot be copied")
+                raise ValueError(
+                    f"character {character.name!r} is operated or reacts to the group: "
+                    "it cannot be copied"
+                )
             characters.append(
                 MovingObstacle(
                     character.track_xy_m + offset,
@@ -764,7 +840,12 @@ class Obstacles:
                     name=character.name,
                 )
             )
-        return Obstacles(circles=circles, polygons=polygons, characters=characters)
+        return Obstacles(
+            circles=circles,
+            polygons=polygons,
+            characters=characters,
+            herder_names=self.herder_names,
+        )
 
     @staticmethod
     def combined(parts: Sequence[Obstacles]) -> Obstacles:
@@ -776,6 +857,7 @@ class Obstacles:
             circles=[c for part in parts for c in part.static.circles],
             polygons=[p for part in parts for p in part.static.polygons],
             characters=[c for part in parts for c in part.characters],
+            herder_names=[name for part in parts for name in part.herder_names],
         )
 
     @property

@@ -91,6 +91,7 @@ from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
 from herdsman.controller.navigation.herding import HerdingTerm
 from herdsman.controller.navigation.neighbours import find_neighbours
 from herdsman.controller.navigation.obstacle_shapes import (
+    Character,
     Obstacles,
     SurfacePoint,
     circle_surface,
@@ -107,6 +108,24 @@ OTHER_ROBOTS_CONSIDERED: Final = 8
 # Herd-mate pairs near contact that one update has room for before it makes more.
 _MATE_PAIRS_ROOM: Final = 1024
 
+
+CHARACTER_SAMPLES: Final = 11
+"""Times (0 to ``lookahead_s``, evenly spaced) at which a character's predicted track is
+compared with each robot's predicted position."""
+
+WAY_OUT_DIRECTIONS: Final = 16
+"""Headings (evenly spaced) of the candidate velocities a robot near a character weighs."""
+
+WAY_OUT_SPEEDS: Final = (1.0 / 3.0, 2.0 / 3.0, 1.0)
+"""Speeds of the candidate velocities, as fractions of the robot's top speed (and 0)."""
+
+WAY_OUT_RISK_COST: Final = 10.0
+"""Cost of a candidate's predicted intrusion into a character's influence distance (per
+influence distance, a sure contact now counts 1), against 1 per top speed of change from
+the velocity the path asks for."""
+
+WAY_OUT_GAIN: Final = 4.0
+"""Vote of the way out per unit of the path velocity's risk (before ``weight``)."""
 
 CLOSENESS_MAX: Final = 2.0
 """Largest closeness ρ (reached ``influence_m`` inside an obstacle)."""
@@ -135,6 +154,10 @@ class AvoidanceParameters:
             steers away from a herd mate (≥ 0; 0: never). Far below the herding spacing,
             so it only acts where other votes press mates together (an obstacle's barrier
             in a squeeze); needs the herding term's neighbours (``ObstacleTerm(herding=…)``).
+        character_lookahead_s: Horizon over which a character's track is predicted, in s
+            (≥ 0): longer than ``lookahead_s``, because a character may be faster than the
+            robots and come from the side or from behind, where a robot must get out of
+            its way early.
 
     Raises:
         ValueError: a parameter outside its range or not finite.
@@ -145,11 +168,12 @@ class AvoidanceParameters:
     lookahead_s: float = 1.0
     avoid_other_groups: bool = True
     mate_clearance_m: float = 0.4
+    character_lookahead_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.influence_m) and self.influence_m > 0.0):
             raise ValueError(f"influence_m must be positive and finite, got {self.influence_m}")
-        for name in ("weight", "lookahead_s", "mate_clearance_m"):
+        for name in ("weight", "lookahead_s", "mate_clearance_m", "character_lookahead_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value}")
@@ -161,9 +185,11 @@ class _Votes:
 
     vector: FloatArray
     speed_factor: FloatArray = field(init=False)
+    character_speed_m_s: FloatArray = field(init=False)
 
     def __post_init__(self) -> None:
         self.speed_factor = np.ones(self.vector.shape[0])
+        self.character_speed_m_s = np.full(self.vector.shape[0], np.nan)
 
     def add(self, robot: IntArray, vector: FloatArray, factor: FloatArray) -> None:
         n = self.vector.shape[0]
@@ -209,6 +235,8 @@ class ObstacleTerm:
         obstacles: Static obstacles and characters (may be empty).
         radius_m: (N,) footprint radius of each robot.
         max_speed_m_s: (N,) or scalar speed limits; bound the prediction and the reach.
+        max_accel_m_s2: (N,) or scalar acceleration limits, for the ways out of a
+            character's track (default: none).
         parameters: Influence, weight, look-ahead, whether to avoid other groups.
         group: (N,) group name of each robot; needed to avoid other groups (None: every
             robot in one group, so no robot is avoided).
@@ -226,6 +254,7 @@ class ObstacleTerm:
         radius_m: npt.ArrayLike,
         max_speed_m_s: npt.ArrayLike,
         parameters: AvoidanceParameters,
+        max_accel_m_s2: npt.ArrayLike = math.inf,
         group: Sequence[str] | None = None,
         herding: HerdingTerm | None = None,
     ) -> None:
@@ -249,7 +278,13 @@ class ObstacleTerm:
         self._avoid_robots = parameters.avoid_other_groups and len(set(names)) > 1
         self._herding = herding if parameters.mate_clearance_m > 0.0 else None
         largest_radius = float(radius.max(initial=0.0))
-        self._probe_limit_m = float(speed.max(initial=0.0)) * parameters.lookahead_s
+        self._max_speed = float(speed.max(initial=0.0))
+        self._speed = speed.copy()
+        accel = np.broadcast_to(np.asarray(max_accel_m_s2, dtype=np.float64), (n,))
+        if np.isnan(accel).any() or (accel < 0.0).any():
+            raise ValueError("max_accel_m_s2 must not be negative or NaN")
+        self._accel = accel.copy()
+        self._probe_limit_m = self._max_speed * parameters.lookahead_s
         self._static_reach_m = parameters.influence_m + largest_radius + self._probe_limit_m
         self._robot_view_m = parameters.influence_m + 2.0 * largest_radius + self._probe_limit_m
 
@@ -303,24 +338,9 @@ class ObstacleTerm:
 
         time_s = context.state.time_s
         for character in self._obstacles.characters:
-            centre = character.position_at(time_s)
-            offset = position - centre
-            # Beyond this distance neither sample can come within the influence distance.
-            reach = self._static_reach_m + character.radius_m + character.speed_m_s * lookahead_s
-            robot = np.flatnonzero(np.hypot(offset[:, 0], offset[:, 1]) < reach)
-            if robot.size:
-                left = _left_of(context.path_target.projection.tangent_xy[robot])
-                relative = _clip_length(
-                    (velocity[robot] - character.velocity_at(time_s)) * lookahead_s,
-                    self._probe_limit_m + character.speed_m_s * lookahead_s,
-                )
-                now = circle_surface(
-                    position[robot], centre, character.radius_m, fallback_normal_xy=left
-                )
-                ahead = circle_surface(
-                    position[robot] + relative, centre, character.radius_m, fallback_normal_xy=left
-                )
-                votes.add(robot, *self._steer(context, robot, now, ahead))
+            self._avoid_character(context, character, time_s, votes)
+        if self._obstacles.characters:
+            self._choose_way_out(context, time_s, votes)
 
         if self._avoid_robots:
             self._avoid_other_groups(context, votes)
@@ -332,7 +352,170 @@ class ObstacleTerm:
         weight = self._parameters.weight * strength
         weight = np.where(context.active, weight, 0.0)
         speed = context.path_target.speed_m_s * votes.speed_factor
+        # Where a character is about to cross a robot's way, the speed of the way out.
+        chosen = np.isfinite(votes.character_speed_m_s)
+        speed = np.where(chosen, votes.character_speed_m_s, speed)
         return TermOutput(votes.vector, weight, speed, edge_gated=False)
+
+    def _avoid_character(
+        self, context: NavigationContext, character: Character, time_s: float, votes: _Votes
+    ) -> None:
+        """Votes to avoid one character, predicted along its own track (closest approach).
+
+        The character's centre is taken where its track puts it at the
+        :data:`CHARACTER_SAMPLES` times ``τ`` of the look-ahead (``position_at(t + τ)``: a
+        scripted character turns at its waypoints, an operated or pursuing one goes on at its
+        velocity), each robot's at ``p + v·τ``; the predicted sample is the one of least
+        clearance. A walker that crosses a robot's path within the look-ahead is avoided
+        for the contact it would make midway, which the end of a straight relative probe
+        (past the walker by then) missed.
+        """
+        centre = np.asarray(character.position_at(time_s), dtype=np.float64)
+        if not np.isfinite(centre).all():
+            return
+        position = context.position_xy_m
+        offset = position - centre
+        horizon_s = max(self._parameters.character_lookahead_s, self._parameters.lookahead_s)
+        robot_reach_m = self._static_reach_m - self._probe_limit_m + self._max_speed * horizon_s
+        # Beyond this distance no sample can come within the influence distance.
+        reach = robot_reach_m + character.radius_m + character.speed_m_s * horizon_s
+        robot = np.flatnonzero(np.hypot(offset[:, 0], offset[:, 1]) < reach)
+        if not robot.size:
+            return
+        left = _left_of(context.path_target.projection.tangent_xy[robot])
+        ahead_s = horizon_s * np.linspace(0.0, 1.0, CHARACTER_SAMPLES)
+        track = np.array([character.position_at(time_s + tau) for tau in ahead_s])
+        # A track that is not finite ahead is where the character is now.
+        track = np.where(np.isfinite(track), track, centre)
+        velocity = context.velocity_xy_m_s[robot]
+        limit_m = self._max_speed * horizon_s
+        moved = np.stack(
+            [_clip_length(velocity * tau, limit_m) for tau in ahead_s]
+        )  # (S, M, 2) each robot's displacement at each sample
+        relative = position[robot][None, :, :] + moved - track[:, None, :]
+        gap = np.hypot(relative[..., 0], relative[..., 1])
+        nearest = np.argmin(gap, axis=0)
+        closest = relative[nearest, np.arange(robot.size)]
+        now = circle_surface(position[robot], centre, character.radius_m, fallback_normal_xy=left)
+        ahead = circle_surface(
+            centre + closest, centre, character.radius_m, fallback_normal_xy=left
+        )
+        votes.add(robot, *self._steer(context, robot, now, ahead))
+
+    def _choose_way_out(self, context: NavigationContext, time_s: float, votes: _Votes) -> None:
+        """A way out where the path's velocity runs into a character's predicted track.
+
+        A sampled velocity obstacle (Fiorini & Shiller, "Motion planning in dynamic
+        environments using velocity obstacles", IJRR 17(7), 1998), over the characters'
+        own predicted tracks rather than straight lines: for every robot within reach of a
+        character, candidate velocities (:data:`WAY_OUT_DIRECTIONS` headings ×
+        :data:`WAY_OUT_SPEEDS` of the top speed, standing still, and the path's velocity
+        ``v_path``) are followed over ``character_lookahead_s`` from the robot's velocity
+        now, at its acceleration limit; each costs its *risk*,
+        ``max_τ max(0, influence − clearance(τ)) · (1 − τ / 2H) / influence`` over the
+        characters (a later intrusion counts less: the character may still turn), times
+        :data:`WAY_OUT_RISK_COST`, plus ``|u − v_path| / top speed``. Where ``v_path``
+        carries risk, the robot votes the least costly candidate's direction with
+        ``WAY_OUT_GAIN · risk(v_path)`` and asks for its speed: it stops to let a walker
+        cross in front, speeds up or turns away from one coming from the side or behind.
+        """
+        characters = self._obstacles.characters
+        horizon_s = max(self._parameters.character_lookahead_s, self._parameters.lookahead_s)
+        ahead_s = horizon_s * np.linspace(0.0, 1.0, CHARACTER_SAMPLES)
+        tracks: list[FloatArray] = []
+        radii: list[float] = []
+        for character in characters:
+            track = np.array(
+                [character.position_at(time_s + tau) for tau in ahead_s], dtype=np.float64
+            )
+            if np.isfinite(track).all():
+                tracks.append(track)
+                radii.append(character.radius_m)
+        if not tracks:
+            return
+        track = np.stack(tracks)  # (C, S, 2)
+        radius_c = np.array(radii)
+        influence = self._parameters.influence_m
+        position = context.position_xy_m
+        # Robots within reach of a character's track at some sample.
+        reach = influence + float(self._radius.max(initial=0.0)) + self._max_speed * horizon_s
+        span_lo = track.min(axis=1) - radius_c[:, None] - reach  # (C, 2)
+        span_hi = track.max(axis=1) + radius_c[:, None] + reach
+        within = np.any(
+            np.all((position[:, None, :] >= span_lo) & (position[:, None, :] <= span_hi), axis=2),
+            axis=1,
+        )
+        robot = np.flatnonzero(within & context.active)
+        if not robot.size:
+            return
+        m = robot.size
+        top = self._speed[robot]
+        accel = self._accel[robot]
+        target = context.path_target
+        preferred = target.direction_xy[robot] * target.speed_m_s[robot][:, None]
+        # Headings relative to the path's direction, so that the choice turns with the scene.
+        path_rad = np.arctan2(target.direction_xy[robot, 1], target.direction_xy[robot, 0])
+        angle = path_rad[:, None] + np.linspace(
+            -math.pi, math.pi, WAY_OUT_DIRECTIONS, endpoint=False
+        )
+        unit = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (M, D, 2)
+        fractions = np.array(WAY_OUT_SPEEDS)
+        fan = (unit[:, :, None, :] * fractions[None, None, :, None]).reshape(m, -1, 2)
+        candidates = np.concatenate(
+            [fan * top[:, None, None], np.zeros((m, 1, 2)), preferred[:, None, :]], axis=1
+        )  # (M, Q, 2); the last one is the path's velocity
+        velocity = context.velocity_xy_m_s[robot]
+        change = candidates - velocity[:, None, :]
+        change_m_s = np.hypot(change[..., 0], change[..., 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ramp_s = np.where(accel[:, None] > 0.0, change_m_s / accel[:, None], np.inf)
+        tau = ahead_s[None, None, :]
+        ramp = ramp_s[..., None]
+        # Displacement of the velocity change at τ: reached at the acceleration limit.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(
+                tau < ramp, tau * tau / np.where(ramp > 0.0, 2.0 * ramp, 1.0), tau - ramp / 2.0
+            )
+        share = np.where(np.isfinite(ramp), share, 0.0)  # no acceleration: no change
+        moved = (
+            velocity[:, None, None, :] * tau[..., None] + change[:, :, None, :] * share[..., None]
+        )  # (M, Q, S, 2)
+        robot_ahead = position[robot][:, None, None, :] + moved
+        offset = robot_ahead[:, :, None, :, :] - track[None, None, :, :, :]  # (M, Q, C, S, 2)
+        clearance = (
+            np.hypot(offset[..., 0], offset[..., 1])
+            - radius_c[None, None, :, None]
+            - self._radius[robot][:, None, None, None]
+        )
+        discount = 1.0 - ahead_s / (2.0 * horizon_s)
+        intrusion = np.maximum(influence - clearance, 0.0) * discount / influence
+        risk = intrusion.max(axis=(2, 3))  # (M, Q)
+        path_risk = risk[:, -1]
+        risky = path_risk > 0.0
+        if not risky.any():
+            return
+        cost = (
+            WAY_OUT_RISK_COST * risk
+            + np.hypot(*(candidates - preferred[:, None, :]).transpose(2, 0, 1))
+            / np.maximum(top, MIN_VECTOR_NORM)[:, None]
+        )
+        best = np.argmin(cost, axis=1)
+        chosen = candidates[np.arange(m), best]
+        robot, chosen, path_risk = robot[risky], chosen[risky], path_risk[risky]
+        speed = np.hypot(chosen[:, 0], chosen[:, 1])
+        heading_rad = context.heading_rad[robot]
+        heading = np.column_stack([np.cos(heading_rad), np.sin(heading_rad)])
+        # Standing still keeps the heading (a vote for it, so others cannot drag it on).
+        direction = np.where(
+            (speed >= MIN_VECTOR_NORM)[:, None],
+            chosen / np.maximum(speed, MIN_VECTOR_NORM)[:, None],
+            heading,
+        )
+        votes.add(robot, WAY_OUT_GAIN * path_risk[:, None] * direction, np.ones(robot.size))
+        previous = votes.character_speed_m_s[robot]
+        votes.character_speed_m_s[robot] = np.where(
+            np.isfinite(previous), np.minimum(previous, speed), speed
+        )
 
     def _avoid_faulted_robots(self, context: NavigationContext, votes: _Votes) -> None:
         """Robots isolated by a fault are obstacles where they stopped (or fell).
@@ -489,11 +672,14 @@ class ObstacleTerm:
         ahead: SurfacePoint,
         *,
         influence_m: float | None = None,
+        ahead_closeness_max: float = 1.0,
     ) -> tuple[FloatArray, FloatArray]:
         """Vote vectors ``u·d`` (M, 2) and speed factors (M,) of M robot–obstacle pairs.
 
         ``influence_m``: the clearance the closeness is measured against (default: the
-        parameters' ``influence_m``).
+        parameters' ``influence_m``). ``ahead_closeness_max``: cap of the predicted
+        sample's closeness (1: a predicted contact counts as contact; a character's
+        predicted overlap counts by its depth, up to :data:`CLOSENESS_MAX`).
         """
         influence = self._parameters.influence_m if influence_m is None else influence_m
         radius = self._radius[robot]
@@ -504,7 +690,7 @@ class ObstacleTerm:
             (influence - (now.signed_distance_m - radius)) / influence, 0.0, CLOSENESS_MAX
         )
         closeness_ahead = np.clip(
-            (influence - (ahead.signed_distance_m - radius)) / influence, 0.0, 1.0
+            (influence - (ahead.signed_distance_m - radius)) / influence, 0.0, ahead_closeness_max
         )
         urgency_now = closeness_now**2 / np.maximum(1.0 - closeness_now, CONTACT_CLEARANCE_FRACTION)
         urgency_ahead = closeness_ahead**2
@@ -520,6 +706,6 @@ class ObstacleTerm:
             0.0,
         )
         normal = np.where((urgency_ahead > urgency_now)[:, None], ahead.normal_xy, now.normal_xy)
-        closeness = np.maximum(np.minimum(closeness_now, 1.0), closeness_ahead)
+        closeness = np.minimum(np.maximum(closeness_now, closeness_ahead), 1.0)
         into = np.maximum(-np.sum(heading * normal, axis=1), 0.0)
         return vector, 1.0 - closeness * into

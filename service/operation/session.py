@@ -137,10 +137,12 @@ _HERDER_SPEED_FACTOR: Final = 1.5
 def operable_team(team: Team, *, herder: bool = False) -> Team:
     """The team with every character one an operator can take over, plus a herder if asked.
 
-    Each scripted character keeps its script until the operator first commands it. The
-    herder starts behind the group (its mean start position, 3 m back along its mean
-    heading), twice the largest robot's radius, with a top speed of 1.5 × the fastest
-    robot's.
+    Each character keeps its script (waypoints, or a pursuing herder's policy) until the
+    operator first commands it. With ``herder``, the operator herds: if the team has a
+    herder (``[herder]``), that one; else a character named :data:`HERDER_NAME` is added
+    and robots flee it like a ``[herder]`` (with that table's defaults). It starts behind
+    the group (its mean start position, 3 m back along its mean heading), twice the
+    largest robot's radius, with a top speed of 1.5 × the fastest robot's.
     """
     obstacles = team.obstacles
     characters: list[OperatedCharacter] = []
@@ -158,7 +160,8 @@ def operable_team(team: Team, *, herder: bool = False) -> Team:
                 )
             )
         names.add(characters[-1].name)
-    if herder:
+    herder_names = list(obstacles.herder_names)
+    if herder and not herder_names:
         if HERDER_NAME in names:
             raise CommandRefusedError(f"the team already has a character named {HERDER_NAME!r}")
         start = team.setup.initial_position_world_m[:, :2].mean(axis=0)
@@ -176,10 +179,12 @@ def operable_team(team: Team, *, herder: bool = False) -> Team:
                 name=HERDER_NAME,
             )
         )
+        herder_names.append(HERDER_NAME)
     operable = Obstacles(
         circles=obstacles.static.circles,
         polygons=obstacles.static.polygons,
         characters=characters,
+        herder_names=herder_names,
     )
     return dataclasses.replace(team, obstacles=operable)
 

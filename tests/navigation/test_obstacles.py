@@ -505,8 +505,9 @@ def test_a_character_is_avoided_where_it_is_at_the_plant_time() -> None:
     now = _term(obstacles, 1).compute(_context(xy, time_s=10.0))  # it is at (0, 0)
     assert early.weight[0] == 0.0
     assert now.weight[0] > 1.0
-    # Level with it, the robot is sent back and round it.
-    assert _unit(now)[0, 0] < 0.0
+    # Level with it as it walks on down (−y): the robot is sent round behind it, not
+    # into its way.
+    assert _unit(now)[0, 1] > 0.0
 
 
 def test_the_term_refuses_a_context_of_another_size() -> None:
