@@ -322,6 +322,7 @@ def draw_herding(ax: Axes, herding: CorralMetrics) -> None:
             )
         )
     if not herding.herder_xy_m:
+        ax.legend(fontsize=8, loc="upper right")
         return
     tracks = np.stack(herding.herder_xy_m)  # (T, H, 2)
     for column, herder in enumerate(herding.herders):
@@ -336,6 +337,7 @@ def draw_herding(ax: Axes, herding: CorralMetrics) -> None:
         )
         ax.plot(*track[0], marker="o", color="saddlebrown", zorder=4)
         ax.plot(*track[-1], marker="s", color="saddlebrown", zorder=4)
+    ax.legend(fontsize=8, loc="upper right")  # again, with the corral and the herders
 
 
 ZOOM_BELOW_FRACTION = 0.1
