@@ -45,3 +45,18 @@ def test_the_collie_pens_the_whole_herd_of_stand_ins(tmp_path: Path, seed: int) 
     assert summary["corral_last_entry_s"] < 50.0
     assert summary["obstacle_penetrations"] == 0
     assert outputs.plot.stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_the_collie_pens_a_smaller_herd_of_mujoco_hoppers(tmp_path: Path) -> None:
+    # The default team itself, with 12 hoppers instead of 30 (2 rows instead of 5).
+    config = _default_with(
+        groups=[{"name": "herd", "type": "hopper", "count": 12, "backend": "mujoco"}],
+        duration_s=55.0,
+    )
+    summary = run_team(config, tmp_path / "run").summary
+    assert summary["backend"] == "mujoco"
+    assert summary["corral_robots_inside"] == 12
+    assert summary["corral_last_entry_s"] < 55.0
+    assert summary["obstacle_penetrations"] == 0
+    assert summary["robots_faulted"] == 0
