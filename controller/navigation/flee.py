@@ -160,10 +160,12 @@ class FleeTerm:
             if not near.any():
                 continue
             going = np.asarray(herder.velocity_at(time_s), dtype=np.float64)
-            speed = float(np.hypot(going[0], going[1])) if np.isfinite(going).all() else 0.0
+            going_m_s = float(np.hypot(going[0], going[1])) if np.isfinite(going).all() else 0.0
             # On top of the robot, no side is away: go the herder's way, else the path's.
             fallback = (
-                np.broadcast_to(going / speed, (n, 2)) if speed >= MIN_VECTOR_NORM else along_path
+                np.broadcast_to(going / going_m_s, (n, 2))
+                if going_m_s >= MIN_VECTOR_NORM
+                else along_path
             )
             apart = distance >= MIN_VECTOR_NORM
             away = np.where(
@@ -176,6 +178,6 @@ class FleeTerm:
         strength = np.hypot(vector[:, 0], vector[:, 1])
         weight = np.where(active, self._parameters.weight * strength, 0.0)
         path_speed = context.path_target.speed_m_s
-        speed = path_speed + (self._flee_speed_m_s - path_speed) * closest
-        speed = np.where(np.isfinite(speed), np.maximum(speed, 0.0), 0.0)
-        return TermOutput(vector, weight, speed)
+        wanted: FloatArray = path_speed + (self._flee_speed_m_s - path_speed) * closest
+        wanted = np.where(np.isfinite(wanted), np.maximum(wanted, 0.0), 0.0)
+        return TermOutput(vector, weight, wanted)

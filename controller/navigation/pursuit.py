@@ -114,7 +114,7 @@ class PursuitParameters:
         """``f(N)`` for ``n_robots`` robots, in metres."""
         if self.cohesion_radius_m is not None:
             return self.cohesion_radius_m
-        return self.interaction_distance_m * n_robots ** (2.0 / 3.0)
+        return self.interaction_distance_m * math.pow(n_robots, 2.0 / 3.0)
 
 
 @dataclass(frozen=True)
