@@ -76,15 +76,19 @@ def test_shipped_courses_have_the_documented_shapes() -> None:
 
 
 def test_the_default_team_is_the_documented_dry_run() -> None:
-    # the paper's characters: 30 hoppers on MuJoCo herding into the corral, 45 s
+    # the paper's Border Collie scene: a collie drives 30 hoppers on MuJoCo into the
+    # corral in 60 s
     team = load_team(default_team_path())
     robots = team.resolved_robots()
     assert {robot.type.model for robot in robots} == {"hopper"}
     assert {robot.backend for robot in robots} == {"mujoco"}
     assert len(robots) == 30
     assert team.course.name == "corral_lane"
-    assert (team.duration_s, team.rates.control_hz) == (45.0, 500.0)
+    assert (team.duration_s, team.rates.control_hz) == (60.0, 500.0)
     assert len(team.obstacles) == 3  # the corral's walls
+    assert team.herder is not None
+    assert team.herder.policy == "pursuit"
+    assert team.corral is not None
 
 
 def test_the_wheeled_herd_is_the_team_file_that_explains_every_key() -> None:
