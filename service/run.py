@@ -29,6 +29,7 @@ from typing import Any
 
 from herdsman.config import TeamConfig
 from herdsman.controller.character_metrics import CharacterMetrics
+from herdsman.controller.corral_metrics import CorralMetrics
 from herdsman.controller.formation_metrics import FormationMetrics
 from herdsman.controller.hal.plant import Plant
 from herdsman.controller.hal.types import IntArray
@@ -169,6 +170,12 @@ def run_team(
     metrics, formation = group_metrics(team, navigation)
     trajectories = TrajectoryRecorder(team.spec, cycles_per_sample=cycles_per_sample)
     characters = CharacterMetrics(team.spec, cycles_per_sample=cycles_per_sample)
+    corral = CorralMetrics(
+        team.spec.n_robots,
+        corral=team.corral,
+        herders=team.obstacles.herders,
+        cycles_per_sample=cycles_per_sample,
+    )
     telemetry_path = folder / TELEMETRY_FILE
     result: LoopResult | None = None
     failure = ""
@@ -201,6 +208,8 @@ def run_team(
         observers: list[CycleObserver] = [metrics, formation, trajectories, telemetry]
         if characters.active:
             observers.append(characters)
+        if corral.corral is not None or corral.herders:
+            observers.append(corral)
         loop = ControlLoop(
             plant,
             navigation,
@@ -231,6 +240,7 @@ def run_team(
                 formation,
                 trajectories,
                 characters,
+                corral,
                 result,
                 failure,
                 wall_start_s,
@@ -246,6 +256,7 @@ def _write_outputs(
     formation: FormationMetrics,
     trajectories: TrajectoryRecorder,
     characters: CharacterMetrics,
+    corral: CorralMetrics,
     result: LoopResult | None,
     failure: str,
     wall_start_s: float,
@@ -287,6 +298,7 @@ def _write_outputs(
     summary.update(group)
     summary.update(formation.summary())
     summary.update(characters.summary())
+    summary.update(corral.summary())
     summary["robots"] = robots
     if estop_reason is not None:
         # Latched outside the loop (during setup, or after its last cycle): the run's end.
@@ -321,5 +333,6 @@ def _write_outputs(
         obstacles=team.obstacles,
         penetration_points_xy_m=metrics.penetration_points_xy_m,
         characters=characters,
+        herding=corral if corral.corral is not None or corral.herders else None,
     )
     return RunOutputs(folder, folder / TELEMETRY_FILE, metrics_path, plot_path, summary)
