@@ -18,7 +18,9 @@ The articulated characters share one MuJoCo model and its contact solver, so the
 batch changes the figures a little (:mod:`benchmarks.tuning` reports how much).
 
 Scheduled ``[[faults]]`` are left out: tuning judges how gains behave, not a fault the
-team file injects.
+team file injects. So is a pursuing ``[herder]``: it reacts to the whole group it sees, and
+a copy of it per scenario is not built yet; a scripted one (``policy = "waypoints"``) is
+kept, copied with its scenario.
 """
 
 from __future__ import annotations
@@ -105,7 +107,10 @@ def scenario_config(
         if name not in types:
             raise TuningError(f"the team has no robot type {name!r}")
         types[name] = types[name].model_copy(update={"gains": own})
-    return base.model_copy(update={"types": types, "seed": seed, "faults": []})
+    update: dict[str, Any] = {"types": types, "seed": seed, "faults": []}
+    if base.herder is not None and base.herder.policy == "pursuit":
+        update["herder"] = None
+    return base.model_copy(update=update)
 
 
 def _course_extent_m(team: Team) -> float:
