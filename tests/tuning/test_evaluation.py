@@ -156,6 +156,7 @@ json.dump([r.summary for r in results], sys.stdout)
 """
 
 
+@pytest.mark.timeout(400)  # starting a Ray instance takes a while on a loaded machine
 def test_a_local_ray_instance_gives_the_results_of_worker_processes() -> None:
     pytest.importorskip("ray", reason="the test extra installs Ray")
     # Ray's in-process core worker keeps its descriptors and threads for the life of the
@@ -164,7 +165,7 @@ def test_a_local_ray_instance_gives_the_results_of_worker_processes() -> None:
         [sys.executable, "-c", _RAY_CHILD],
         capture_output=True,
         text=True,
-        timeout=100,
+        timeout=360,
         cwd=Path(__file__).resolve().parents[2],
         check=False,
     )
