@@ -22,7 +22,7 @@ import json
 import math
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -138,6 +138,7 @@ def run_team(
     on_loop: Callable[[ControlLoop], None] | None = None,
     on_plant: Callable[[Plant], None] | None = None,
     on_loop_end: Callable[[], None] | None = None,
+    observers: Sequence[CycleObserver] = (),
 ) -> RunOutputs:
     """Run a team once and write its run folder.
 
@@ -152,6 +153,8 @@ def run_team(
             (to wire an emergency stop that must work during setup too).
         on_loop_end: Called when the loop has ended (or failed), before the plant is
             deactivated and shut down (to let an emergency stop in flight finish first).
+        observers: Further loop observers, called after the run's own with every cycle
+            (figures a caller computes beyond ``metrics.json``).
 
     Returns:
         Paths of the outputs and the metrics summary.
@@ -198,15 +201,15 @@ def run_team(
         warm = team.navigation()
         for _ in range(2):
             warm.update(state, period_s=team.rates.navigation_period_s)
-        observers: list[CycleObserver] = [metrics, formation, trajectories, telemetry]
+        own: list[CycleObserver] = [metrics, formation, trajectories, telemetry]
         if characters.active:
-            observers.append(characters)
+            own.append(characters)
         loop = ControlLoop(
             plant,
             navigation,
             team.locomotion(),
             rates=team.rates,
-            observers=observers,
+            observers=[*own, *observers],
         )
         if on_loop is not None:
             on_loop(loop)
