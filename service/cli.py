@@ -23,6 +23,9 @@
     127.0.0.1, or pseudo-terminals; CAN buses as slcan adapters on pseudo-terminals) to one
     client run after another, and print where they listen and when clients come and go,
     until Ctrl-C.
+``herdsman compare [--types A,B,…] [--count N] [--duration SECONDS] [--out DIR] [--force]``
+    Run robot types with the same navigation on the same course scaled to each type's
+    speed and write the robustness comparison (JSON, a markdown table, a bar plot).
 ``herdsman recover TELEMETRY.mcap [--out OUT]``
     Rewrite a telemetry file cut off by a crash into a complete, indexed MCAP file.
 ``herdsman replay TELEMETRY.mcap [--out DIR]``
@@ -283,6 +286,10 @@ def _parser() -> argparse.ArgumentParser:
     from herdsman.service.tuning import command as tune_command
 
     tune_command.add_parser(commands)
+
+    from herdsman.service.comparison import command as compare_command
+
+    compare_command.add_parser(commands)
 
     scan = commands.add_parser(
         "scan", help="find devices: Dynamixel servos, CAN nodes or Modbus units"
@@ -836,6 +843,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from herdsman.service.tuning import command as tune_command
 
         return tune_command.run(args)
+    if args.command == "compare":
+        from herdsman.service.comparison import command as compare_command
+
+        return compare_command.run(args)
     if args.command == "serve":
         from herdsman.service import serve
 
