@@ -101,7 +101,7 @@ def cross_correlation_lag(
         raise ValueError("sample_period_s and max_lag_s must be positive")
     ok = ok & np.isfinite(d) & np.isfinite(a)
     t = d.shape[0]
-    k_max = min(int(math.floor(max_lag_s / sample_period_s)), t - 1)
+    k_max = min(math.floor(max_lag_s / sample_period_s), t - 1)
     shifts = np.arange(-k_max, k_max + 1)
     correlation = np.full(shifts.size, np.nan)
     pairs = np.zeros(shifts.size, dtype=np.int64)
@@ -242,7 +242,10 @@ class VelocityTracking:
         moving = _MOVING_FRACTION * self._nominal_speed_m_s
         valid = ok & (speed > moving) & (np.hypot(velocity[..., 0], velocity[..., 1]) > moving)
         return cross_correlation_lag(
-            requested, realised, sample_period_s=self.sample_period_s, max_lag_s=max_lag_s,
+            requested,
+            realised,
+            sample_period_s=self.sample_period_s,
+            max_lag_s=max_lag_s,
             valid=valid,
         )
 
@@ -257,8 +260,11 @@ class VelocityTracking:
         )
 
     def velocity_error(self) -> tuple[float, float]:
-        """Mean |v_desired − v| over robots and samples: in m/s, and over the robot's acceleration
-        limit (the time, in s, full acceleration would take to remove it)."""
+        """Mean |v_desired − v| over robots and samples, in m/s and in s.
+
+        The second is the error over the robot's acceleration limit: the time full
+        acceleration would take to remove it.
+        """
         if not self.time_s:
             return math.nan, math.nan
         heading, speed, velocity, ok = self._arrays()

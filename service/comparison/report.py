@@ -21,6 +21,7 @@ the paper's order of robustness.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
@@ -124,22 +125,23 @@ def type_figures(
 
 
 def paper_ordering(figures: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    """Per figure: the paper's three types ranked (most robust first) and whether the
-    paper's order (point mass, hopper, bicycle) holds; empty when one of them is missing.
+    """Per figure, the paper's three types ranked and whether the paper's order holds.
 
-    A tie counts as holding (falls are often 0 for several types).
+    The ranking is most robust (lowest) first; the paper's order is point mass, hopper,
+    bicycle, and a tie counts as holding (falls are often 0 for several types). Empty when
+    one of the three is missing.
     """
     by_type = {item["type"]: item for item in figures}
     if not all(key in by_type for key in PAPER_TYPES):
         return {}
     out: dict[str, Any] = {}
     for figure in FIGURES:
-        values = [by_type[key].get(figure) for key in PAPER_TYPES]
-        if any(value is None for value in values):
+        if any(by_type[key].get(figure) is None for key in PAPER_TYPES):
             out[figure] = {"ranking": None, "holds": None}
             continue
-        ranking = sorted(PAPER_TYPES, key=lambda key: float(by_type[key][figure]))
-        holds = all(float(a) <= float(b) for a, b in zip(values, values[1:], strict=False))
+        values = {key: float(by_type[key][figure]) for key in PAPER_TYPES}
+        ranking = sorted(PAPER_TYPES, key=values.__getitem__)
+        holds = all(a <= b for a, b in itertools.pairwise(values[key] for key in PAPER_TYPES))
         out[figure] = {"ranking": ranking, "holds": holds}
     return out
 
@@ -163,7 +165,8 @@ def markdown_table(figures: Sequence[Mapping[str, Any]]) -> str:
     for item in figures:
         hops = "–"
         if item.get("hop_period_s") is not None:
-            hops = f"{_cell(item.get('heading_lag_hops'), 2)}, {_cell(item.get('speed_lag_hops'), 2)}"
+            heading, speed = item.get("heading_lag_hops"), item.get("speed_lag_hops")
+            hops = f"{_cell(heading, 2)}, {_cell(speed, 2)}"
         outside = float(item["path_outside_fraction"]) * 100.0
         rows.append(
             f"| {item['type']} | {item['backend']} | {item['n_robots']} "
