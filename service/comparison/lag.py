@@ -3,8 +3,8 @@
 :func:`cross_correlation_lag` estimates the time shift that best lines up a realised signal
 with the requested one: the shift maximising their (Pearson) cross-correlation, pooled over
 robots, refined between samples by a parabola through the peak. A pure delay of τ gives a
-peak at exactly τ; a first-order lag of time constant T on a slowly varying request gives a
-peak near T.
+peak at exactly τ; a first-order lag of time constant T on a request slow against T (its
+frequencies ω with ωT ≪ 1) gives a peak near T.
 
 :class:`VelocityTracking` is a loop observer that records, at a fixed sample rate, every
 robot's requested heading and speed (the loop's :class:`DesiredVelocity`) and its realised
