@@ -22,7 +22,7 @@ units of the type's own speed:
   gentle left bend (0.065 rad/s at nominal speed), a **sudden heading change** of the path,
   80° to the right within 3 L (0.47 rad/s, above the bicycle's 0.4 rad/s turn-rate limit),
   and later a **lateral jog**, the path stepping about one half width sideways (45° out
-  and back within 6 L).
+  and back within 6 L, 46–52 L along: runs of 40 s end before it, a 60 s run meets it).
 """
 
 from __future__ import annotations
