@@ -145,8 +145,8 @@ def test_every_numeric_value_in_the_robot_types_table_has_a_comment() -> None:
 
 
 def test_every_shipped_file_is_covered_by_the_package_data_globs() -> None:
-    # pyproject ships config/{teams,courses,data}/*.toml, config/data/eds/*.eds and
-    # config/data/modbus/*.toml only.
+    # pyproject ships config/{teams,courses,data}/*.toml, config/data/eds/*.eds,
+    # config/data/modbus/*.toml and config/teams/tuned/*/* (gains files and their reports).
     allowed = {
         "teams": ".toml",
         "courses": ".toml",
@@ -157,6 +157,15 @@ def test_every_shipped_file_is_covered_by_the_package_data_globs() -> None:
     for folder, suffix in allowed.items():
         for path in (CONFIG_DIR / folder).iterdir():
             if path.name == "__pycache__" or (path.is_dir() and f"{folder}/{path.name}" in allowed):
+                continue
+            if folder == "teams" and path.name == "tuned":
+                for team in path.iterdir():
+                    assert team.is_dir(), team
+                    assert {p.name for p in team.iterdir()} <= {
+                        "gains.toml",
+                        "report.json",
+                        "report.png",
+                    }, team
                 continue
             assert path.suffix == suffix, path
 
