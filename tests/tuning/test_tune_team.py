@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from herdsman.config import TeamConfig, team_from_dict
+from herdsman.config import TeamConfig, TypeGainsConfig, load_team, shipped_teams, team_from_dict
 from herdsman.service.gains import apply_gains_file
-from herdsman.service.tuning.evaluation import TuningError
+from herdsman.service.tuning.evaluation import Scenario, TuningError, evaluate_scenarios
 from herdsman.service.tuning.executors import InProcessExecutor
 from herdsman.service.tuning.session import TuningPlan, tune_team
 from herdsman.service.tuning.space import gain_space
@@ -104,3 +104,26 @@ def test_keys_limit_what_is_tuned() -> None:
     assert space.names == ("diff_drive.kp_per_s", "diff_drive.heading_gain_per_s")
     with pytest.raises(TuningError, match=r"no tuned key 'locomotion\.speed_gain_s'"):
         gain_space(config, keys=["locomotion.speed_gain_s"])
+
+
+def test_the_shipped_wheeled_gains_beat_the_teams_own_on_held_out_seeds() -> None:
+    tuned = load_team(shipped_teams()["wheeled_herd"])
+    assert tuned.gains_file is not None
+    untuned = tuned.model_copy(
+        update={
+            "types": {
+                name: kind.model_copy(update={"gains": TypeGainsConfig()})
+                for name, kind in tuned.types.items()
+            }
+        }
+    )
+    seeds = [2_000_001, 2_000_002]  # neither the tuning seeds nor the report's held-out ones
+    duration_s = tuned.tuning.duration_s
+    assert duration_s is not None
+
+    def mean_objective(config: TeamConfig) -> float:
+        scenarios = [Scenario({}, seed, slot) for slot, seed in enumerate(seeds)]
+        results = evaluate_scenarios(config, scenarios, duration_s=duration_s)
+        return sum(r.objective for r in results) / len(results)
+
+    assert mean_objective(tuned) < mean_objective(untuned)
