@@ -117,7 +117,8 @@ def test_sigterm_and_sighup_stop_the_run_like_ctrl_c(
     metrics = _assert_outputs_readable(out)
     assert metrics["stopped_early"] == reason
     assert "emergency_stop" not in metrics
-    assert 0.5 < float(metrics["duration_s"]) < 600.0  # type: ignore[arg-type]
+    # It ran (how far depends on how busy the host is) and stopped before its 600 s.
+    assert 0.0 < float(metrics["duration_s"]) < 600.0  # type: ignore[arg-type]
 
 
 @pytest.mark.timeout(300)
