@@ -6,7 +6,8 @@ Prints one JSON object per line:
   scenario per plant (``one_at_a_time``) and all side by side in one plant (``batched``),
   on 1 and 2 worker processes; ``ratio`` = batched evaluations per second / one at a
   time's, same run, same scenarios. Target: ≥ 5 on the reduced-order plant.
-* ``search``: for a fixed budget, the best objective on the tuning seeds against
+* ``search``: from the team's hand-set gains (its gains file left out), for a fixed
+  budget, the best objective on the tuning seeds against
   candidates evaluated, for simulated annealing and for random search with the same
   batches; ``half_budget_ratio`` = the evaluations annealing needed to reach random
   search's final best, over the budget (target ≤ 0.5), and both bests' objective on
@@ -40,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from machine import describe_machine
 
-from herdsman.config import TeamConfig, load_team
+from herdsman.config import TeamConfig, TypeGainsConfig, load_team
 from herdsman.controller.tuning.objective import ObjectiveWeights
 from herdsman.service.cli import _team_path
 from herdsman.service.tuning.evaluation import Scenario, ScenarioResult, evaluate_scenarios
@@ -113,6 +114,15 @@ def _timed_evaluation(
     }
 
 
+def _untuned(config: TeamConfig) -> TeamConfig:
+    """``config`` without its types' own gains: a search from the hand-set gains."""
+    types = {
+        name: kind.model_copy(update={"gains": TypeGainsConfig()})
+        for name, kind in config.types.items()
+    }
+    return config.model_copy(update={"types": types})
+
+
 def _reached_at(history: list[float | None], target: float, chains: int) -> int | None:
     """Evaluations (the start batch included) after which ``history`` is at or below target."""
     for index, value in enumerate(history):
@@ -163,6 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--searches", type=int, default=3, help="search seeds")
     parser.add_argument("--workers", type=int, default=2, help="workers of the search runs")
     parser.add_argument("--skip-search", action="store_true")
+    parser.add_argument("--skip-evaluation", action="store_true")
     parser.add_argument(
         "--character-team",
         help="also time a MuJoCo team's scenarios (e.g. peloton), one worker, --character-batch",
@@ -175,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = load_team(_team_path(Path(args.team)))
     scenarios = _scenarios(config, args.batch, seed=7)
     _one(config, scenarios[0], 1.0)  # compile or load the kernels off the clock
-    for workers in (1, 2):
+    for workers in () if args.skip_evaluation else (1, 2):
         line = _timed_evaluation(config, scenarios, args.duration, workers)
         print(
             json.dumps(
@@ -190,7 +201,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ),
             flush=True,
         )
-    if args.character_team:
+    if args.character_team and not args.skip_evaluation:
         characters = load_team(_team_path(Path(args.character_team)))
         batch = _scenarios(characters, args.character_batch, seed=7)
         _one(characters, batch[0], 0.5)
@@ -220,7 +231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             duration_s=args.duration,
             seed=search_seed,
         )
-        line = _search(config, plan, args.out / f"search-{search_seed}", args.workers)
+        # From the team's hand-set gains (a shipped team's tuned ones would be the start).
+        line = _search(_untuned(config), plan, args.out / f"search-{search_seed}", args.workers)
         lines.append(line)
         print(
             json.dumps(
