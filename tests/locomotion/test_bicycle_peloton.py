@@ -14,8 +14,7 @@ import pytest
 
 from herdsman.config import load_team
 from herdsman.config.loader import shipped_teams
-from herdsman.controller.hal.types import Health, JointCommands
-from herdsman.controller.locomotion.bicycle import BicycleLocomotion
+from herdsman.controller.hal.types import Health
 from herdsman.service.assembly import assemble
 
 DISTANCE_M = 1000.0
@@ -31,7 +30,7 @@ def test_six_bicyclists_ride_a_kilometre_without_falls_or_collisions() -> None:
         "bicycle_human",
     ]
     navigation = team.navigation()
-    locomotion = BicycleLocomotion(team.spec)
+    locomotion = team.locomotion()  # each rider type's own gains, as a run has them
     control_hz = team.rates.control_hz
     every = round(control_hz / team.rates.navigation_hz)
     plant = team.create_plant()
@@ -49,9 +48,7 @@ def test_six_bicyclists_ride_a_kilometre_without_falls_or_collisions() -> None:
             assert state.time_s < TIME_LIMIT_S, f"only {progress.min():.0f} m in {TIME_LIMIT_S} s"
             if tick % every == 0:
                 desired = navigation.update(state, period_s=every / control_hz)
-            commands = JointCommands.disabled(team.spec)
-            locomotion.write(state, desired, commands)
-            plant.write(commands)
+            plant.write(locomotion.commands(state, desired))
             tick += 1
             plant.advance(tick / control_hz)
             state = plant.read()

@@ -24,7 +24,7 @@ def _default_with(**changes: Any) -> TeamConfig:
     data = team.model_dump(exclude_unset=True)
     data.pop("types", None)  # the shipped types are merged again
     data.update(changes)
-    return team_from_dict(data)
+    return team_from_dict(data, source_path=DEFAULT)
 
 
 def _stand_ins(count: int, seed: int, kind: str = "point_mass") -> TeamConfig:
