@@ -73,6 +73,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
+from herdsman.service.arguments import positive_seconds, seed_number
+
 if TYPE_CHECKING:
     from herdsman.config import TeamConfig
     from herdsman.service.assembly import BackendPart, Team
@@ -186,26 +188,6 @@ class Progress:
             _write(self._stream, "\n")
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds; got {text!r}") from None
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds; got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number; got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be 0 or more; got {value}")
-    return value
-
-
 def _threads(text: str) -> int | None:
     if text.strip().lower() == "auto":
         return None
@@ -260,9 +242,9 @@ def _parser() -> argparse.ArgumentParser:
         help="replace an earlier run's outputs in --out (refused without it)",
     )
     run.add_argument(
-        "--duration", type=_positive_seconds, metavar="SECONDS", help="override duration_s"
+        "--duration", type=positive_seconds, metavar="SECONDS", help="override duration_s"
     )
-    run.add_argument("--seed", type=_seed, metavar="N", help="override seed")
+    run.add_argument("--seed", type=seed_number, metavar="N", help="override seed")
     run.add_argument("--realtime", action="store_true", help="pace the run to the wall clock")
     _add_gains_argument(run)
     run.add_argument(

@@ -777,7 +777,7 @@ class DynamixelBus(BusBase):
         else:
             self._send(Instruction.SYNC_READ, sync_read_parameters(_READ_START, _READ_LENGTH, ids))
             # The budget counts each servo's Return Delay Time (the SDK's timeout does not:
-            # at 500 µs × 24 servos the delays are longer than the bytes).
+            # with many servos at a long delay, the delays outlast the bytes).
             budget_ms = self._reply_budget_ms(slots, fast=False)
         for packet in self._receive(len(ids), budget_ms):
             slot = slot_of.get(packet.device_id)

@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from herdsman.service.arguments import at_least_one, positive_seconds, seed_number
+
 __all__ = ["add_parser", "run"]
 
 _EXIT_OK = 0
@@ -18,26 +20,6 @@ _EXIT_INTERRUPTED = 130
 # herdsman.service.comparison.scenario's).
 _TYPES = ("point_mass", "diff_drive", "hopper", "bicycle")
 _DEFAULT_TYPES = ("point_mass", "diff_drive", "hopper", "bicycle")
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number; got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1; got {value}")
-    return value
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds; got {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds; got {text}")
-    return value
 
 
 def _types(text: str) -> tuple[str, ...]:
@@ -68,11 +50,17 @@ def add_parser(commands: Any) -> None:
         metavar="A,B,…",
         help=f"types to compare (default: {','.join(_DEFAULT_TYPES)})",
     )
-    compare.add_argument("--count", type=_count, default=6, help="robots per type (default 6)")
     compare.add_argument(
-        "--duration", type=_seconds, default=40.0, metavar="SECONDS", help="run length (default 40)"
+        "--count", type=at_least_one, default=6, help="robots per type (default 6)"
     )
-    compare.add_argument("--seed", type=int, default=1, help="seed of the spawn jitter")
+    compare.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=40.0,
+        metavar="SECONDS",
+        help="run length (default 40)",
+    )
+    compare.add_argument("--seed", type=seed_number, default=1, help="seed of the spawn jitter")
     compare.add_argument("--out", type=Path, help="output folder (default: runs/compare-TIMESTAMP)")
     compare.add_argument(
         "--force", action="store_true", help="replace an earlier comparison's outputs in --out"

@@ -8,18 +8,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from herdsman.service.arguments import at_least_one, positive_seconds, seed_number
+
 __all__ = ["add_parser", "run"]
 
 _EXIT_OK = 0
 _EXIT_ERROR = 2
 _EXIT_INTERRUPTED = 130
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
 
 
 def add_parser(commands: Any) -> None:
@@ -35,15 +30,22 @@ def add_parser(commands: Any) -> None:
     )
     tune.add_argument("team", type=Path, help="team file, or the name of a shipped team")
     tune.add_argument("--out", type=Path, help="output folder (default: runs/tune-TEAM)")
-    tune.add_argument("--steps", type=_count, default=20, help="annealing steps (default 20)")
-    tune.add_argument("--chains", type=_count, default=8, help="candidates a step (default 8)")
-    tune.add_argument("--restarts", type=_count, default=1, help="cool-downs (default 1)")
-    tune.add_argument("--seeds", type=_count, help="scenarios a candidate (default: [tuning])")
-    tune.add_argument("--held-out", type=_count, help="held-out seeds (default: [tuning])")
+    tune.add_argument("--steps", type=at_least_one, default=20, help="annealing steps (default 20)")
     tune.add_argument(
-        "--duration", type=float, metavar="SECONDS", help="scenario length (default: [tuning])"
+        "--chains", type=at_least_one, default=8, help="candidates a step (default 8)"
     )
-    tune.add_argument("--seed", type=int, default=0, help="seed of the search's draws")
+    tune.add_argument("--restarts", type=at_least_one, default=1, help="cool-downs (default 1)")
+    tune.add_argument(
+        "--seeds", type=at_least_one, help="scenarios a candidate (default: [tuning])"
+    )
+    tune.add_argument("--held-out", type=at_least_one, help="held-out seeds (default: [tuning])")
+    tune.add_argument(
+        "--duration",
+        type=positive_seconds,
+        metavar="SECONDS",
+        help="scenario length (default: [tuning])",
+    )
+    tune.add_argument("--seed", type=seed_number, default=0, help="seed of the search's draws")
     tune.add_argument(
         "--executor",
         choices=("process", "ray", "inline"),
@@ -52,7 +54,7 @@ def add_parser(commands: Any) -> None:
     )
     tune.add_argument(
         "--workers",
-        type=_count,
+        type=at_least_one,
         default=max(1, len(os.sched_getaffinity(0))),
         help="worker processes or Ray tasks a batch is cut into (default: the CPUs)",
     )
