@@ -185,10 +185,15 @@ class ArticulatedPlant(FaultingPlant):
             :data:`herdsman.sim_backend.characters.base.CHARACTERS` whose joints are the robot's
             spec joints, in order.
         setup: Start poses (ground points), seed, physics step and options.
+        initial_velocity_world_m_s: (N, 2) horizontal world velocity each robot starts
+            with, upright and going straight (each character's ``velocity_world_m_s``:
+            a hopper drops toward its landing point at it, a bicycle rolls at its
+            component along the heading); None: each character's own start.
 
     Raises:
         SpecError: a robot without a character or with other joints than its character's,
-            an invalid option, or (from ``configure``) a model MuJoCo refuses.
+            an invalid option, start velocities that are not a finite (N, 2) array, or
+            (from ``configure``) a model MuJoCo refuses.
 
     Attributes:
         contact_events: Number of times a pair of robots came into contact.
@@ -206,10 +211,17 @@ class ArticulatedPlant(FaultingPlant):
     options_model: ClassVar[type[BackendOptions]] = MujocoOptions
     """The model of this backend's options."""
 
-    def __init__(self, spec: PlantSpec, setup: PlantSetup) -> None:
+    def __init__(
+        self,
+        spec: PlantSpec,
+        setup: PlantSetup,
+        *,
+        initial_velocity_world_m_s: FloatArray | None = None,
+    ) -> None:
         super().__init__(spec)
         setup.check(spec)
         self._setup = setup
+        self._initial_velocity = self._checked_velocities(spec, initial_velocity_world_m_s)
         self._options = setup.options_as(MujocoOptions)
         self._scheduled_faults = resolve_scheduled_faults(spec, setup.scheduled_faults)
         self.physics_step_s = physics_step_for(setup.physics_step_s)
@@ -297,6 +309,9 @@ class ArticulatedPlant(FaultingPlant):
                 position_world_m=position[index],
                 yaw_rad=float(yaw[index]),
                 rng=robot_rngs[index],
+                velocity_world_m_s=(
+                    None if self._initial_velocity is None else self._initial_velocity[index]
+                ),
             )
             for index, robot in enumerate(spec.robots)
         ]
@@ -401,6 +416,19 @@ class ArticulatedPlant(FaultingPlant):
         )
         kernels.contact_keys(data.contact.geom[:0], layout.geom_robot, n)
         kernels.any_robot_pair(data.contact.geom[:0], layout.geom_robot)
+
+    @staticmethod
+    def _checked_velocities(spec: PlantSpec, velocity: FloatArray | None) -> FloatArray | None:
+        """The start velocities as a finite (N, 2) array, or None."""
+        if velocity is None:
+            return None
+        checked = np.array(velocity, dtype=np.float64)
+        if checked.shape != (spec.n_robots, 2) or not np.isfinite(checked).all():
+            raise SpecError(
+                f"initial velocities must be a finite ({spec.n_robots}, 2) array, "
+                f"got shape {checked.shape}"
+            )
+        return checked
 
     @staticmethod
     def _dof_of(model: mujoco.MjModel, name: str) -> int:

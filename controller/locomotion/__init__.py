@@ -142,6 +142,17 @@ class LocomotionController:
         """The per-model controllers, one per model present in the spec."""
         return self._parts
 
+    def reset_robots(self, robot_indices: IntArray) -> None:
+        """Start the controller memory of some robots afresh.
+
+        For robots the plant just put in a new state, such as a simulation that switched
+        them to their articulated model: hoppers' gait memory and bicycles' integrals
+        start as new ones'. Wheeled robots and point masses keep no memory.
+        """
+        for part in self._parts:
+            if isinstance(part, (HopperLocomotion, BicycleLocomotion)):
+                part.reset_robots(robot_indices)
+
     def commands(self, state: PlantState, desired: DesiredVelocity) -> JointCommands:
         """Joint commands for the whole group.
 

@@ -475,6 +475,19 @@ class BicycleLocomotion:
         self._memory[_M_INTEGRAL] = 0.0
         self._last_time_s = math.nan
 
+    def reset_robots(self, robot_indices: IntArray) -> None:
+        """Forget the speed integrals and last targets of some bicycles.
+
+        For a bicycle the plant just set rolling upright (a simulation that switched it
+        to its articulated model): its controller starts as a new one's.
+
+        Args:
+            robot_indices: Indices, in the spec, of robots to reset; those that are not
+                bicycles are ignored.
+        """
+        rows = np.flatnonzero(np.isin(self._robots, robot_indices))
+        self._memory[:, rows] = 0.0
+
     def _step_s(self, time_s: float) -> float:
         """Time since the last write; 0 on the first, after a jump back or a long gap."""
         last, self._last_time_s = self._last_time_s, time_s

@@ -579,6 +579,28 @@ class HopperLocomotion:
         """Indices of the robots this controller drives."""
         return self._robots
 
+    def reset_robots(self, robot_indices: IntArray) -> None:
+        """Start the gait memory of some hoppers afresh, as for a hopper about to land.
+
+        For a hopper the plant just put in the air (a simulation that switched it to its
+        articulated model): its phase, stance-time and apex estimates and speed integrals
+        are a new hopper's; the thrust it learnt replaces a hop's losses is kept (it
+        belongs to the hopper, not to the hop) and is the next hop's thrust.
+
+        Args:
+            robot_indices: Indices, in the spec, of robots to reset; those that are not
+                hoppers are ignored.
+        """
+        rows = np.flatnonzero(np.isin(self._robots, robot_indices))
+        memory = self._memory
+        memory[_M_STANCE_TIME, rows] = [self._robot_gains[row].stance_time_s for row in rows]
+        memory[_M_THRUST, rows] = memory[_M_THRUST_LOSS, rows]
+        memory[_M_APEX_HEIGHT, rows] = np.nan
+        memory[_M_LIFTOFF_Z, rows] = np.nan
+        for slot in (_M_STANCE_START, _M_LAST_VZ, _M_INTEGRAL_X, _M_INTEGRAL_Y):
+            memory[slot, rows] = 0.0
+        self.in_stance[rows] = False
+
     @property
     def gains(self) -> HopperGains:
         """The gains every hopper uses (the defaults when the spec has no hoppers).

@@ -122,6 +122,7 @@ class Character(Protocol):
         position_world_m: FloatArray,
         yaw_rad: float,
         rng: np.random.Generator,
+        velocity_world_m_s: FloatArray | None = None,
     ) -> CharacterFragment:
         """The MJCF fragment of one robot.
 
@@ -131,6 +132,10 @@ class Character(Protocol):
             position_world_m: (3,) ground point it starts on (m).
             yaw_rad: Initial heading (rad).
             rng: Generator for per-robot perturbations.
+            velocity_world_m_s: (2,) horizontal world velocity it starts with, upright and
+                going straight (m/s); None: the character's own start (at rest, or a
+                bicycle rolling at its start speed). A robot that only moves along its
+                heading starts with the component along it.
 
         Returns:
             The robot's fragment.

@@ -905,6 +905,7 @@ class Bicycle:
         position_world_m: FloatArray,
         yaw_rad: float,
         rng: np.random.Generator,
+        velocity_world_m_s: FloatArray | None = None,
     ) -> CharacterFragment:
         """The fragment of one bicyclist.
 
@@ -915,6 +916,9 @@ class Bicycle:
             position_world_m: (3,) ground point under the rear hub at the start (m).
             yaw_rad: Initial heading (rad).
             rng: Draws the initial crank phase, uniform in [0, 2π).
+            velocity_world_m_s: (2,) horizontal velocity to start rolling with (m/s): its
+                component along the heading, at least 0 (a bicycle does not roll
+                backwards); None: the character's ``initial_speed_m_s``.
 
         Returns:
             The fragment.
@@ -929,7 +933,15 @@ class Bicycle:
             prefix=prefix,
             position_world_m=position_world_m,
             yaw_rad=yaw_rad,
-            speed_m_s=self._initial_speed_m_s,
+            speed_m_s=(
+                self._initial_speed_m_s
+                if velocity_world_m_s is None
+                else max(
+                    0.0,
+                    float(velocity_world_m_s[0]) * math.cos(yaw_rad)
+                    + float(velocity_world_m_s[1]) * math.sin(yaw_rad),
+                )
+            ),
             crank_angle_rad=float(rng.uniform(0.0, 2.0 * math.pi)),
             effort_limits=limits,
         )

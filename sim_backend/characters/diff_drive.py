@@ -36,6 +36,7 @@ Actuators per wheel (see :mod:`herdsman.sim_backend.characters.base`):
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 import numpy as np
@@ -83,6 +84,7 @@ class DiffDrive:
         position_world_m: FloatArray,
         yaw_rad: float,
         rng: np.random.Generator,
+        velocity_world_m_s: FloatArray | None = None,
     ) -> CharacterFragment:
         """The fragment of one differential-drive robot.
 
@@ -93,6 +95,9 @@ class DiffDrive:
             position_world_m: (3,) ground point it stands on (m).
             yaw_rad: Initial heading (rad).
             rng: Unused: the base has no random parameters.
+            velocity_world_m_s: (2,) horizontal velocity to start rolling with: its
+                component along the heading, the wheels turning to match (m/s); None: at
+                rest.
 
         Returns:
             The fragment.
@@ -163,4 +168,15 @@ class DiffDrive:
             f"{casters}{''.join(wheels)}"
             "</body>"
         )
-        return CharacterFragment(worldbody_xml=worldbody, actuator_xml="".join(actuators))
+        qvel: dict[str, float] = {}
+        if velocity_world_m_s is not None:
+            speed = float(velocity_world_m_s[0]) * math.cos(yaw_rad) + float(
+                velocity_world_m_s[1]
+            ) * math.sin(yaw_rad)
+            qvel = {f"{prefix}root:0": speed * math.cos(yaw_rad)}
+            qvel[f"{prefix}root:1"] = speed * math.sin(yaw_rad)
+            for name in (WHEEL_LEFT, WHEEL_RIGHT):
+                qvel[f"{prefix}{name}"] = speed / r
+        return CharacterFragment(
+            worldbody_xml=worldbody, actuator_xml="".join(actuators), initial_qvel=qvel
+        )

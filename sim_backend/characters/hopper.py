@@ -179,6 +179,7 @@ class Hopper:
         position_world_m: FloatArray,
         yaw_rad: float,
         rng: np.random.Generator,
+        velocity_world_m_s: FloatArray | None = None,
     ) -> CharacterFragment:
         """The fragment of one hopper.
 
@@ -189,6 +190,8 @@ class Hopper:
             position_world_m: (3,) ground point it lands on (m).
             yaw_rad: Initial heading (rad).
             rng: Unused: every hopper is built the same.
+            velocity_world_m_s: (2,) horizontal velocity of the body as it drops toward
+                its landing point (m/s); None: it drops straight down.
 
         Returns:
             The fragment.
@@ -246,4 +249,11 @@ class Hopper:
             f'forcerange="{-limit(joint)!r} {limit(joint)!r}"/>'
             for joint in self.joint_names
         )
-        return CharacterFragment(worldbody_xml=worldbody, actuator_xml=actuators)
+        qvel: dict[str, float] = {}
+        if velocity_world_m_s is not None:
+            # The free joint's first two velocities: the body's horizontal world velocity.
+            qvel = {f"{prefix}root:0": float(velocity_world_m_s[0])}
+            qvel[f"{prefix}root:1"] = float(velocity_world_m_s[1])
+        return CharacterFragment(
+            worldbody_xml=worldbody, actuator_xml=actuators, initial_qvel=qvel
+        )

@@ -326,3 +326,25 @@ def test_geometry_defaults_are_the_road_bicycles() -> None:
     assert gains.crank_length_m == road.mount.crank_length_m
     assert gains.wheelbase_m == road.wheelbase_m
     assert gains.steer_axis_tilt_rad == pytest.approx(road.steer_axis_tilt_rad)
+
+
+def test_a_reset_bicycle_forgets_its_integral_and_the_others_keep_theirs() -> None:
+    spec = spec_of(2, with_wheeled=True)
+    gains = BicycleGains(speed_gain_n_m_s=10.0, speed_integral_gain_n_m=20.0)
+    controller = BicycleLocomotion(spec, gains=gains)
+    for step in range(101):
+        efforts(
+            spec,
+            state_of(spec, time_s=0.01 * step, speed_m_s=4.0),
+            desired_of(spec, speed_m_s=5.0),
+            controller,
+        )
+    np.testing.assert_allclose(controller.crank_torque_n_m, 30.0, rtol=0.02)
+    controller.reset_robots(np.array([2]))  # the second bicycle (robot 1 is wheeled)
+    assert controller.crank_torque_n_m[1] == 0.0
+    efforts(
+        spec, state_of(spec, time_s=1.02, speed_m_s=5.0), desired_of(spec, speed_m_s=5.0), controller
+    )
+    # At zero error only the integral is left: the first bicycle's, not the second's.
+    assert controller.crank_torque_n_m[0] == pytest.approx(20.0, rel=0.02)
+    assert controller.crank_torque_n_m[1] == 0.0

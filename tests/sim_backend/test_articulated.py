@@ -416,3 +416,32 @@ def test_the_guard_restores_the_state_from_just_before_the_bad_call() -> None:
     assert repaired_error < 1e-4
     assert repaired_error < 0.1 * np.abs(moved - good).max()
     assert state.health[1] == Health.OK
+
+
+def test_robots_start_with_the_horizontal_velocity_they_are_given() -> None:
+    from tests.locomotion.test_bicycle_ride import bicycle
+
+    robots = [hopper_robot("hop"), diff_drive_robot("dd", backend="mujoco")]
+    robots.append(bicycle("bike", "bicycle_human"))
+    spec = build_spec(robots)
+    yaw = np.array([0.0, math.pi / 2.0, math.pi / 4.0])
+    setup = PlantSetup(
+        initial_position_world_m=np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0], [10.0, 0.0, 0.0]]),
+        initial_yaw_rad=yaw,
+        physics_step_s=0.001,
+    )
+    velocity = np.array([[1.5, -0.5], [0.3, 0.4], [3.0, 3.0]])
+    plant = ArticulatedPlant(spec, setup, initial_velocity_world_m_s=velocity)
+    plant.configure()
+    state = plant.read()
+    # The hopper keeps both components; the wheeled robots the one along their heading.
+    np.testing.assert_allclose(state.velocity_world_m_s[0, :2], [1.5, -0.5], atol=1e-9)
+    np.testing.assert_allclose(state.velocity_world_m_s[1, :2], [0.0, 0.4], atol=1e-9)
+    np.testing.assert_allclose(state.velocity_world_m_s[2, :2], [3.0, 3.0], atol=1e-9)
+    # The wheels roll with the body: a diff drive's wheels turn at v / r.
+    wheels = [k for k, joint in enumerate(spec.joints) if joint.robot_index == 1]
+    radius = spec.robots[1].wheel_radius_m
+    np.testing.assert_allclose(state.joint_velocity[wheels], 0.4 / radius, rtol=1e-9)
+    with pytest.raises(SpecError, match=r"finite \(3, 2\)"):
+        ArticulatedPlant(spec, setup, initial_velocity_world_m_s=np.zeros((2, 2)))
+    plant.shutdown()
