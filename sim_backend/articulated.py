@@ -119,6 +119,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from typing import ClassVar, Final
 
 import mujoco
@@ -147,6 +148,11 @@ from herdsman.sim_backend.articulated_model import (
     explicit_damping_is_accurate,
     physics_step_for,
     rpy_from_quaternion,
+)
+from herdsman.sim_backend.articulated_transfer import (
+    RobotPhysicsState,
+    read_robot_state,
+    write_robot_state,
 )
 from herdsman.sim_backend.characters.base import Character, load_character
 from herdsman.sim_backend.faults import (
@@ -775,3 +781,35 @@ class ArticulatedPlant(FaultingPlant):
         _, data, layout = self._parts()
         dof = int(layout.root_dof[index])
         data.qvel[dof : dof + 3] += impulse / layout.root_mass_kg[index]
+
+    def robot_physics_state(self, robot_index: int) -> RobotPhysicsState:
+        """A copy of one robot's MuJoCo state, to carry it into another model of the group.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: no such robot.
+        """
+        self._require("robot_physics_state()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        model, data, _ = self._parts()
+        return read_robot_state(model, data, self.robot_prefix(robot_index))
+
+    def set_robot_physics_state(self, states: Mapping[int, RobotPhysicsState]) -> None:
+        """Put robots' states (from :meth:`robot_physics_state` of another model) into theirs.
+
+        The robots continue from exactly those states; the stability guard's last good
+        state and the contacts are taken afresh from the result.
+
+        Args:
+            states: Robot index → its state.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: no such robot, or a state of another kind of robot.
+        """
+        self._require("set_robot_physics_state()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        model, data, _ = self._parts()
+        for robot_index, state in states.items():
+            write_robot_state(model, data, self.robot_prefix(robot_index), state)
+        mujoco.mj_forward(model, data)
+        self._last_good = self._snapshot()
+        self._update_contacts()

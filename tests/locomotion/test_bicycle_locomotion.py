@@ -343,7 +343,10 @@ def test_a_reset_bicycle_forgets_its_integral_and_the_others_keep_theirs() -> No
     controller.reset_robots(np.array([2]))  # the second bicycle (robot 1 is wheeled)
     assert controller.crank_torque_n_m[1] == 0.0
     efforts(
-        spec, state_of(spec, time_s=1.02, speed_m_s=5.0), desired_of(spec, speed_m_s=5.0), controller
+        spec,
+        state_of(spec, time_s=1.02, speed_m_s=5.0),
+        desired_of(spec, speed_m_s=5.0),
+        controller,
     )
     # At zero error only the integral is left: the first bicycle's, not the second's.
     assert controller.crank_torque_n_m[0] == pytest.approx(20.0, rel=0.02)

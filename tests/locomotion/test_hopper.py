@@ -129,9 +129,11 @@ def test_a_reset_hopper_starts_its_gait_afresh_and_keeps_its_learnt_thrust() -> 
     learnt = loco.thrust_loss_n.copy()
     assert np.isfinite(loco.apex_height_m).all()
     loco.reset_robots(np.array([1, 7]))  # 7 is no robot of the spec: ignored
-    assert np.isfinite(loco.apex_height_m[0]) and math.isnan(loco.apex_height_m[1])
+    assert np.isfinite(loco.apex_height_m[0])
+    assert math.isnan(loco.apex_height_m[1])
     assert not loco.in_stance[1]
-    assert loco.thrust_n[1] == learnt[1] and loco.thrust_loss_n[1] == learnt[1]
+    assert loco.thrust_n[1] == learnt[1]
+    assert loco.thrust_loss_n[1] == learnt[1]
     assert loco.stance_time_s[1] == loco.robot_gains[1].stance_time_s
     # It hops on from there.
     run.run(2.0, constant(2, 0.0, 0.5))

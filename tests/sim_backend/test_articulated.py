@@ -445,3 +445,29 @@ def test_robots_start_with_the_horizontal_velocity_they_are_given() -> None:
     with pytest.raises(SpecError, match=r"finite \(3, 2\)"):
         ArticulatedPlant(spec, setup, initial_velocity_world_m_s=np.zeros((2, 2)))
     plant.shutdown()
+
+
+def test_a_robots_state_carried_into_another_model_goes_on_as_it_would_have() -> None:
+    group = make_hoppers(2)
+    group.run(0.7, constant(2, 0.3, 0.8))  # mid-hop, moving, with a gait under way
+    alone = make_hoppers(1)
+    state = group.plant.robot_physics_state(1)  # "r1/..." in the group, "r0/..." alone
+    alone.plant.set_robot_physics_state({0: state})
+    np.testing.assert_array_equal(
+        alone.plant.read().position_world_m[0], group.plant.read().position_world_m[1]
+    )
+    # Both models step the same hopper with the same efforts: the same motion follows.
+    commands = JointCommands.disabled(group.plant.spec)
+    group.locomotion.write(group.plant.read(), constant(2, 0.3, 0.8)(0.0), commands)
+    joints = slice(4, 8)
+    single = JointCommands(commands.mode[joints].copy(), commands.value[joints].copy())
+    start_s = group.plant.read().time_s
+    group.plant.write(commands)
+    alone.plant.write(single)
+    group.plant.advance(start_s + 0.05)
+    alone.plant.advance(alone.plant.read().time_s + 0.05)
+    np.testing.assert_allclose(
+        alone.plant.read().position_world_m[0], group.plant.read().position_world_m[1], atol=1e-9
+    )
+    with pytest.raises(SpecError, match="joint"):
+        _diff_drives([(0.0, 0.0)], [0.0]).set_robot_physics_state({0: state})
