@@ -19,7 +19,7 @@ import math
 from collections.abc import Mapping
 from typing import Any, Final
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
 from herdsman.config._messages import located_messages
 from herdsman.config._model import ConfigModel
@@ -27,6 +27,7 @@ from herdsman.config._model import ConfigModel
 __all__ = [
     "TEAM_FILE_OPTIONS",
     "BackendOptions",
+    "LevelOfDetailOptions",
     "MujocoOptions",
     "ScheduledFault",
     "SimOptions",
@@ -84,9 +85,53 @@ class MujocoOptions(BackendOptions):
     )
 
 
+class LevelOfDetailOptions(MujocoOptions):
+    """Options of backend ``mujoco_lod``: MuJoCo for the robots near a point of interest.
+
+    The robots nearest the point of interest (at most ``articulated_robots``, within
+    ``articulated_radius_m``) run their articulated model; the others run a reduced-order
+    stand-in. The MuJoCo options apply to the articulated robots.
+    """
+
+    articulated_robots: int = Field(
+        default=8, ge=0, description="most robots simulated articulated at once"
+    )
+    articulated_radius_m: float = Field(
+        default=15.0,
+        gt=0.0,
+        description="robots within this distance of the point of interest run articulated, "
+        "the nearest first, in m",
+    )
+    hysteresis_m: float = Field(
+        default=2.0,
+        ge=0.0,
+        description="an articulated robot keeps its model until it is this much farther "
+        "than the radius, or a stand-in is this much nearer, in m",
+    )
+    review_period_s: float = Field(
+        default=0.5,
+        gt=0.0,
+        description="how often the choice of articulated robots is reviewed (each change "
+        "compiles the articulated model anew), in s",
+    )
+    point_of_interest_xy_m: tuple[float, float] | None = Field(
+        default=None,
+        description="fixed point of interest (x, y) in m; unset: the centre of the robots "
+        "that are not faulted",
+    )
+
+    @field_validator("point_of_interest_xy_m")
+    @classmethod
+    def _finite_point(cls, value: tuple[float, float] | None) -> tuple[float, float] | None:
+        if value is not None and not all(math.isfinite(component) for component in value):
+            raise ValueError("must be two finite numbers")
+        return value
+
+
 TEAM_FILE_OPTIONS: Final[Mapping[str, type[BackendOptions]]] = {
     "sim": SimOptions,
     "mujoco": MujocoOptions,
+    "mujoco_lod": LevelOfDetailOptions,
     "hardware": BackendOptions,
 }
 """The model of each shipped backend's ``options`` tables, by backend name."""

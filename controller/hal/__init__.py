@@ -14,7 +14,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection
+    from herdsman.controller.hal.capabilities import ExternalPoses, FaultInjection, LevelOfDetail
     from herdsman.controller.hal.errors import (
         BackendNotFoundError,
         BackendUnavailableError,
@@ -63,6 +63,7 @@ _MODULE_OF: dict[str, str] = {
     "Health": "types",
     "IntArray": "types",
     "JointCommands": "types",
+    "LevelOfDetail": "capabilities",
     "JointKind": "types",
     "JointSpec": "types",
     "LifecycleError": "errors",
@@ -97,6 +98,7 @@ __all__ = [
     "JointCommands",
     "JointKind",
     "JointSpec",
+    "LevelOfDetail",
     "LifecycleError",
     "LifecyclePlant",
     "LifecycleState",

@@ -311,6 +311,32 @@ def _canopen_layout(spec: PlantSpec) -> HardwareLayout:
 BACKEND_CASES.append(_emulated_hardware_case("hardware-emulated-canopen", _canopen_layout))
 
 
+# ---- MuJoCo with simulation level of detail -----------------------------------------------
+#
+# The same robots, with room for all of them in the articulated model (a robot's stand-in
+# follows desired velocities, not joint commands, which the contract does not give): what
+# the suite checks here is the level-of-detail plant's own lifecycle, state, commands,
+# emergency stop and faults around its articulated model. Tolerances as for MuJoCo.
+
+
+def _lod_setup(spec: PlantSpec, seed: int, options: Mapping[str, Any]) -> PlantSetup:
+    everyone = {"articulated_robots": spec.n_robots, "articulated_radius_m": 100.0}
+    return _mujoco_setup(spec, seed, {**everyone, **options})
+
+
+BACKEND_CASES.append(
+    BackendCase(
+        name="mujoco-lod-diff-drive",
+        backend="mujoco_lod",
+        make_spec=_mujoco_spec,
+        make_setup=_lod_setup,
+        break_robot=_sim_break_robot,
+        tolerances=Tolerances(position_m=1e-3),
+        noise_options={"disturbance_force_std_n": 2.0},
+    )
+)
+
+
 @pytest.fixture(params=BACKEND_CASES, ids=[case.name for case in BACKEND_CASES])
 def plant_case(request: pytest.FixtureRequest) -> BackendCase:
     """Each backend case in turn."""
