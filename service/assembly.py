@@ -10,7 +10,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -18,11 +18,13 @@ from herdsman.config import ConfigError, ResolvedRobot, TeamConfig, TypeGainsCon
 from herdsman.config.backends import TEAM_FILE_OPTIONS, BackendOptions, ScheduledFault, SimOptions
 from herdsman.config.hardware import HARDWARE_BACKEND, DeviceConfig, HardwareLayout
 from herdsman.config.schema import CircleObstacleConfig, PolygonObstacleConfig
+from herdsman.controller.hal.capabilities import LevelOfDetail
 from herdsman.controller.hal.composite import CompositePart, CompositePlant, split_setup, split_spec
 from herdsman.controller.hal.plant import Plant, PlantSetup, Terrain
 from herdsman.controller.hal.registry import create_plant
 from herdsman.controller.hal.types import FloatArray, IntArray, MobilityLimits, PlantSpec, RobotSpec
 from herdsman.controller.locomotion import LocomotionController
+from herdsman.controller.locomotion.level_of_detail import LevelOfDetailLocomotion
 from herdsman.controller.navigation.controller import NavigationController, NavigationParameters
 from herdsman.controller.navigation.flee import FleeParameters, FleeTerm
 from herdsman.controller.navigation.herding import HerdingParameters, HerdingTerm, herding_terms
@@ -300,14 +302,25 @@ class Team:
             )
         ]
 
-    def locomotion(self) -> LocomotionController:
-        """A fresh locomotion controller for this team (with each type's own gains)."""
-        return LocomotionController(
+    def locomotion(
+        self, plant: Plant | None = None
+    ) -> LocomotionController | LevelOfDetailLocomotion:
+        """A fresh locomotion controller for this team (with each type's own gains).
+
+        Args:
+            plant: The plant it will drive: one with simulation level of detail
+                (backend ``mujoco_lod``) gets the controller that also drives its
+                stand-ins.
+        """
+        controller = LocomotionController(
             self.spec,
             heading_gain_per_s=type_gains.heading_gains_per_s(self.config, self.gains_per_robot),
             bicycle_gains=type_gains.bicycle_gains(self.gains_per_robot, self.spec),
             hopper_gains=type_gains.hopper_gains(self.gains_per_robot, self.spec),
         )
+        if plant is not None and isinstance(plant, LevelOfDetail):
+            return LevelOfDetailLocomotion(controller, plant)
+        return controller
 
 
 def robot_spec(robot: ResolvedRobot) -> RobotSpec:
@@ -580,11 +593,28 @@ def _backend_label(parts: tuple[BackendPart, ...]) -> str:
     return " + ".join(part.backend for part in parts)
 
 
+LEVEL_OF_DETAIL_BACKEND: Final = "mujoco_lod"
+"""The backend that runs a team's robots articulated or as stand-ins (simulation level of
+detail)."""
+
+
 def _backend_parts(config: TeamConfig, robots: list[ResolvedRobot]) -> tuple[BackendPart, ...]:
     """Robots grouped by backend, hardware last, each with its plant's options."""
     indices: dict[str, list[int]] = {}
     for index, robot in enumerate(robots):
         indices.setdefault(robot.backend, []).append(index)
+    if LEVEL_OF_DETAIL_BACKEND in indices and len(indices) > 1:
+        # Its locomotion drives the stand-ins of the whole spec; a composite plant has none.
+        robot = robots[indices[LEVEL_OF_DETAIL_BACKEND][0]]
+        grouped = any(group.name == robot.group for group in config.groups)
+        where = f"group '{robot.group}'" if grouped else f"robot '{robot.name}'"
+        raise ConfigError.single(
+            config.source_path or "<team>",
+            where,
+            "backend",
+            f"'{LEVEL_OF_DETAIL_BACKEND}' simulates the whole team or nothing: it cannot "
+            f"share a team with {', '.join(sorted(set(indices) - {LEVEL_OF_DETAIL_BACKEND}))}",
+        )
     order = sorted(indices, key=lambda name: (name == HARDWARE_BACKEND, name))
     parts: list[BackendPart] = []
     for backend in order:

@@ -19,7 +19,7 @@ from matplotlib.patches import Polygon as MplPolygon
 from herdsman.controller.character_metrics import CharacterMetrics, crank_torque_n_m
 from herdsman.controller.corral_metrics import CorralMetrics
 from herdsman.controller.formation_metrics import FormationSeries
-from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
+from herdsman.controller.hal.types import FloatArray, Health, IntArray, PlantSpec
 from herdsman.controller.metrics import GroupTimeSeries
 from herdsman.controller.navigation.obstacle_shapes import (
     MovingObstacle,
@@ -247,7 +247,12 @@ def _draw_characters(ax: Axes, spec: PlantSpec, characters: CharacterMetrics) ->
     time_s = np.asarray(characters.time_s)
     if characters.bicycles.size:
         lean = np.stack(characters.lean_deg)
-        for column, robot in enumerate(characters.bicycles):
+        shown = shown_columns(characters.bicycles.size)
+        if shown.size < characters.bicycles.size:
+            # A large field: the band of every rider behind, a few riders traced.
+            ax.fill_between(time_s, lean.min(axis=1), lean.max(axis=1), color="0.85", linewidth=0)
+        for column in shown:
+            robot = characters.bicycles[column]
             ax.plot(time_s, lean[:, column], linewidth=0.8, label=spec.robots[robot].name)
         ax.set_ylabel("lean (°)")
         ax.legend(fontsize=6, loc="upper left", ncol=3)
@@ -271,6 +276,18 @@ def _draw_characters(ax: Axes, spec: PlantSpec, characters: CharacterMetrics) ->
         )
     ax.set_ylabel("body height (m)")
     ax.legend(fontsize=6, loc="upper left", ncol=3)
+
+
+MOST_TRACED = 12
+"""Most robots drawn one by one in a panel (and named in its legend); a larger group is
+drawn as a band with this many of its robots, evenly spread over it, traced."""
+
+
+def shown_columns(count: int) -> IntArray:
+    """Which of ``count`` robots a panel traces: all, or :data:`MOST_TRACED` spread evenly."""
+    if count <= MOST_TRACED:
+        return np.arange(count, dtype=np.intp)
+    return np.unique(np.linspace(0, count - 1, MOST_TRACED).round().astype(np.intp))
 
 
 PROFILE_TORQUE_WINDOW_S = 3.0
@@ -323,11 +340,12 @@ def _draw_profile(
         ax.set_xlim(along[0], along[-1])
         ax.set_ylabel("elevation (m)", color="0.35")
         values_axis = ax.twinx()
-        for column, name in enumerate(names):
+        for shade, column in enumerate(shown_columns(len(names))):
+            name = names[column]
             values_axis.plot(
                 distance_m[:, column],
                 values[:, column],
-                color=colours(column % 10),
+                color=colours(shade % 10),
                 linewidth=0.9,
                 label=name,
             )
@@ -339,7 +357,7 @@ def _draw_profile(
                 fontsize=7,
                 loc="lower left",
                 bbox_to_anchor=(0.0, 1.0),
-                ncol=min(6, len(names)),
+                ncol=min(6, len(shown_columns(len(names)))),
                 frameon=False,
             )
         else:

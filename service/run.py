@@ -216,7 +216,7 @@ def run_team(
         loop = ControlLoop(
             plant,
             navigation,
-            team.locomotion(),
+            team.locomotion(plant),
             rates=team.rates,
             observers=[*own, *observers],
         )

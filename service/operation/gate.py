@@ -194,7 +194,7 @@ def run_gate(
         plant.configure()
         plant.activate()
         loop = ControlLoop(
-            plant, navigation, dry.locomotion(), rates=dry.rates, observers=[observer]
+            plant, navigation, dry.locomotion(plant), rates=dry.rates, observers=[observer]
         )
         result = loop.run(duration_s=duration_s)
     findings = sorted(observer.findings.values(), key=lambda f: (f.time_s, f.kind, f.robots))

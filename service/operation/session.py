@@ -59,7 +59,7 @@ from herdsman.controller.navigation.controller import NavigationController
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.obstacle_shapes import Obstacles, OperatedCharacter
 from herdsman.controller.runtime.clock import Clock, WallClock
-from herdsman.controller.runtime.loop import CycleRecord
+from herdsman.controller.runtime.loop import CycleRecord, Locomotor
 from herdsman.service.assembly import Team
 from herdsman.service.operation.gate import DEFAULT_GATE_DURATION_S, GateReport, run_gate
 from herdsman.service.operation.parameters import ParameterChange, changed_team
@@ -232,7 +232,7 @@ class ServiceSession:
         self._plant: Plant | None = None
         self._telemetry: McapTelemetry | None = None
         self._navigation: NavigationController = team.navigation()
-        self._locomotion = team.locomotion()
+        self._locomotion: Locomotor = team.locomotion()
         self._state: PlantState | None = None
         self._desired: DesiredVelocity | None = None  # published with the state, when driving
         self._renavigate = True  # the next driving cycle runs navigation whatever its index
@@ -272,6 +272,7 @@ class ServiceSession:
             plant.shutdown()
             raise
         self._plant = plant
+        self._locomotion = self.team.locomotion(plant)
         self._state = state
         self._set_mode(Mode.DISARMED)
         self._event("service", "started, disarmed")
@@ -614,7 +615,7 @@ class ServiceSession:
             raise CommandRefusedError(f"cannot change parameters: the session is {self._mode}")
         change = changed_team(self.team, navigation, course=course)
         navigator = change.team.navigation()
-        locomotor = change.team.locomotion()
+        locomotor = change.team.locomotion(self._plant)
 
         def swap() -> None:
             self.team = change.team

@@ -246,7 +246,11 @@ def evaluate_scenarios(
         plant.configure()
         plant.activate()
         loop = ControlLoop(
-            plant, navigation, team.locomotion(), rates=team.rates, observers=[group, formation]
+            plant,
+            navigation,
+            team.locomotion(plant),
+            rates=team.rates,
+            observers=[group, formation],
         )
         try:
             result = loop.run(duration_s=duration)

@@ -24,14 +24,17 @@ thousands costs little more than its few articulated members. Backend ``"mujoco_
 * **A robot that switches to its stand-in** (:mod:`.stand_in`) continues from its
   articulated position, heading of motion and horizontal speed, and follows the desired
   velocity with its model's measured speed and heading lags and its mobility limits.
-  Its state reports that motion, upright, at its model's standing height above the
-  ground, with its joints at rest.
+  Its state reports that motion at its model's standing height above the ground,
+  upright (a bicycle leans into a turn as in a steady turn, tan φ = −v ω / g), its joints
+  where the articulated model left them (at rest for a robot that never was), and its
+  rolling joints (unbounded travel: a bicycle's crank) turning with its speed as the
+  articulated model's do. Its efforts are zero: a stand-in has no legs to push.
 
 What carries across a switch exactly: the horizontal position, and for a stand-in the
 horizontal velocity. What does not: the height (a stand-in stands at its model's rest
-height; a hopper mid-hop is within a hop's height of it), the attitude (upright) and the
-joints (at rest), and a bicycle entering articulated rolls along its heading (a velocity
-off its heading loses that component).
+height; a hopper mid-hop is within a hop's height of it), the attitude, the joints of a
+robot entering articulated (at rest), and a bicycle entering articulated rolls along its
+heading (a velocity off its heading loses that component).
 
 Faults: a robot faulted while articulated (a fall, unstable physics, an injected fault)
 stays in the physics where it lies; a faulted stand-in brakes to a stop. Scheduled faults

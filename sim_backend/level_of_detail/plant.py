@@ -29,7 +29,7 @@ from herdsman.sim_backend.articulated import ArticulatedPlant
 from herdsman.sim_backend.articulated_transfer import RobotPhysicsState
 from herdsman.sim_backend.faults import FaultingPlant, resolve_scheduled_faults
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
-from herdsman.sim_backend.level_of_detail.stand_in import StandIns
+from herdsman.sim_backend.level_of_detail.stand_in import LEANING_MODELS, StandIns
 from herdsman.sim_backend.reduced_order.contacts import ContactTracker
 from herdsman.sim_backend.terrain import HeightGrid, height_grid
 
@@ -37,6 +37,8 @@ __all__ = ["LevelOfDetailPlant"]
 
 _STEP_TOLERANCE: Final = 1e-9
 _NO_PAIRS: Final = np.zeros((0, 2), dtype=np.intp)
+GRAVITY_M_S2: Final = 9.81
+"""Gravity for a leaning stand-in's roll (m/s²), the bicycle controller's value."""
 
 
 class LevelOfDetailPlant(FaultingPlant):
@@ -106,7 +108,12 @@ class LevelOfDetailPlant(FaultingPlant):
         self._grid: HeightGrid | None = None
         self._level_m = 0.0
         self._root_height_m = np.zeros(n)
-        self._rest_joint_position = np.zeros(spec.n_joints)
+        self._start_speed_m_s = np.zeros(n)
+        # A stand-in's joints: at rest, but its rolling joints (unbounded travel: a
+        # bicycle's crank) turn with its speed as its articulated model's do.
+        self._stand_in_joint_position = np.zeros(spec.n_joints)
+        self._rolling_rate_per_m = np.zeros(spec.n_joints)
+        self._leans = np.array([robot.model in LEANING_MODELS for robot in spec.robots], bool)
         self._pending: tuple[FloatArray, FloatArray] | None = None
         self._tracker = ContactTracker(spec.radius_m)
         self._footprint_keys = np.zeros(0, dtype=np.int64)
@@ -184,12 +191,14 @@ class LevelOfDetailPlant(FaultingPlant):
         if self._options.initial_yaw_noise_rad > 0.0:
             yaw += rng.normal(0.0, self._options.initial_yaw_noise_rad, n)
         everyone = np.ones(n, dtype=np.bool_)
+        # Every robot starts as its articulated model does (a bicycle already rolling).
+        start_velocity = self._start_speed_m_s[:, None] * np.stack((np.cos(yaw), np.sin(yaw)), 1)
         self._stand_ins.place(
             everyone,
             x_m=position[:, 0],
             y_m=position[:, 1],
             yaw_rad=yaw,
-            velocity_xy_m_s=np.zeros((n, 2)),
+            velocity_xy_m_s=start_velocity,
         )
         self._articulated[:] = False
         self._rebuild(self._chosen())
@@ -197,10 +206,10 @@ class LevelOfDetailPlant(FaultingPlant):
         self._fire_due_faults()
 
     def _learn_rest_postures(self) -> None:
-        """Learn each model's root height and joint positions at rest.
+        """Learn each model's root height, joint positions and speed at its start.
 
         A one-robot model of each is compiled once: what a stand-in reports for its body
-        and joints.
+        and joints, and the speed a stand-in starts with (a bicycle starts rolling).
         """
         spec = self.spec
         for model in dict.fromkeys(robot.model for robot in spec.robots):
@@ -217,9 +226,15 @@ class LevelOfDetailPlant(FaultingPlant):
             probe.configure()
             state = probe.read()
             probe.shutdown()
+            speed = float(np.hypot(*state.velocity_world_m_s[0, :2]))
             self._root_height_m[robots] = state.position_world_m[0, 2]
+            self._start_speed_m_s[robots] = speed
+            joints = self._joints_of[int(robots[0])]
+            rolling = np.isneginf(spec.joint_position_min[joints])
+            per_m = np.where(rolling, state.joint_velocity / speed, 0.0) if speed > 0 else 0.0
             for robot in robots:
-                self._rest_joint_position[self._joints_of[robot]] = state.joint_position
+                self._stand_in_joint_position[self._joints_of[robot]] = state.joint_position
+                self._rolling_rate_per_m[self._joints_of[robot]] = per_m
 
     def _on_activate(self) -> None:
         self._stand_ins.stop(slice(None))
@@ -260,12 +275,16 @@ class LevelOfDetailPlant(FaultingPlant):
         position[:, 2] = self._ground_m(stand.x_m, stand.y_m) + self._root_height_m
         attitude = np.zeros((n, 3))
         attitude[:, 2] = stand.heading_rad
+        # A leaning stand-in leans into its turn as in a steady turn: tan φ = −v ω / g.
+        attitude[self._leans, 0] = -np.arctan(
+            stand.speed_m_s[self._leans] * stand.yaw_rate_rad_s[self._leans] / GRAVITY_M_S2
+        )
         velocity = np.zeros((n, 3))
         velocity[:, :2] = stand.velocity_xy_m_s()
         angular = np.zeros((n, 3))
         angular[:, 2] = stand.yaw_rate_rad_s
-        joint_position = self._rest_joint_position.copy()
-        joint_velocity = np.zeros(n_joints)
+        joint_position = self._stand_in_joint_position.copy()
+        joint_velocity = self._rolling_rate_per_m * stand.speed_m_s[self.spec.joint_robot_index]
         joint_effort = np.zeros(n_joints)
         inner = self._inner_state
         if inner is not None:
@@ -314,7 +333,16 @@ class LevelOfDetailPlant(FaultingPlant):
         if until_s < self._time_s - _STEP_TOLERANCE * max(1.0, abs(self._time_s)):
             raise SpecError(f"advance() to {until_s} s, before the plant's {self._time_s} s")
         dt_s = until_s - self._time_s
-        self._stand_ins.advance(dt_s, ~self._articulated)
+        standing = ~self._articulated
+        speed_before = self._stand_ins.speed_m_s.copy()
+        self._stand_ins.advance(dt_s, standing)
+        mean_speed = 0.5 * (speed_before + self._stand_ins.speed_m_s)
+        rolled = standing[self.spec.joint_robot_index]
+        self._stand_in_joint_position[rolled] += (
+            dt_s
+            * self._rolling_rate_per_m[rolled]
+            * mean_speed[self.spec.joint_robot_index][rolled]
+        )
         if self._inner is not None:
             self._inner.advance(until_s - self._inner_start_s)
             self._inner_state = self._inner.read()
@@ -376,6 +404,11 @@ class LevelOfDetailPlant(FaultingPlant):
             yaw[rows] = old_state.attitude_rpy_rad[:, 2]
             velocity[rows] = old_state.velocity_world_m_s[:, :2]
             self._stand_ins.place(leaving, x_m=x, y_m=y, yaw_rad=yaw, velocity_xy_m_s=velocity)
+            # Its joints stay where its articulated model left them (a crank keeps its angle).
+            joints_now = np.zeros(self.spec.n_joints)
+            joints_now[self._inner_joints] = old_state.joint_position
+            left = leaving[self.spec.joint_robot_index]
+            self._stand_in_joint_position[left] = joints_now[left]
             self._retire(old)
         self.switches += int(np.count_nonzero(chosen != self._articulated))
         self._articulated = chosen.copy()

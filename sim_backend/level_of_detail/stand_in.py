@@ -27,7 +27,7 @@ import numpy as np
 
 from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec
 
-__all__ = ["DEFAULT_LAGS_S", "LAGS_S", "StandIns"]
+__all__ = ["DEFAULT_LAGS_S", "LAGS_S", "LEANING_MODELS", "StandIns"]
 
 LAGS_S: Final[Mapping[str, tuple[float, float]]] = {
     # (speed lag, heading lag), s: hoppers change velocity only in flight (about one hop);
@@ -40,6 +40,8 @@ LAGS_S: Final[Mapping[str, tuple[float, float]]] = {
 """Speed and heading lag of each model's stand-in (s)."""
 DEFAULT_LAGS_S: Final = (0.5, 0.5)
 """Lags of a model without measured ones (s)."""
+LEANING_MODELS: Final = frozenset({"bicycle"})
+"""Models whose stand-in reports the roll of a steady turn (a bicycle leans into it)."""
 
 _MOVING_M_S: Final = 0.05
 """Below this speed an articulated robot's heading of motion is its body's yaw."""
