@@ -116,8 +116,8 @@ class LevelOfDetailOptions(MujocoOptions):
     )
     point_of_interest_xy_m: tuple[float, float] | None = Field(
         default=None,
-        description="fixed point of interest (x, y) in m; unset: the centre of the robots "
-        "that are not faulted",
+        description="fixed point of interest (x, y) in m; unset: the robot nearest the "
+        "centre of those that are not faulted",
     )
 
     @field_validator("point_of_interest_xy_m")

@@ -187,7 +187,8 @@ def crank_torque_n_m(
     rate = np.asarray(crank_rate_rad_s, dtype=np.float64)
     if power.size == 0:
         return np.zeros_like(power)
-    width = max(1, int(window))
+    # Never wider than the series: numpy's "same" convolution returns the longer length.
+    width = max(1, min(int(window), power.shape[0]))
     kernel = np.ones(width)
     counts = np.convolve(np.ones(power.shape[0]), kernel, mode="same")[:, None]
     mean_power = np.apply_along_axis(np.convolve, 0, power, kernel, mode="same") / counts

@@ -7,8 +7,8 @@ thousands costs little more than its few articulated members. Backend ``"mujoco_
 (:class:`LevelOfDetailPlant`) does that for the MuJoCo characters:
 
 * **Who is articulated** (:mod:`.selection`): every ``review_period_s``, the robots
-  nearest the point of interest (a fixed point, the group's centre, or where the operator
-  puts it: :meth:`LevelOfDetailPlant.set_point_of_interest`), at most
+  nearest the point of interest (a fixed point, the robot nearest the group's centre, or
+  where the operator puts it: :meth:`LevelOfDetailPlant.set_point_of_interest`), at most
   ``articulated_robots`` of them within ``articulated_radius_m``, with a hysteresis so
   robots near the boundary do not switch back and forth.
 * **The articulated robots** are one :class:`~herdsman.sim_backend.articulated.ArticulatedPlant`
@@ -37,7 +37,9 @@ robot entering articulated (at rest), and a bicycle entering articulated rolls a
 heading (a velocity off its heading loses that component).
 
 Faults: a robot faulted while articulated (a fall, unstable physics, an injected fault)
-stays in the physics where it lies; a faulted stand-in brakes to a stop. Scheduled faults
+stays in the physics where it lies while it is near the point of interest, then leaves it
+and lies as it fell (its last height and attitude); a faulted stand-in brakes to a stop;
+a faulted robot is never made articulated. Scheduled faults
 fire at the first ``advance`` that reaches their time. Contacts: MuJoCo's between
 articulated robots (they push each other); footprint overlaps that involve a stand-in
 are reported and counted (stand-ins pass through each other, as the reduced-order

@@ -29,7 +29,7 @@ from herdsman.sim_backend.articulated import ArticulatedPlant
 from herdsman.sim_backend.articulated_transfer import RobotPhysicsState
 from herdsman.sim_backend.faults import FaultingPlant, resolve_scheduled_faults
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
-from herdsman.sim_backend.level_of_detail.stand_in import LEANING_MODELS, StandIns
+from herdsman.sim_backend.level_of_detail.stand_in import GRAVITY_M_S2, LEANING_MODELS, StandIns
 from herdsman.sim_backend.reduced_order.contacts import ContactTracker
 from herdsman.sim_backend.terrain import HeightGrid, height_grid
 
@@ -37,8 +37,6 @@ __all__ = ["LevelOfDetailPlant"]
 
 _STEP_TOLERANCE: Final = 1e-9
 _NO_PAIRS: Final = np.zeros((0, 2), dtype=np.intp)
-GRAVITY_M_S2: Final = 9.81
-"""Gravity for a leaning stand-in's roll (m/s²), the bicycle controller's value."""
 
 
 class LevelOfDetailPlant(FaultingPlant):
@@ -114,6 +112,10 @@ class LevelOfDetailPlant(FaultingPlant):
         self._stand_in_joint_position = np.zeros(spec.n_joints)
         self._rolling_rate_per_m = np.zeros(spec.n_joints)
         self._leans = np.array([robot.model in LEANING_MODELS for robot in spec.robots], bool)
+        # Robots that fell while articulated and left the physics: they lie as they fell.
+        self._lying: BoolArray = np.zeros(n, dtype=np.bool_)
+        self._lying_z_m = np.zeros(n)
+        self._lying_rpy_rad = np.zeros((n, 3))
         self._pending: tuple[FloatArray, FloatArray] | None = None
         self._tracker = ContactTracker(spec.radius_m)
         self._footprint_keys = np.zeros(0, dtype=np.int64)
@@ -283,6 +285,10 @@ class LevelOfDetailPlant(FaultingPlant):
         velocity[:, :2] = stand.velocity_xy_m_s()
         angular = np.zeros((n, 3))
         angular[:, 2] = stand.yaw_rate_rad_s
+        lying = self._lying
+        if lying.any():
+            position[lying, 2] = self._lying_z_m[lying]
+            attitude[lying] = self._lying_rpy_rad[lying]
         joint_position = self._stand_in_joint_position.copy()
         joint_velocity = self._rolling_rate_per_m * stand.speed_m_s[self.spec.joint_robot_index]
         joint_effort = np.zeros(n_joints)
@@ -335,7 +341,7 @@ class LevelOfDetailPlant(FaultingPlant):
         dt_s = until_s - self._time_s
         standing = ~self._articulated
         speed_before = self._stand_ins.speed_m_s.copy()
-        self._stand_ins.advance(dt_s, standing)
+        self._stand_ins.advance(dt_s, standing, slope_sin=self._slope_sin())
         mean_speed = 0.5 * (speed_before + self._stand_ins.speed_m_s)
         rolled = standing[self.spec.joint_robot_index]
         self._stand_in_joint_position[rolled] += (
@@ -372,8 +378,12 @@ class LevelOfDetailPlant(FaultingPlant):
         faulted = self._health == Health.FAULT
         point = self._point
         if point is None:
-            counted = ~faulted if (~faulted).any() else np.ones_like(faulted)
-            point = (float(np.mean(x[counted])), float(np.mean(y[counted])))
+            # The robot nearest the group's centre: on a curving column the centre itself
+            # may lie off the road, far from every robot.
+            counted = np.flatnonzero(~faulted) if (~faulted).any() else np.arange(x.size)
+            cx, cy = float(np.mean(x[counted])), float(np.mean(y[counted]))
+            middle = counted[int(np.argmin(np.hypot(x[counted] - cx, y[counted] - cy)))]
+            point = (float(x[middle]), float(y[middle]))
         return self._choice.choose(
             x_m=x, y_m=y, point_xy_m=point, articulated=self._articulated, faulted=faulted
         )
@@ -404,6 +414,17 @@ class LevelOfDetailPlant(FaultingPlant):
             yaw[rows] = old_state.attitude_rpy_rad[:, 2]
             velocity[rows] = old_state.velocity_world_m_s[:, :2]
             self._stand_ins.place(leaving, x_m=x, y_m=y, yaw_rad=yaw, velocity_xy_m_s=velocity)
+            fallen = np.zeros(n, dtype=np.bool_)
+            fallen[rows] = old_state.health == Health.FAULT
+            fallen &= leaving
+            if fallen.any():
+                self._lying |= fallen
+                z, rpy = np.zeros(n), np.zeros((n, 3))
+                z[rows] = old_state.position_world_m[:, 2]
+                rpy[rows] = old_state.attitude_rpy_rad
+                self._lying_z_m[fallen] = z[fallen]
+                self._lying_rpy_rad[fallen] = rpy[fallen]
+                self._stand_ins.speed_m_s[fallen] = 0.0
             # Its joints stay where its articulated model left them (a crank keeps its angle).
             joints_now = np.zeros(self.spec.n_joints)
             joints_now[self._inner_joints] = old_state.joint_position
@@ -496,6 +517,8 @@ class LevelOfDetailPlant(FaultingPlant):
                 self._inner.clear_fault(row)
         else:
             self._stand_ins.stop(np.array([robot_index], dtype=np.intp))
+            if self._health[robot_index] != Health.FAULT:
+                self._lying[robot_index] = False  # re-armed: a stand-in has no balance to lose
 
     def _fire_due_faults(self) -> None:
         faults = self._scheduled_faults
@@ -530,6 +553,16 @@ class LevelOfDetailPlant(FaultingPlant):
         if merged.size:
             merged = np.unique(np.sort(merged, axis=1), axis=0)
         self._contact_pairs = merged.reshape(-1, 2)
+
+    def _slope_sin(self) -> FloatArray | None:
+        """Sine of the ground's grade along each stand-in's heading; None on level ground."""
+        if self._grid is None:
+            return None
+        stand = self._stand_ins
+        dh_dx, dh_dy = self._grid.slope_at(stand.x_m, stand.y_m)
+        grade = dh_dx * np.cos(stand.heading_rad) + dh_dy * np.sin(stand.heading_rad)
+        sine: FloatArray = grade / np.sqrt(1.0 + grade * grade)
+        return sine
 
     def _ground_m(self, x_m: FloatArray, y_m: FloatArray) -> FloatArray:
         """The ground's height under each point (m)."""

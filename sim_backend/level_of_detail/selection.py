@@ -5,9 +5,9 @@ distance, an articulated robot's distance counted ``hysteresis`` shorter (so it 
 model until it is that much beyond the radius, and is displaced only by a stand-in that
 much nearer: robots near the boundary do not switch back and forth), and at most
 ``capacity`` of them, the nearest first (ties: the lower index), run articulated. A
-faulted robot keeps the level it faulted at: an articulated robot that fell stays in the
-physics where it lies (and keeps its place in the count); a faulted stand-in stays a
-stand-in.
+faulted robot is never made articulated. One that faulted while articulated (a fall)
+stays in the physics where it lies, keeping its place in the count, as long as it would
+keep its model; then it leaves the physics for good.
 """
 
 from __future__ import annotations
@@ -55,7 +55,8 @@ class DetailChoice:
         """
         distance = np.hypot(x_m - point_xy_m[0], y_m - point_xy_m[1])
         ranked = np.where(articulated, distance - self.hysteresis_m, distance)
-        chosen = articulated & faulted  # fallen robots stay in the physics
+        # Fallen robots stay in the physics while they are near.
+        chosen = articulated & faulted & (ranked <= self.radius_m)
         room = self.capacity - int(np.count_nonzero(chosen))
         candidates = np.flatnonzero(~faulted & (ranked <= self.radius_m))
         if room > 0 and candidates.size:

@@ -5,12 +5,18 @@ control") call a simplified simulation: it answers a desired velocity the way th
 articulated robot does on average, without its legs, wheels or balance. Per robot
 (arrays over every robot of the plant; ``dt`` the time advanced)::
 
-    speed     u ← s + (u − s) e^(−dt/τ_u),  then  |Δu| ≤ a_max dt,  0 ≤ u ≤ v_max
+    speed     a = clip((s − u)(1 − e^(−dt/τ_u)) / dt + g sin θ,  ±a_max)
+              u ← u + (a − g sin θ) dt,  then  0 ≤ u ≤ v_max
     heading   ψ ← ψ + clip(wrap(h − ψ) (1 − e^(−dt/τ_ψ)), ±ω_max dt)
     position  p ← p + dt ū (cos ψ̄, sin ψ̄)       (ū, ψ̄: the step's mean speed and heading)
 
-with (h, s) the desired heading and speed, a_max, v_max, ω_max the robot's mobility limits
-and τ_u, τ_ψ its model's speed and heading lags (:data:`LAGS_S`). A stopped stand-in (no
+with (h, s) the desired heading and speed, a_max, v_max, ω_max the robot's mobility limits,
+τ_u, τ_ψ its model's speed and heading lags (:data:`LAGS_S`), and θ the ground's grade
+along the heading (θ > 0 uphill). The drive a follows the goal with the lag and holds it
+against the slope, within the acceleration limit (the articulated models' speed loops
+have integral action and a bicycle's ``max_accel_m_s2`` is what its legs give uphill): on
+level ground the speed is the lag's, on a climb steeper than a_max / g the stand-in slows
+and on such a descent it speeds up. A stopped stand-in (no
 goal, faulted, plant inactive or stopped) brakes at its acceleration limit to a standstill
 and keeps its heading. The lags are those the
 robustness comparison measured for the articulated models (``herdsman compare``, seed 1:
@@ -27,7 +33,7 @@ import numpy as np
 
 from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec
 
-__all__ = ["DEFAULT_LAGS_S", "LAGS_S", "LEANING_MODELS", "StandIns"]
+__all__ = ["DEFAULT_LAGS_S", "GRAVITY_M_S2", "LAGS_S", "LEANING_MODELS", "StandIns"]
 
 LAGS_S: Final[Mapping[str, tuple[float, float]]] = {
     # (speed lag, heading lag), s: hoppers change velocity only in flight (about one hop);
@@ -40,6 +46,8 @@ LAGS_S: Final[Mapping[str, tuple[float, float]]] = {
 """Speed and heading lag of each model's stand-in (s)."""
 DEFAULT_LAGS_S: Final = (0.5, 0.5)
 """Lags of a model without measured ones (s)."""
+GRAVITY_M_S2: Final = 9.81
+"""Gravity (m/s²), for the pull of a slope and a leaning stand-in's roll."""
 LEANING_MODELS: Final = frozenset({"bicycle"})
 """Models whose stand-in reports the roll of a steady turn (a bicycle leans into it)."""
 
@@ -130,19 +138,29 @@ class StandIns:
         self.goal_heading_rad[robots] = self.heading_rad[robots]
         self.braking[robots] = True
 
-    def advance(self, dt_s: float, robots: BoolArray) -> None:
-        """Move the stand-ins of ``robots`` on by ``dt_s`` (the module docstring's rules)."""
+    def advance(
+        self, dt_s: float, robots: BoolArray, *, slope_sin: FloatArray | None = None
+    ) -> None:
+        """Move the stand-ins of ``robots`` on by ``dt_s`` (the module docstring's rules).
+
+        Args:
+            dt_s: Time to advance (s).
+            robots: (N,) which stand-ins move.
+            slope_sin: (N,) sine of the ground's grade along each heading (> 0 uphill);
+                None: level ground.
+        """
         if not (dt_s > 0.0 and robots.any()):
             return
         rows = np.flatnonzero(robots)
         speed = self.speed_m_s[rows]
         heading = self.heading_rad[rows]
         goal_speed = np.minimum(self.goal_speed_m_s[rows], self._max_speed[rows])
-        new_speed = goal_speed + (speed - goal_speed) * np.exp(-dt_s / self._speed_lag_s[rows])
-        reach = self._max_accel[rows] * dt_s
-        new_speed = np.clip(new_speed, speed - reach, speed + reach)
+        lag_accel = (goal_speed - speed) * -np.expm1(-dt_s / self._speed_lag_s[rows]) / dt_s
+        pull = GRAVITY_M_S2 * slope_sin[rows] if slope_sin is not None else 0.0
+        limit = self._max_accel[rows]
+        new_speed = speed + (np.clip(lag_accel + pull, -limit, limit) - pull) * dt_s
         braking = self.braking[rows]
-        new_speed[braking] = np.maximum(speed[braking] - reach[braking], 0.0)
+        new_speed[braking] = np.maximum(speed[braking] - limit[braking] * dt_s, 0.0)
         new_speed = np.clip(new_speed, 0.0, self._max_speed[rows])
         error = np.remainder(self.goal_heading_rad[rows] - heading + math.pi, 2.0 * math.pi)
         error -= math.pi

@@ -111,3 +111,11 @@ def test_the_legs_crank_torque_is_their_mean_power_over_the_mean_crank_speed() -
     # A crank that barely turns has no torque to speak of.
     still = crank_torque_n_m(power[:, None], np.full((100, 1), 0.1), window=10)
     assert np.isnan(still).all()
+
+
+def test_the_crank_torque_of_a_run_shorter_than_its_window_has_one_value_per_sample() -> None:
+    power = np.full((4, 2), 300.0)
+    rate = np.full((4, 2), 6.0)
+    torque = crank_torque_n_m(power, rate, window=6)
+    assert torque.shape == (4, 2)
+    np.testing.assert_allclose(torque, 50.0)

@@ -4,17 +4,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from herdsman.config import ConfigError
+from herdsman.config.loader import read_toml, shipped_teams, team_from_dict
 from herdsman.controller.hal import Health, LevelOfDetail, PlantSetup, SpecError, create_plant
 from herdsman.controller.hal.types import PlantSpec, PlantState, RobotSpec
 from herdsman.controller.locomotion import LocomotionController
 from herdsman.controller.locomotion.level_of_detail import LevelOfDetailLocomotion
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
+from herdsman.service.assembly import assemble
+from herdsman.service.run import run_team
 from herdsman.sim_backend.level_of_detail import LevelOfDetailPlant, StandIns
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
 from tests.locomotion.hopper_sim import hopper_robot
@@ -239,9 +244,10 @@ def test_the_nearest_robots_within_the_radius_are_articulated_with_a_hysteresis(
     # ...and is displaced only by a stand-in nearer by more than the hysteresis.
     assert chosen(2, [1.0, 4.0, 20.0, 4.8, 20.0], [0, 3]) == [0, 3]
     assert chosen(2, [1.0, 3.7, 20.0, 4.8, 20.0], [0, 3]) == [0, 1]
-    # A faulted articulated robot keeps its place (and its count); a faulted stand-in
-    # stays one however near it is.
+    # A faulted articulated robot keeps its place (and its count) while near; a faulted
+    # stand-in stays one however near it is.
     assert chosen(2, [1.0, 2.0, 0.5, 4.8, 20.0], [0, 3], faulted=(0, 2)) == [0, 1]
+    assert chosen(2, [6.5, 2.0, 0.5, 4.8, 20.0], [0, 3], faulted=(0, 2)) == [1, 3]
 
 
 def test_faults_stop_stand_ins_and_articulated_robots_and_are_kept_across_switches() -> None:
@@ -268,6 +274,18 @@ def test_faults_stop_stand_ins_and_articulated_robots_and_are_kept_across_switch
     run.step(desired, 0.5)
     assert run.states[-1].health[1] == Health.FAULT
     assert run.states[-1].health[0] == Health.OK
+    # Far from the point of interest it leaves the physics, lying as it was; it is never
+    # made articulated again while faulted.
+    before = run.states[-1]
+    run.plant.set_point_of_interest(500.0, 0.0)
+    run.step(desired, 0.2)
+    assert not run.plant.articulated_mask[1]
+    after = run.states[-1]
+    np.testing.assert_allclose(after.position_world_m[1], before.position_world_m[1], atol=0.01)
+    np.testing.assert_allclose(after.attitude_rpy_rad[1], before.attitude_rpy_rad[1], atol=0.01)
+    run.plant.set_point_of_interest(0.0, 0.0)
+    run.step(desired, 0.2)
+    assert run.plant.articulated_mask.tolist() == [True, False, False]
 
 
 def test_an_emergency_stop_stops_the_stand_ins_too() -> None:
@@ -299,3 +317,52 @@ def test_bad_level_of_detail_options_are_refused() -> None:
     )
     with pytest.raises(SpecError, match="articulated_robots"):
         create_plant("mujoco_lod", spec, setup)
+
+
+def test_the_shipped_crowd_runs_a_thousand_riders_with_a_dozen_articulated(
+    tmp_path: Path,
+) -> None:
+    data = read_toml(shipped_teams()["peloton_crowd"])
+    data["duration_s"] = 2.0
+    team = assemble(team_from_dict(data, source_path=shipped_teams()["peloton_crowd"]))
+    plants: list[object] = []
+    outputs = run_team(team, tmp_path / "run", on_plant=plants.append)
+    plant = plants[0]
+    assert isinstance(plant, LevelOfDetailPlant)
+    assert plant.spec.n_robots == 1000
+    assert plant.builds >= 1
+    summary = outputs.summary
+    assert summary["robots_faulted"] == 0
+    assert summary["speed_mean_m_s"] > 4.0  # riding, stand-ins and articulated alike
+    assert outputs.plot.is_file()
+
+
+def test_the_level_of_detail_backend_does_not_share_a_team(tmp_path: Path) -> None:
+    data = read_toml(shipped_teams()["peloton"])
+    data["groups"][0]["backend"] = "mujoco_lod"
+    with pytest.raises(
+        ConfigError, match=r"group 'humans'.*backend.*cannot share a team with mujoco"
+    ):
+        assemble(team_from_dict(data, source_path=shipped_teams()["peloton"]))
+
+
+def test_a_stand_in_holds_its_speed_up_a_grade_its_drive_can_climb_and_slows_on_a_steeper() -> None:
+    spec = build_spec([bicycle("b0", "bicycle_human"), bicycle("b1", "bicycle_human")])
+    stand = StandIns(spec)
+    everyone = np.ones(2, dtype=np.bool_)
+    stand.place(
+        everyone,
+        x_m=np.zeros(2),
+        y_m=np.zeros(2),
+        yaw_rad=np.zeros(2),
+        velocity_xy_m_s=np.array([[6.0, 0.0], [6.0, 0.0]]),
+    )
+    stand.set_goals(np.zeros(2), np.full(2, 6.0), everyone)
+    # 3 % asks 0.29 m/s² of the drive, within its 0.8; 12 % asks 1.17 m/s².
+    grades = np.array([0.03, 0.12])
+    sines = grades / np.sqrt(1.0 + grades**2)
+    for _ in range(1000):
+        stand.advance(0.01, everyone, slope_sin=sines)
+    assert stand.speed_m_s[0] == pytest.approx(6.0, abs=1e-6)
+    expected = 6.0 - (9.81 * sines[1] - 0.8) * 10.0  # slows at g sin θ − a_max
+    assert stand.speed_m_s[1] == pytest.approx(max(expected, 0.0), abs=1e-6)
