@@ -28,6 +28,7 @@ from herdsman.controller.hal.types import (
 from herdsman.sim_backend.articulated import ArticulatedPlant
 from herdsman.sim_backend.articulated_transfer import RobotPhysicsState
 from herdsman.sim_backend.faults import FaultingPlant, resolve_scheduled_faults
+from herdsman.sim_backend.level_of_detail import _kernels
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
 from herdsman.sim_backend.level_of_detail.stand_in import GRAVITY_M_S2, LEANING_MODELS, StandIns
 from herdsman.sim_backend.reduced_order.contacts import ContactTracker
@@ -111,6 +112,8 @@ class LevelOfDetailPlant(FaultingPlant):
         # bicycle's crank) turn with its speed as its articulated model's do.
         self._stand_in_joint_position = np.zeros(spec.n_joints)
         self._rolling_rate_per_m = np.zeros(spec.n_joints)
+        self._joint_robot = np.ascontiguousarray(spec.joint_robot_index, dtype=np.intp)
+        self._ground_now_m = np.zeros(n)  # the ground under each stand-in, after each advance
         self._leans = np.array([robot.model in LEANING_MODELS for robot in spec.robots], bool)
         # Robots that fell while articulated and left the physics: they lie as they fell.
         self._lying: BoolArray = np.zeros(n, dtype=np.bool_)
@@ -202,6 +205,7 @@ class LevelOfDetailPlant(FaultingPlant):
             yaw_rad=yaw,
             velocity_xy_m_s=start_velocity,
         )
+        self._ground_now_m = self._ground_m(self._stand_ins.x_m, self._stand_ins.y_m)
         self._articulated[:] = False
         self._rebuild(self._chosen())
         self._update_contacts()
@@ -270,28 +274,27 @@ class LevelOfDetailPlant(FaultingPlant):
 
     def _on_read(self) -> PlantState:
         n, n_joints = self.spec.n_robots, self.spec.n_joints
-        stand = self._stand_ins
-        position = np.empty((n, 3))
-        position[:, 0] = stand.x_m
-        position[:, 1] = stand.y_m
-        position[:, 2] = self._ground_m(stand.x_m, stand.y_m) + self._root_height_m
-        attitude = np.zeros((n, 3))
-        attitude[:, 2] = stand.heading_rad
-        # A leaning stand-in leans into its turn as in a steady turn: tan φ = −v ω / g.
-        attitude[self._leans, 0] = -np.arctan(
-            stand.speed_m_s[self._leans] * stand.yaw_rate_rad_s[self._leans] / GRAVITY_M_S2
+        # Two allocations and one compiled pass for every stand-in; the articulated
+        # robots' rows are then taken from their model.
+        root = np.empty((4, n, 3))
+        joint = np.empty((3, n_joints))
+        _kernels.fill_state(
+            self._stand_ins.state,
+            self._ground_now_m,
+            self._root_height_m,
+            self._leans,
+            self._lying,
+            self._lying_z_m,
+            self._lying_rpy_rad,
+            GRAVITY_M_S2,
+            self._joint_robot,
+            self._rolling_rate_per_m,
+            self._stand_in_joint_position,
+            root,
+            joint,
         )
-        velocity = np.zeros((n, 3))
-        velocity[:, :2] = stand.velocity_xy_m_s()
-        angular = np.zeros((n, 3))
-        angular[:, 2] = stand.yaw_rate_rad_s
-        lying = self._lying
-        if lying.any():
-            position[lying, 2] = self._lying_z_m[lying]
-            attitude[lying] = self._lying_rpy_rad[lying]
-        joint_position = self._stand_in_joint_position.copy()
-        joint_velocity = self._rolling_rate_per_m * stand.speed_m_s[self.spec.joint_robot_index]
-        joint_effort = np.zeros(n_joints)
+        position, attitude, velocity, angular = root[0], root[1], root[2], root[3]
+        joint_position, joint_velocity, joint_effort = joint[0], joint[1], joint[2]
         inner = self._inner_state
         if inner is not None:
             robots, joints = self._inner_robots, self._inner_joints
@@ -340,15 +343,19 @@ class LevelOfDetailPlant(FaultingPlant):
             raise SpecError(f"advance() to {until_s} s, before the plant's {self._time_s} s")
         dt_s = until_s - self._time_s
         standing = ~self._articulated
-        speed_before = self._stand_ins.speed_m_s.copy()
-        self._stand_ins.advance(dt_s, standing, slope_sin=self._slope_sin())
-        mean_speed = 0.5 * (speed_before + self._stand_ins.speed_m_s)
-        rolled = standing[self.spec.joint_robot_index]
-        self._stand_in_joint_position[rolled] += (
-            dt_s
-            * self._rolling_rate_per_m[rolled]
-            * mean_speed[self.spec.joint_robot_index][rolled]
-        )
+        if dt_s > 0.0:
+            stand = self._stand_ins
+            stand.advance(dt_s, standing, slope_sin=self._slope_sin())
+            _kernels.roll_joints(
+                dt_s,
+                standing,
+                stand.state,
+                self._joint_robot,
+                self._rolling_rate_per_m,
+                self._stand_in_joint_position,
+            )
+            if self._grid is not None:
+                self._ground_now_m = self._grid.height_at(stand.x_m, stand.y_m)
         if self._inner is not None:
             self._inner.advance(until_s - self._inner_start_s)
             self._inner_state = self._inner.read()
@@ -414,6 +421,7 @@ class LevelOfDetailPlant(FaultingPlant):
             yaw[rows] = old_state.attitude_rpy_rad[:, 2]
             velocity[rows] = old_state.velocity_world_m_s[:, :2]
             self._stand_ins.place(leaving, x_m=x, y_m=y, yaw_rad=yaw, velocity_xy_m_s=velocity)
+            self._ground_now_m = self._ground_m(self._stand_ins.x_m, self._stand_ins.y_m)
             fallen = np.zeros(n, dtype=np.bool_)
             fallen[rows] = old_state.health == Health.FAULT
             fallen &= leaving
@@ -538,6 +546,11 @@ class LevelOfDetailPlant(FaultingPlant):
         """
         x, y = self._positions_xy()
         self._tracker.update(x, y)
+        inner_pairs = self._inner_state.contact_pairs if self._inner_state is not None else None
+        if not self._tracker.in_contact and (inner_pairs is None or not inner_pairs.size):
+            self._footprint_keys = self._footprint_keys[:0]
+            self._contact_pairs = _NO_PAIRS
+            return
         n = self.spec.n_robots
         overlaps = self._tracker.pairs
         if overlaps.size:

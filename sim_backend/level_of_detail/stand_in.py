@@ -25,13 +25,13 @@ the time shift that best aligns the realised with the requested speed and headin
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Final
 
 import numpy as np
 
-from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec
+from herdsman.controller.hal.types import BoolArray, FloatArray, IntArray, PlantSpec
+from herdsman.sim_backend.level_of_detail import _kernels as _k
 
 __all__ = ["DEFAULT_LAGS_S", "GRAVITY_M_S2", "LAGS_S", "LEANING_MODELS", "StandIns"]
 
@@ -58,29 +58,47 @@ _MOVING_M_S: Final = 0.05
 class StandIns:
     """The stand-in state of every robot of a plant.
 
-    Rows of robots that are articulated are kept but not used.
+    Rows of robots that are articulated are kept but not used. The state lives in one
+    table the compiled step updates in place (:mod:`._kernels`); the attributes are views
+    of its rows.
 
     Args:
         spec: The plant's spec: each robot's model picks its lags, its limits bound the
             motion.
+
+    Attributes:
+        x_m, y_m: (N,) position (m).
+        heading_rad: (N,) heading of motion (rad).
+        speed_m_s: (N,) speed along it (m/s).
+        yaw_rate_rad_s: (N,) turn rate in the last step (rad/s).
+        mean_speed_m_s: (N,) mean speed over the last step (m/s).
+        goal_heading_rad, goal_speed_m_s: (N,) the goal.
+        braking: (N,) stand-ins braking to a standstill.
     """
 
     def __init__(self, spec: PlantSpec) -> None:
         n = spec.n_robots
         lags = np.array([LAGS_S.get(robot.model, DEFAULT_LAGS_S) for robot in spec.robots])
-        self._speed_lag_s = lags[:, 0].copy() if n else np.zeros(0)
-        self._heading_lag_s = lags[:, 1].copy() if n else np.zeros(0)
-        self._max_speed = np.asarray(spec.max_speed_m_s, dtype=np.float64)
-        self._max_accel = np.asarray(spec.max_accel_m_s2, dtype=np.float64)
-        self._max_turn = np.array([robot.limits.max_turn_rate_rad_s for robot in spec.robots])
-        self.x_m = np.zeros(n)
-        self.y_m = np.zeros(n)
-        self.heading_rad = np.zeros(n)
-        self.speed_m_s = np.zeros(n)
-        self.yaw_rate_rad_s = np.zeros(n)
-        self.goal_heading_rad = np.zeros(n)
-        self.goal_speed_m_s = np.zeros(n)
+        parameters = np.zeros((_k.N_PARAMETERS, n))
+        if n:
+            parameters[_k.SPEED_LAG] = lags[:, 0]
+            parameters[_k.HEADING_LAG] = lags[:, 1]
+        parameters[_k.MAX_SPEED] = spec.max_speed_m_s
+        parameters[_k.MAX_ACCEL] = spec.max_accel_m_s2
+        parameters[_k.MAX_TURN] = [robot.limits.max_turn_rate_rad_s for robot in spec.robots]
+        self._parameters = parameters
+        self.state = np.zeros((_k.N_STATE, n))
+        self.goal = np.zeros((2, n))
+        self.x_m: FloatArray = self.state[_k.X]
+        self.y_m: FloatArray = self.state[_k.Y]
+        self.heading_rad: FloatArray = self.state[_k.HEADING]
+        self.speed_m_s: FloatArray = self.state[_k.SPEED]
+        self.yaw_rate_rad_s: FloatArray = self.state[_k.YAW_RATE]
+        self.mean_speed_m_s: FloatArray = self.state[_k.MEAN_SPEED]
+        self.goal_heading_rad: FloatArray = self.goal[_k.GOAL_HEADING]
+        self.goal_speed_m_s: FloatArray = self.goal[_k.GOAL_SPEED]
         self.braking: BoolArray = np.ones(n, dtype=np.bool_)
+        self._no_pull = np.zeros(n)
 
     def place(
         self,
@@ -113,26 +131,26 @@ class StandIns:
         self.x_m[robots] = x_m[robots]
         self.y_m[robots] = y_m[robots]
         self.heading_rad[robots] = heading[robots]
-        self.speed_m_s[robots] = np.minimum(speed, self._max_speed)[robots]
+        self.speed_m_s[robots] = np.minimum(speed, self._parameters[_k.MAX_SPEED])[robots]
         self.yaw_rate_rad_s[robots] = 0.0
-        self.goal_heading_rad[robots] = self.heading_rad[robots]
-        self.goal_speed_m_s[robots] = 0.0
-        self.braking[robots] = True
+        self.mean_speed_m_s[robots] = 0.0
+        self.stop(robots)
 
     def set_goals(self, heading_rad: FloatArray, speed_m_s: FloatArray, robots: BoolArray) -> None:
         """Desired heading and speed for the stand-ins of ``robots``.
 
         A non-finite pair stops its stand-in (heading kept); speeds are taken as at least 0.
         """
-        finite = np.isfinite(heading_rad) & np.isfinite(speed_m_s)
-        go = robots & finite
-        stop = robots & ~finite
-        self.goal_heading_rad[go] = heading_rad[go]
-        self.goal_speed_m_s[go] = np.maximum(speed_m_s[go], 0.0)
-        self.braking[go] = False
-        self.stop(stop)
+        _k.set_goals(
+            np.ascontiguousarray(heading_rad, dtype=np.float64),
+            np.ascontiguousarray(speed_m_s, dtype=np.float64),
+            robots,
+            self.state,
+            self.goal,
+            self.braking,
+        )
 
-    def stop(self, robots: BoolArray | slice) -> None:
+    def stop(self, robots: BoolArray | IntArray | slice) -> None:
         """Stop ``robots``: they brake at their acceleration limit to a standstill."""
         self.goal_speed_m_s[robots] = 0.0
         self.goal_heading_rad[robots] = self.heading_rad[robots]
@@ -149,32 +167,10 @@ class StandIns:
             slope_sin: (N,) sine of the ground's grade along each heading (> 0 uphill);
                 None: level ground.
         """
-        if not (dt_s > 0.0 and robots.any()):
+        if not dt_s > 0.0:
             return
-        rows = np.flatnonzero(robots)
-        speed = self.speed_m_s[rows]
-        heading = self.heading_rad[rows]
-        goal_speed = np.minimum(self.goal_speed_m_s[rows], self._max_speed[rows])
-        lag_accel = (goal_speed - speed) * -np.expm1(-dt_s / self._speed_lag_s[rows]) / dt_s
-        pull = GRAVITY_M_S2 * slope_sin[rows] if slope_sin is not None else 0.0
-        limit = self._max_accel[rows]
-        new_speed = speed + (np.clip(lag_accel + pull, -limit, limit) - pull) * dt_s
-        braking = self.braking[rows]
-        new_speed[braking] = np.maximum(speed[braking] - limit[braking] * dt_s, 0.0)
-        new_speed = np.clip(new_speed, 0.0, self._max_speed[rows])
-        error = np.remainder(self.goal_heading_rad[rows] - heading + math.pi, 2.0 * math.pi)
-        error -= math.pi
-        turn = error * -np.expm1(-dt_s / self._heading_lag_s[rows])
-        limit = self._max_turn[rows] * dt_s
-        turn = np.clip(turn, -limit, limit)
-        mean_heading = heading + 0.5 * turn
-        mean_speed = 0.5 * (speed + new_speed)
-        self.x_m[rows] += dt_s * mean_speed * np.cos(mean_heading)
-        self.y_m[rows] += dt_s * mean_speed * np.sin(mean_heading)
-        new_heading = np.remainder(heading + turn + math.pi, 2.0 * math.pi) - math.pi
-        self.heading_rad[rows] = new_heading
-        self.speed_m_s[rows] = new_speed
-        self.yaw_rate_rad_s[rows] = turn / dt_s
+        pull = self._no_pull if slope_sin is None else GRAVITY_M_S2 * slope_sin
+        _k.advance(float(dt_s), robots, self.state, self.goal, self.braking, self._parameters, pull)
 
     def velocity_xy_m_s(self) -> FloatArray:
         """(N, 2) horizontal world velocity of every stand-in."""

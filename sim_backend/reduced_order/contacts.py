@@ -577,6 +577,11 @@ class ContactTracker:
         """(K, 2) pairs in contact at the last check, ``i < j``, sorted; a copy."""
         return self._pairs.copy()
 
+    @property
+    def in_contact(self) -> bool:
+        """Whether any pair was in contact at the last check (no copy made)."""
+        return bool(self._pairs.shape[0])
+
     def _adapt_skin(self) -> None:
         """Grow the adaptive skin after a list that lasted one check, shrink it after many.
 

@@ -24,6 +24,7 @@ from herdsman.sim_backend.level_of_detail import LevelOfDetailPlant, StandIns
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
 from tests.locomotion.hopper_sim import hopper_robot
 from tests.locomotion.test_bicycle_ride import bicycle
+from tests.sim_backend.stand_in_reference import advance_reference
 
 HOPPER_PERIOD_S = 0.002
 BICYCLE_PERIOD_S = 0.01
@@ -154,32 +155,25 @@ def test_a_bicycle_switches_to_its_stand_in_and_back_without_falling() -> None:
 
 
 def test_a_robot_that_stays_articulated_goes_on_as_if_nothing_switched() -> None:
-    robots = [hopper_robot("h0"), hopper_robot("h1"), hopper_robot("h2")]
-    positions = [(0.0, 0.0), (0.0, 4.0), (0.0, 9.0)]
+    def three_hoppers() -> Run:
+        return make_run(
+            [hopper_robot("h0"), hopper_robot("h1"), hopper_robot("h2")],
+            [(0.0, 0.0), (0.0, 4.0), (0.0, 9.0)],
+            period_s=HOPPER_PERIOD_S,
+            articulated_robots=3,
+            point_of_interest_xy_m=(0.0, 0.0),
+            articulated_radius_m=7.0,
+            hysteresis_m=0.0,
+        )
+
     desired = ahead(3, 0.5)
     # h2 starts just outside the radius and enters while h0 stays: the model is compiled
     # anew around h0, which carries its whole state across.
-    switching = make_run(
-        robots,
-        positions,
-        period_s=HOPPER_PERIOD_S,
-        articulated_robots=3,
-        point_of_interest_xy_m=(0.0, 0.0),
-        articulated_radius_m=7.0,
-        hysteresis_m=0.0,
-    )
+    switching = three_hoppers()
     switching.step(desired, 1.0)
     switching.plant.set_point_of_interest(0.0, 3.0)
     switching.step(desired, 1.0)
-    steady = make_run(
-        robots,
-        positions,
-        period_s=HOPPER_PERIOD_S,
-        articulated_robots=3,
-        point_of_interest_xy_m=(0.0, 0.0),
-        articulated_radius_m=7.0,
-        hysteresis_m=0.0,
-    )
+    steady = three_hoppers()
     steady.step(desired, 2.0)
     assert switching.plant.articulated_mask.tolist() == [True, True, True]
     assert steady.plant.articulated_mask.tolist() == [True, True, False]
@@ -366,3 +360,51 @@ def test_a_stand_in_holds_its_speed_up_a_grade_its_drive_can_climb_and_slows_on_
     assert stand.speed_m_s[0] == pytest.approx(6.0, abs=1e-6)
     expected = 6.0 - (9.81 * sines[1] - 0.8) * 10.0  # slows at g sin θ − a_max
     assert stand.speed_m_s[1] == pytest.approx(max(expected, 0.0), abs=1e-6)
+
+
+def test_the_compiled_stand_in_step_moves_as_the_numpy_formulation() -> None:
+    rng = np.random.default_rng(7)
+    robots = [hopper_robot(f"h{k}") for k in range(20)]
+    robots += [bicycle(f"b{k}", "bicycle_human") for k in range(20)]
+    spec = build_spec(robots)
+    stand = StandIns(spec)
+    n = spec.n_robots
+    moving = rng.random(n) < 0.8
+    stand.place(
+        np.ones(n, dtype=np.bool_),
+        x_m=rng.uniform(-10, 10, n),
+        y_m=rng.uniform(-10, 10, n),
+        yaw_rad=rng.uniform(-3, 3, n),
+        velocity_xy_m_s=rng.uniform(-3, 3, (n, 2)),
+    )
+    heading, speed = rng.uniform(-4, 4, n), rng.uniform(-1, 8, n)
+    heading[3], speed[5] = math.nan, math.inf  # stop those two
+    stand.set_goals(heading, speed, moving)
+    pull = 9.81 * rng.uniform(-0.1, 0.1, n)
+    reference = {
+        "x": stand.x_m.copy(),
+        "y": stand.y_m.copy(),
+        "heading": stand.heading_rad.copy(),
+        "speed": stand.speed_m_s.copy(),
+        "yaw_rate": stand.yaw_rate_rad_s.copy(),
+    }
+    parameters = {
+        "speed_lag": np.array([0.48] * 20 + [1.0] * 20),
+        "heading_lag": np.array([0.41] * 20 + [0.77] * 20),
+        "max_speed": spec.max_speed_m_s,
+        "max_accel": spec.max_accel_m_s2,
+        "max_turn": np.array([robot.limits.max_turn_rate_rad_s for robot in spec.robots]),
+    }
+    goal_heading, goal_speed = stand.goal_heading_rad.copy(), stand.goal_speed_m_s.copy()
+    braking = stand.braking.copy()
+    for _ in range(50):
+        stand.advance(0.01, moving, slope_sin=pull / 9.81)
+        advance_reference(
+            0.01, moving, reference, goal_heading, goal_speed, braking, parameters, pull
+        )
+    np.testing.assert_allclose(stand.x_m, reference["x"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(stand.y_m, reference["y"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(stand.heading_rad, reference["heading"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(stand.speed_m_s, reference["speed"], rtol=0, atol=1e-12)
+    assert stand.braking[3]
+    assert stand.braking[5]
