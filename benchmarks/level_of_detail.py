@@ -6,20 +6,25 @@ with every robot on the MuJoCo plant (backend ``mujoco``) and once with simulati
 of detail (backend ``mujoco_lod``: a few robots articulated, the rest as stand-ins), and
 prints one JSON object per line:
 
-* ``level_of_detail``, per case: both runs' loop wall time and real-time factor, their
-  ratio (``speed_up``, same run), the robots articulated at once, how many times the
-  articulated model was compiled and its share of the wall time, and for each group
-  figure of ``metrics.json`` both values and their difference (``drift``);
+* ``level_of_detail``, per case, over ``--seeds`` seeds: both kinds of run's loop wall
+  time and real-time factor, their ratio (``speed_up``, same run), the robots
+  articulated at once, how many times the articulated model was compiled and its share
+  of the wall time, and for each group figure of ``metrics.json`` every run's value, the
+  ``drift`` (mean under level of detail less mean all-articulated) and the
+  ``seed_spread`` (standard deviation all-articulated from seed to seed: a drift within
+  it is within what another seed would change);
 * ``level_of_detail_crowd``: the 1,000-rider ``peloton_crowd`` team with level of detail
   (its real-time factor), and a short all-articulated run of the same 1,000 riders for the
   same-run speed-up (``--crowd-articulated-seconds``; 0 to skip it).
 
-Cases: ``peloton`` (the bicyclists, ``--riders`` of them), ``hopper_herd`` (105 hoppers).
+Cases: ``peloton_<n>`` (the bicyclists, ``--riders`` of them: a field that rides without
+falls on the all-articulated plant, for the drift, and a crowded one, where articulated
+riders collide and fall), ``hopper_herd`` (105 hoppers).
 Both runs of a case start the same robots from the same poses under the same seed; the
 articulated ones are those nearest the group's centre.
 
 Run: ``python benchmarks/level_of_detail.py [--cases peloton hopper_herd crowd]
-[--seconds 30] [--riders 36] [--articulated 6] [--crowd-seconds 20]``
+[--seconds 30] [--riders 12 36] [--articulated 6] [--crowd-seconds 20]``
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np
 from machine import describe_machine, rounded
 
 from herdsman.config.loader import read_toml, team_from_dict
@@ -59,8 +65,17 @@ FIGURES = (
 )
 
 
+def _rounded(value: Any) -> Any:
+    """``rounded`` through nested tables and lists."""
+    if isinstance(value, dict):
+        return {key: _rounded(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_rounded(item) for item in value]
+    return rounded(value)
+
+
 def _line(record: dict[str, Any]) -> None:
-    print(json.dumps({key: rounded(value) for key, value in record.items()}), flush=True)
+    print(json.dumps(_rounded(record)), flush=True)
 
 
 def _team_data(
@@ -102,10 +117,13 @@ def _run(
     seconds: float,
     lod: dict[str, Any],
     counts: dict[str, int] | None = None,
+    seed: int | None = None,
 ) -> dict[str, Any]:
     """One run of the team; its metrics and the level-of-detail plant's counters."""
     data = _team_data(name, backend=backend, lod=lod, counts=counts)
     data["duration_s"] = seconds
+    if seed is not None:
+        data["seed"] = seed
     config = team_from_dict(data, source_path=TEAMS / f"{name}.toml")
     team = assemble(config)
     plants: list[Any] = []
@@ -129,32 +147,50 @@ def _compare(
     *,
     seconds: float,
     lod: dict[str, Any],
+    seeds: int,
     counts: dict[str, int] | None = None,
 ) -> None:
-    full = _run(name, backend="mujoco", seconds=seconds, lod=lod, counts=counts)
-    detail = _run(name, backend="mujoco_lod", seconds=seconds, lod=lod, counts=counts)
+    """Both runs under ``seeds`` seeds: the speed-up, and each figure's drift (the mean
+    under level of detail less the mean all-articulated) beside its spread from seed to
+    seed all-articulated (the standard deviation), which is what a drift compares with."""
+    first = int(read_toml(TEAMS / f"{name}.toml").get("seed", 0))
+    full, detail = [], []
+    for seed in range(first, first + seeds):
+        full.append(
+            _run(name, backend="mujoco", seconds=seconds, lod=lod, counts=counts, seed=seed)
+        )
+        detail.append(
+            _run(name, backend="mujoco_lod", seconds=seconds, lod=lod, counts=counts, seed=seed)
+        )
+    full_wall = sum(run["wall_time_s"] for run in full)
+    detail_wall = sum(run["wall_time_s"] for run in detail)
     record: dict[str, Any] = {
         "name": "level_of_detail",
         "case": case,
         "team": name,
-        "n_robots": full["n_robots"],
+        "n_robots": full[0]["n_robots"],
         "articulated_robots": lod["articulated_robots"],
+        "hysteresis_m": lod["hysteresis_m"],
         "simulated_s": seconds,
-        "all_articulated_wall_s": full["wall_time_s"],
-        "all_articulated_real_time_factor": full["real_time_factor"],
-        "level_of_detail_wall_s": detail["wall_time_s"],
-        "level_of_detail_real_time_factor": detail["real_time_factor"],
-        "speed_up": full["wall_time_s"] / detail["wall_time_s"],
-        "builds": detail.get("builds"),
-        "switches": detail.get("switches"),
-        "build_share_of_wall": detail.get("build_wall_s", 0.0) / detail["wall_time_s"],
+        "seeds": seeds,
+        "all_articulated_wall_s": full_wall,
+        "all_articulated_real_time_factor": seeds * seconds / full_wall,
+        "level_of_detail_wall_s": detail_wall,
+        "level_of_detail_real_time_factor": seeds * seconds / detail_wall,
+        "speed_up": full_wall / detail_wall,
+        "builds": sum(run.get("builds", 0) for run in detail),
+        "switches": sum(run.get("switches", 0) for run in detail),
+        "build_share_of_wall": sum(run.get("build_wall_s", 0.0) for run in detail) / detail_wall,
     }
     for figure in FIGURES:
-        if figure in full and figure in detail:
+        if figure in full[0] and figure in detail[0]:
+            articulated = np.array([run[figure] for run in full], dtype=float)
+            reduced = np.array([run[figure] for run in detail], dtype=float)
             record[figure] = {
-                "all_articulated": full[figure],
-                "level_of_detail": detail[figure],
-                "drift": detail[figure] - full[figure],
+                "all_articulated": articulated.tolist(),
+                "level_of_detail": reduced.tolist(),
+                "drift": float(reduced.mean() - articulated.mean()),
+                "seed_spread": float(articulated.std(ddof=1)) if seeds > 1 else None,
             }
     record["machine"] = describe_machine()
     _line(record)
@@ -195,23 +231,35 @@ def main() -> None:
         choices=["peloton", "hopper_herd", "crowd"],
     )
     parser.add_argument("--seconds", type=float, default=30.0, help="plant time per run")
-    parser.add_argument("--riders", type=int, default=36, help="riders of the peloton case")
+    parser.add_argument(
+        "--riders", type=int, nargs="+", default=[12, 36], help="riders of the peloton cases"
+    )
     parser.add_argument("--articulated", type=int, default=6, help="articulated robots")
+    parser.add_argument(
+        "--hysteresis", type=float, default=8.0, help="hysteresis_m of the compared runs"
+    )
+    parser.add_argument("--seeds", type=int, default=3, help="seeds per compared case")
     parser.add_argument("--crowd-seconds", type=float, default=20.0)
     parser.add_argument("--crowd-articulated-seconds", type=float, default=1.0)
     args = parser.parse_args()
-    lod = {"articulated_robots": args.articulated, "articulated_radius_m": 1.0e4}
+    lod = {
+        "articulated_robots": args.articulated,
+        "articulated_radius_m": 1.0e4,
+        "hysteresis_m": args.hysteresis,
+    }
     if "peloton" in args.cases:
-        half = args.riders // 2
-        _compare(
-            "peloton",
-            "peloton",
-            seconds=args.seconds,
-            lod=lod,
-            counts={"humans": args.riders - half, "aliens": half},
-        )
+        for riders in args.riders:
+            half = riders // 2
+            _compare(
+                f"peloton_{riders}",
+                "peloton",
+                seconds=args.seconds,
+                lod=lod,
+                seeds=args.seeds,
+                counts={"humans": riders - half, "aliens": half},
+            )
     if "hopper_herd" in args.cases:
-        _compare("hopper_herd", "hopper_herd", seconds=args.seconds, lod=lod)
+        _compare("hopper_herd", "hopper_herd", seconds=args.seconds, lod=lod, seeds=args.seeds)
     if "crowd" in args.cases:
         _crowd(args.crowd_seconds, args.crowd_articulated_seconds)
 
