@@ -10,7 +10,9 @@ thousands costs little more than its few articulated members. Backend ``"mujoco_
   nearest the point of interest (a fixed point, the robot nearest the group's centre, or
   where the operator puts it: :meth:`LevelOfDetailPlant.set_point_of_interest`), at most
   ``articulated_robots`` of them within ``articulated_radius_m``, with a hysteresis so
-  robots near the boundary do not switch back and forth.
+  robots near the boundary do not switch back and forth. A stand-in whose footprint
+  overlaps another robot that will be articulated waits for a later review (it would
+  enter the physics interpenetrating).
 * **The articulated robots** are one :class:`~herdsman.sim_backend.articulated.ArticulatedPlant`
   of just them, compiled anew whenever the set changes. A robot that stays carries its
   whole MuJoCo state into the new model (:mod:`herdsman.sim_backend.articulated_transfer`:

@@ -391,9 +391,19 @@ class LevelOfDetailPlant(FaultingPlant):
             cx, cy = float(np.mean(x[counted])), float(np.mean(y[counted]))
             middle = counted[int(np.argmin(np.hypot(x[counted] - cx, y[counted] - cy)))]
             point = (float(x[middle]), float(y[middle]))
-        return self._choice.choose(
+        chosen = self._choice.choose(
             x_m=x, y_m=y, point_xy_m=point, articulated=self._articulated, faulted=faulted
         )
+        # A stand-in passes through other robots; one that overlaps a robot of the model
+        # would enter it interpenetrating, so it waits for the next review.
+        entering = np.flatnonzero(chosen & ~self._articulated)
+        if entering.size:
+            members = np.flatnonzero(chosen)
+            reach = self.spec.radius_m[entering][:, None] + self.spec.radius_m[members][None, :]
+            gap = np.hypot(x[entering][:, None] - x[members], y[entering][:, None] - y[members])
+            overlapping = (gap < reach) & (entering[:, None] != members[None, :])
+            chosen[entering[overlapping.any(axis=1)]] = False
+        return chosen
 
     def _rebuild(self, chosen: BoolArray) -> None:
         """Switch the robots whose level changes.

@@ -408,3 +408,22 @@ def test_the_compiled_stand_in_step_moves_as_the_numpy_formulation() -> None:
     np.testing.assert_allclose(stand.speed_m_s, reference["speed"], rtol=0, atol=1e-12)
     assert stand.braking[3]
     assert stand.braking[5]
+
+
+def test_a_stand_in_overlapping_a_robot_of_the_model_waits_to_enter() -> None:
+    apart = make_run(
+        [hopper_robot("h0"), hopper_robot("h1")],
+        [(0.0, 0.0), (2.0, 0.0)],
+        period_s=HOPPER_PERIOD_S,
+        articulated_robots=2,
+    )
+    assert apart.plant.articulated_mask.tolist() == [True, True]
+    # 0.4 m apart with 0.3 m footprints: both would enter the physics interpenetrating.
+    together = make_run(
+        [hopper_robot("h0"), hopper_robot("h1")],
+        [(0.0, 0.0), (0.4, 0.0)],
+        period_s=HOPPER_PERIOD_S,
+        articulated_robots=2,
+    )
+    assert together.plant.articulated_mask.tolist() == [False, False]
+    assert together.plant.builds == 0
