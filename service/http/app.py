@@ -127,6 +127,14 @@ class CharacterCommand(_Body):
     operator: str = Field(default="", max_length=100, description="who asks (logged)")
 
 
+class PointOfInterest(_Body):
+    """Where the robots run their articulated model (simulation level of detail)."""
+
+    x_m: float = Field(description="x of the point, in m")
+    y_m: float = Field(description="y of the point, in m")
+    operator: str = Field(default="", max_length=100, description="who asks (logged)")
+
+
 def _finite(value: Any) -> Any:
     """JSON-safe figures: a non-finite float becomes ``None``."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -284,6 +292,14 @@ def create_app(session: ServiceSession, policy: AccessPolicy) -> Any:
             )
         except KeyError:
             raise HTTPException(404, f"no character named {name!r}") from None
+        except ValueError as err:
+            raise HTTPException(422, str(err)) from None
+
+    @app.post("/api/point-of-interest", dependencies=change)
+    def point_of_interest(body: PointOfInterest) -> dict[str, Any]:
+        """Simulate the robots nearest a point in full (backend ``mujoco_lod``)."""
+        try:
+            return session.set_point_of_interest(body.x_m, body.y_m, operator=body.operator)
         except ValueError as err:
             raise HTTPException(422, str(err)) from None
 

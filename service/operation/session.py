@@ -51,7 +51,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from herdsman.controller.hal.capabilities import FaultInjection, HealthWarnings
+from herdsman.controller.hal.capabilities import FaultInjection, HealthWarnings, LevelOfDetail
 from herdsman.controller.hal.errors import HalError, LifecycleError
 from herdsman.controller.hal.plant import LifecycleState, Plant
 from herdsman.controller.hal.types import Health, JointCommands, PlantState
@@ -680,6 +680,41 @@ class ServiceSession:
             self._event("character", f"{name} taken over by {operator or 'an operator'}")
         position = character.position_at(now_s)
         return {"name": name, "x_m": float(position[0]), "y_m": float(position[1])}
+
+    def set_point_of_interest(
+        self, x_m: float, y_m: float, *, operator: str = ""
+    ) -> dict[str, Any]:
+        """Simulate the robots nearest (x, y) in full (a team on backend ``mujoco_lod``).
+
+        Returns:
+            The point and the robots articulated when the command was taken (the choice
+            is made again at the plant's next review).
+
+        Raises:
+            CommandRefusedError: the team's plant has no level of detail, or the loop is
+                not running.
+            ValueError: a coordinate that is not finite.
+        """
+        if not (math.isfinite(x_m) and math.isfinite(y_m)):
+            raise ValueError(f"a point of interest is two finite numbers, got ({x_m}, {y_m})")
+        plant = self._require_plant()
+        if not isinstance(plant, LevelOfDetail):
+            raise CommandRefusedError(
+                "cannot set a point of interest: the team's plant simulates every robot in "
+                "full (backend mujoco_lod has a level of detail)"
+            )
+
+        def apply() -> list[str]:
+            plant.set_point_of_interest(x_m, y_m)
+            names = [robot.name for robot in self.team.spec.robots]
+            return [names[i] for i in np.flatnonzero(plant.articulated_mask)]
+
+        articulated = self._on_loop("set the point of interest", apply)
+        self._event(
+            "level of detail",
+            f"point of interest ({x_m:.1f}, {y_m:.1f}) m set by {operator or 'an operator'}",
+        )
+        return {"x_m": float(x_m), "y_m": float(y_m), "articulated": articulated}
 
     def _operated_characters(self) -> list[OperatedCharacter]:
         return [c for c in self.team.obstacles.characters if isinstance(c, OperatedCharacter)]

@@ -13,6 +13,8 @@ from fastapi.testclient import TestClient
 from mcap.reader import make_reader
 from starlette.websockets import WebSocketDisconnect
 
+from herdsman.config.loader import read_toml, shipped_teams, team_from_dict
+from herdsman.service.assembly import Team, assemble
 from herdsman.service.cli import main
 from herdsman.service.http.security import MAX_BODY_BYTES
 from herdsman.service.operation.session import ServiceSession
@@ -279,3 +281,38 @@ def test_a_course_change_is_logged_and_replay_says_it_measures_the_first(tmp_pat
     assert main(["replay", str(tmp_path / "telemetry.mcap"), "--out", str(tmp_path / "r")]) == 0
     notes = json.loads((tmp_path / "r" / "metrics.json").read_text())["replay"]["notes"]
     assert any("the course changed to 'lab_loop'" in note for note in notes), notes
+
+
+def _hopper_lod_team(count: int) -> Team:
+    data = read_toml(shipped_teams()["hopper_herd"])
+    data["groups"][0].update(
+        count=count,
+        backend="mujoco_lod",
+        options={"articulated_robots": 2, "review_period_s": 0.1, "articulated_radius_m": 50.0},
+    )
+    return assemble(team_from_dict(data, source_path=shipped_teams()["hopper_herd"]))
+
+
+def test_an_operator_moves_the_point_of_interest_of_a_level_of_detail_team(
+    tmp_path: Path,
+) -> None:
+    with served(_hopper_lod_team(6), tmp_path) as (session, client):
+        state = wait_for(lambda: (s := client.get("/api/state").json())["x_m"] and s)
+        first = {"x_m": state["x_m"][0], "y_m": state["y_m"][0], "operator": "test"}
+        last = {"x_m": state["x_m"][-1], "y_m": state["y_m"][-1], "operator": "test"}
+        assert client.post("/api/point-of-interest", json=first).status_code == 401
+
+        def articulated(body: dict[str, object]) -> set[str]:
+            answer = client.post("/api/point-of-interest", headers=AUTH, json=body)
+            assert answer.status_code == 200
+            return set(answer.json()["articulated"])
+
+        # The two robots nearest each point run articulated after the plant's next review.
+        near_first = wait_for(lambda: len(articulated(first)) == 2 and articulated(first))
+        near_last = wait_for(lambda: (now := articulated(last)) != near_first and now)
+        assert len(near_last) == 2
+        assert session.emergency_stop_reason is None
+    with served(shipped("small"), tmp_path / "small") as (_, client):
+        refused = client.post("/api/point-of-interest", headers=AUTH, json={"x_m": 0, "y_m": 0})
+        assert refused.status_code == 409
+        assert "level of detail" in refused.json()["detail"]
