@@ -212,14 +212,15 @@ class LevelOfDetailPlant(FaultingPlant):
         self._fire_due_faults()
 
     def _learn_rest_postures(self) -> None:
-        """Learn each model's root height, joint positions and speed at its start.
+        """Learn each robot type's root height, joint positions and speed at its start.
 
-        A one-robot model of each is compiled once: what a stand-in reports for its body
-        and joints, and the speed a stand-in starts with (a bicycle starts rolling).
+        A one-robot model of each type is compiled once (types of one model differ in
+        mass and size: a rider's height): what a stand-in reports for its body and
+        joints, and the speed a stand-in starts with (a bicycle starts rolling).
         """
         spec = self.spec
-        for model in dict.fromkeys(robot.model for robot in spec.robots):
-            robots = np.flatnonzero([robot.model == model for robot in spec.robots])
+        for kind in dict.fromkeys(robot.robot_type for robot in spec.robots):
+            robots = np.flatnonzero([robot.robot_type == kind for robot in spec.robots])
             probe = ArticulatedPlant(
                 split_spec(spec, robots[:1]),
                 PlantSetup(
