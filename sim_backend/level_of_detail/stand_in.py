@@ -20,7 +20,9 @@ and on such a descent it speeds up. A stopped stand-in (no
 goal, faulted, plant inactive or stopped) brakes at its acceleration limit to a standstill
 and keeps its heading. The lags are those the
 robustness comparison measured for the articulated models (``herdsman compare``, seed 1:
-the time shift that best aligns the realised with the requested speed and heading).
+the time shift that best aligns the realised with the requested speed and heading), but
+for a bicycle's speed lag, calibrated against an all-articulated peloton
+(:data:`LAGS_S`).
 """
 
 from __future__ import annotations
@@ -37,9 +39,12 @@ __all__ = ["DEFAULT_LAGS_S", "GRAVITY_M_S2", "LAGS_S", "LEANING_MODELS", "StandI
 
 LAGS_S: Final[Mapping[str, tuple[float, float]]] = {
     # (speed lag, heading lag), s: hoppers change velocity only in flight (about one hop);
-    # bicycles lean before they turn and pedal against their inertia.
+    # bicycles lean before they turn. A bicycle's speed loop has integral action, so in a
+    # group it holds its speed more tightly than its step response (1.0 s) suggests: a
+    # 12-rider peloton with 6 stand-ins (benchmarks/level_of_detail.py, three seeds) rides
+    # at 5.80 m/s with 0.5 s and at 5.70 m/s with 1.0 s; all-articulated at 5.82 m/s.
     "hopper": (0.48, 0.41),
-    "bicycle": (1.0, 0.77),
+    "bicycle": (0.5, 0.77),
     "diff_drive": (0.052, 0.5),
     "point_mass": (0.057, 0.033),
 }

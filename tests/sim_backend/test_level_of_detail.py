@@ -20,7 +20,7 @@ from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.robot_models import build_spec
 from herdsman.service.assembly import assemble
 from herdsman.service.run import run_team
-from herdsman.sim_backend.level_of_detail import LevelOfDetailPlant, StandIns
+from herdsman.sim_backend.level_of_detail import LAGS_S, LevelOfDetailPlant, StandIns
 from herdsman.sim_backend.level_of_detail.selection import DetailChoice
 from tests.locomotion.hopper_sim import hopper_robot
 from tests.locomotion.test_bicycle_ride import bicycle
@@ -389,8 +389,8 @@ def test_the_compiled_stand_in_step_moves_as_the_numpy_formulation() -> None:
         "yaw_rate": stand.yaw_rate_rad_s.copy(),
     }
     parameters = {
-        "speed_lag": np.array([0.48] * 20 + [1.0] * 20),
-        "heading_lag": np.array([0.41] * 20 + [0.77] * 20),
+        "speed_lag": np.array([LAGS_S["hopper"][0]] * 20 + [LAGS_S["bicycle"][0]] * 20),
+        "heading_lag": np.array([LAGS_S["hopper"][1]] * 20 + [LAGS_S["bicycle"][1]] * 20),
         "max_speed": spec.max_speed_m_s,
         "max_accel": spec.max_accel_m_s2,
         "max_turn": np.array([robot.limits.max_turn_rate_rad_s for robot in spec.robots]),
