@@ -13,8 +13,8 @@ prints one JSON object per line:
   ``drift`` (mean under level of detail less mean all-articulated) and the
   ``seed_spread`` (standard deviation all-articulated from seed to seed: a drift within
   it is within what another seed would change);
-* ``level_of_detail_crowd``: the 1,000-rider ``peloton_crowd`` team with level of detail
-  (its real-time factor), and a short all-articulated run of the same 1,000 riders for the
+* ``level_of_detail_crowd``: the 2,000-rider ``peloton_crowd`` team with level of detail
+  (its real-time factor), and a short all-articulated run of the same 2,000 riders for the
   same-run speed-up (``--crowd-articulated-seconds``; 0 to skip it).
 
 Cases: ``peloton_<n>`` (the bicyclists, ``--riders`` of them: a field that rides without

@@ -313,7 +313,7 @@ def test_bad_level_of_detail_options_are_refused() -> None:
         create_plant("mujoco_lod", spec, setup)
 
 
-def test_the_shipped_crowd_runs_a_thousand_riders_with_a_dozen_articulated(
+def test_the_shipped_crowd_runs_two_thousand_riders_with_a_dozen_articulated(
     tmp_path: Path,
 ) -> None:
     data = read_toml(shipped_teams()["peloton_crowd"])
@@ -323,7 +323,7 @@ def test_the_shipped_crowd_runs_a_thousand_riders_with_a_dozen_articulated(
     outputs = run_team(team, tmp_path / "run", on_plant=plants.append)
     plant = plants[0]
     assert isinstance(plant, LevelOfDetailPlant)
-    assert plant.spec.n_robots == 1000
+    assert plant.spec.n_robots == 2000
     assert plant.builds >= 1
     summary = outputs.summary
     assert summary["robots_faulted"] == 0
