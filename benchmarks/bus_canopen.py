@@ -17,6 +17,11 @@ emulated time step, read), so the driver's Notifier thread counts whenever it ha
 frame, less the emulator's part: its time step (the control thread's CPU in ``advance``)
 and its handling of the driver's frames (it runs inside the driver's ``send``, measured
 apart by the emulator).
+
+A second figure, ``driver_cpu_replayed_per_cycle_s``, runs the same driver against a
+replaying python-can bus (:mod:`bus_replay`: the emulator's frames recorded once, then
+handed back without the emulator or the virtual interface), and ``transport_floor_per_cycle_s``
+is the same run's baseline: the same frames through the same bus with no driver.
 """
 
 from __future__ import annotations
@@ -88,7 +93,10 @@ def cycle_figures(
         nominal), ``driver_cpu_per_cycle_s`` (CPU of the driver's write + read and of its
         Notifier thread, median, the emulator's work taken out), ``process_cpu_per_cycle_s``
         (the driver's write + read with the emulator's frame handling inside them), and
-        ``cpu_to_bus_time`` (driver CPU over nominal bus time: the issue's target is ≤ 0.10).
+        ``cpu_to_bus_time`` (driver CPU over nominal bus time: the target is ≤ 0.10);
+        ``driver_cpu_replayed_per_cycle_s`` and ``cpu_to_bus_time_replayed`` (the same
+        against the replaying bus), ``transport_floor_per_cycle_s`` (python-can alone
+        moving the same frames) and ``driver_cpu_to_floor``.
 
     Raises:
         ValueError: ``n_axes`` outside 1-127.
@@ -110,6 +118,7 @@ def cycle_figures(
     bus_time_s = bits[False] / bit_rate_bps
     bus_time_worst_s = bits[True] / bit_rate_bps
     driver_s, process_s = _driver_cpu_per_cycle_s(n_axes, period_s=period_s, cycles=cycles)
+    replayed_s, floor_s = _replayed_cpu_per_cycle_s(n_axes, period_s=period_s, cycles=cycles)
     return {
         "protocol": "canopen",
         "n_axes": n_axes,
@@ -131,17 +140,27 @@ def cycle_figures(
         "driver_cpu_per_cycle_s": driver_s,
         "process_cpu_per_cycle_s": process_s,
         "cpu_to_bus_time": driver_s / bus_time_s,
+        "driver_cpu_replayed_per_cycle_s": replayed_s,
+        "cpu_to_bus_time_replayed": replayed_s / bus_time_s,
+        "transport_floor_per_cycle_s": floor_s,
+        "driver_cpu_to_floor": replayed_s / floor_s,
     }
 
 
 @contextlib.contextmanager
 def driver_and_emulator(
-    n_axes: int, *, wire_time: bool = False, bit_rate_bps: int = 1_000_000
+    n_axes: int,
+    *,
+    wire_time: bool = False,
+    bit_rate_bps: int = 1_000_000,
+    replay: bool = False,
 ) -> Iterator[tuple[Any, Any, list[float]]]:
     """The CANopen driver opened and activated on ``n_axes`` emulated drives.
 
     Yields the driver, the emulator and the emulated clock (a one-element list, seconds);
-    stops and closes both at the end.
+    stops and closes both at the end. With ``replay`` the driver's bus is a
+    :class:`bus_replay.ReplayingCanBus` in front of the emulator's channel (its
+    ``_can``), still recording.
     """
     # Imported here only: the benchmark is the one place the driver meets its emulator.
     from herdsman.drivers.canopen.bus import CanOpenBus
@@ -162,7 +181,17 @@ def driver_and_emulator(
         SlotSpec(device_id=k, mode="velocity", model=None, min_firmware=None, label=f"drive {k}")
         for k in range(1, n_axes + 1)
     ]
-    driver = CanOpenBus(emulator.bus_config, slots, settings=HardwareConfig(), port=emulator.port)
+    port: Any = emulator.port
+    endpoint = None
+    if replay:
+        import can
+        from bus_replay import ReplayingCanBus
+
+        from herdsman.drivers.canopen.objects import COB
+
+        endpoint = can.Bus(interface="virtual", channel=emulator.bus_config.port)
+        port = ReplayingCanBus(endpoint, trigger_id=COB.SYNC)
+    driver = CanOpenBus(emulator.bus_config, slots, settings=HardwareConfig(), port=port)
     try:
         driver.open()
         driver.read(0.0)
@@ -171,7 +200,24 @@ def driver_and_emulator(
     finally:
         driver.stop()
         driver.close()
+        if endpoint is not None:
+            endpoint.shutdown()
         emulator.close()
+
+
+def _replayed_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+    from bus_replay import record_then_replay
+
+    with driver_and_emulator(n_axes, replay=True) as (driver, emulator, clock_s):
+        return record_then_replay(
+            driver,
+            emulator,
+            clock_s,
+            driver._can,
+            n_axes=n_axes,
+            period_s=period_s,
+            cycles=cycles,
+        )
 
 
 def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:

@@ -12,6 +12,11 @@ when it handles the axes' cyclic frames (during the time step), less the emulato
 its time step (the control thread's CPU in ``advance``) and its handling of the driver's
 frames, which runs inside the driver's ``send`` (the emulator's endpoint calls it after
 each send; it is timed here).
+
+A second figure, ``driver_cpu_replayed_per_cycle_s``, runs the same driver against a
+replaying python-can bus (:mod:`bus_replay`: the axes' frames recorded once, then handed
+back without the emulator or the virtual interface), and ``transport_floor_per_cycle_s``
+is the same run's baseline: the same frames through the same bus with no driver.
 """
 
 from __future__ import annotations
@@ -64,7 +69,10 @@ def cycle_figures(
         driver's write + read and of its Notifier thread, median, the emulator's work taken
         out), ``process_cpu_per_cycle_s`` (the driver's write + read with the emulator's
         frame handling inside them), and ``cpu_to_bus_time`` (driver CPU over the nominal
-        bus time: the issue's target is ≤ 0.10).
+        bus time: the target is ≤ 0.10); ``driver_cpu_replayed_per_cycle_s`` and
+        ``cpu_to_bus_time_replayed`` (the same against the replaying bus),
+        ``transport_floor_per_cycle_s`` (python-can alone moving the same frames) and
+        ``driver_cpu_to_floor``.
 
     Raises:
         ValueError: ``n_axes`` outside 1–62.
@@ -77,6 +85,7 @@ def cycle_figures(
     bus_time_s = frames * FRAME_BITS_NOMINAL / bit_rate_bps
     bus_time_worst_s = frames * FRAME_BITS_WORST / bit_rate_bps
     cpu_s, process_s = _driver_cpu_per_cycle_s(n_axes, period_s=period_s, cycles=cycles)
+    replayed_s, floor_s = _replayed_cpu_per_cycle_s(n_axes, period_s=period_s, cycles=cycles)
     return {
         "protocol": "odrive_can",
         "n_axes": n_axes,
@@ -94,6 +103,10 @@ def cycle_figures(
         "driver_cpu_per_cycle_s": cpu_s,
         "process_cpu_per_cycle_s": process_s,
         "cpu_to_bus_time": cpu_s / bus_time_s,
+        "driver_cpu_replayed_per_cycle_s": replayed_s,
+        "cpu_to_bus_time_replayed": replayed_s / bus_time_s,
+        "transport_floor_per_cycle_s": floor_s,
+        "driver_cpu_to_floor": replayed_s / floor_s,
     }
 
 
@@ -146,14 +159,49 @@ def _emulator(
 
 
 def _driver(emulator: Any, n_axes: int) -> Any:
-    from herdsman.drivers.hardware_plant import SlotSpec
     from herdsman.drivers.odrive.bus import ODriveCanBus
 
-    slots = [
+    return ODriveCanBus(
+        emulator.bus_config, _slots(n_axes), settings=HardwareConfig(), port=emulator.port
+    )
+
+
+def _replayed_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
+    from bus_replay import ReplayingCanBus, record_then_replay
+
+    with _emulator(n_axes, wire_time=False, bit_rate_bps=1_000_000) as (emulator, clock_s):
+        replay = ReplayingCanBus(emulator.port, trigger_id=None)
+        slots = _slots(n_axes)
+        from herdsman.drivers.odrive.bus import ODriveCanBus
+
+        driver = ODriveCanBus(emulator.bus_config, slots, settings=HardwareConfig(), port=replay)
+        try:
+            driver.open()
+            emulator.advance(0.0)
+            driver.read(0.0)
+            driver.activate(0.0)
+            return record_then_replay(
+                driver,
+                emulator,
+                clock_s,
+                replay,
+                n_axes=n_axes,
+                period_s=period_s,
+                cycles=cycles,
+            )
+        finally:
+            driver.stop()
+            driver.close()
+            replay.shutdown()
+
+
+def _slots(n_axes: int) -> list[Any]:
+    from herdsman.drivers.hardware_plant import SlotSpec
+
+    return [
         SlotSpec(device_id=k, mode="velocity", model=None, min_firmware=None, label=f"axis {k}")
         for k in range(1, n_axes + 1)
     ]
-    return ODriveCanBus(emulator.bus_config, slots, settings=HardwareConfig(), port=emulator.port)
 
 
 def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
