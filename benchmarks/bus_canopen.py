@@ -27,6 +27,7 @@ is the same run's baseline: the same frames through the same bus with no driver.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import time
 from collections.abc import Iterator
 from types import SimpleNamespace
@@ -185,8 +186,8 @@ def driver_and_emulator(
     endpoint = None
     if replay:
         import can
-        from bus_replay import ReplayingCanBus
 
+        ReplayingCanBus = _replay_module().ReplayingCanBus
         from herdsman.drivers.canopen.objects import COB
 
         endpoint = can.Bus(interface="virtual", channel=emulator.bus_config.port)
@@ -206,7 +207,7 @@ def driver_and_emulator(
 
 
 def _replayed_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
-    from bus_replay import record_then_replay
+    record_then_replay = _replay_module().record_then_replay
 
     with driver_and_emulator(n_axes, replay=True) as (driver, emulator, clock_s):
         return record_then_replay(
@@ -248,3 +249,9 @@ def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tup
             if not sample.ok.all():
                 raise RuntimeError(f"cycle {k}: drives without fresh TPDOs")
     return float(np.median(driver_samples)), float(np.median(process_samples))
+
+
+def _replay_module() -> Any:
+    # bus_replay sits beside this file: imported as benchmarks.<this> by the tests, or as a
+    # top-level module when buses.py runs with benchmarks/ on sys.path.
+    return importlib.import_module(f"{__package__}.bus_replay" if __package__ else "bus_replay")

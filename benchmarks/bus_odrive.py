@@ -22,6 +22,7 @@ is the same run's baseline: the same frames through the same bus with no driver.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import time
 from collections.abc import Iterator
 from types import SimpleNamespace
@@ -167,7 +168,11 @@ def _driver(emulator: Any, n_axes: int) -> Any:
 
 
 def _replayed_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tuple[float, float]:
-    from bus_replay import ReplayingCanBus, record_then_replay
+    replay_module = _replay_module()
+    ReplayingCanBus, record_then_replay = (
+        replay_module.ReplayingCanBus,
+        replay_module.record_then_replay,
+    )
 
     with _emulator(n_axes, wire_time=False, bit_rate_bps=1_000_000) as (emulator, clock_s):
         replay = ReplayingCanBus(emulator.port, trigger_id=None)
@@ -262,3 +267,9 @@ def _driver_cpu_against(
         driver.stop()
         driver.close()
     return float(np.median(driver_samples)), float(np.median(process_samples))
+
+
+def _replay_module() -> Any:
+    # bus_replay sits beside this file: imported as benchmarks.<this> by the tests, or as a
+    # top-level module when buses.py runs with benchmarks/ on sys.path.
+    return importlib.import_module(f"{__package__}.bus_replay" if __package__ else "bus_replay")

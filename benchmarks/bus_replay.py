@@ -97,7 +97,6 @@ class ReplayingCanBus(can.BusABC):
         self._current = RecordedCycle()
         self._replay_index = 0
         self._queue: queue.Queue[Frame] = queue.Queue()
-        self._state = threading.Condition()
         self._reader: threading.Thread | None = None
         self._taken = 0
         self._returned = 0
@@ -149,15 +148,14 @@ class ReplayingCanBus(can.BusABC):
     def _wait_handled(self) -> None:
         deadline = time.monotonic() + _DRAIN_BUDGET_S
         while time.monotonic() < deadline:
-            with self._state:
-                reader = self._reader
-                if (
-                    reader is None
-                    or reader is threading.current_thread()
-                    or not reader.is_alive()
-                    or (self._queue.empty() and self._returned >= self._taken)
-                ):
-                    return
+            reader = self._reader
+            if (
+                reader is None
+                or reader is threading.current_thread()
+                or not reader.is_alive()
+                or (self._queue.empty() and self._returned >= self._taken)
+            ):
+                return
             time.sleep(_DRAIN_POLL_S)
 
     # --- python-can ------------------------------------------------------------------------
@@ -183,9 +181,10 @@ class ReplayingCanBus(can.BusABC):
         self._replay_index += 1
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        with self._state:
-            self._reader = threading.current_thread()
-            self._returned = self._taken
+        # Only the receiving thread writes these (no lock: the GIL keeps each store whole);
+        # between() reads them to know when a Notifier has handled what it was given.
+        self._reader = threading.current_thread()
+        self._returned = self._taken
         if self.recording:
             return self._inner.recv(timeout), True
         try:
@@ -195,8 +194,7 @@ class ReplayingCanBus(can.BusABC):
                 frame = self._queue.get(True, timeout) if timeout > 0 else self._queue.get_nowait()
         except queue.Empty:
             return None, False
-        with self._state:
-            self._taken += 1
+        self._taken += 1
         arbitration_id, data, remote = frame
         message = can.Message(
             timestamp=time.time(),

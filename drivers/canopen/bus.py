@@ -36,7 +36,13 @@ One SYNC per read rather than a free-running SYNC producer: sampling is then tie
 control cycle whatever clock drives it (wall time, or the emulator's faster-than-real
 time), and a TPDO that does not answer this SYNC is known missing at once. A drive whose
 TPDOs are missing or malformed is ``ok = False`` (never a value); after
-``missed_reads_to_fault`` such reads in a row the driver stops waiting for it.
+``missed_reads_to_fault`` such reads in a row the driver stops waiting for it. The cycle's
+frames are handled a cycle at a time (:mod:`~herdsman.drivers.canopen.cycle`): the read
+receives in the control thread itself, first what came since the last read (heartbeats,
+EMCYs; TPDOs too late for their SYNC are dropped), then the SYNC's answer, and decodes the
+TPDOs in one pass; a receiving thread runs only while drives are configured (canopen's SDO
+client waits for it) and to drain the queue when nobody reads
+(:mod:`~herdsman.drivers.can_reception`).
 
 Boot-up: a node must send its boot-up message on entering PRE-OPERATIONAL after the reset
 (CiA 301). One that answers SDO without it may not have reset; by default it is accepted
@@ -105,9 +111,8 @@ torque 0x6076. SI only at the :class:`~herdsman.drivers.bus.DeviceBus` interface
 
 from __future__ import annotations
 
-import contextlib
-import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Iterable, Sequence
@@ -118,18 +123,14 @@ import can
 import canopen
 import numpy as np
 from canopen.profiles.p402 import BaseNode402
-from canopen.sdo.base import SdoVariable
-from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusBase, BusSample, GoalKind, ReceiveListener, SlotSpec
-from herdsman.drivers.canopen.codec import (
-    FrameError,
-    PdoLayout,
-    decode_emcy,
-    decode_heartbeat,
-)
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
+from herdsman.drivers.can_frames import FrameData
+from herdsman.drivers.can_reception import CanReception
+from herdsman.drivers.canopen.codec import FrameError, decode_emcy, decode_heartbeat
+from herdsman.drivers.canopen.cycle import TARGET_OBJECT, PdoCycle, wrap32
 from herdsman.drivers.canopen.eds import (
     EdsInfo,
     eds_info,
@@ -137,33 +138,30 @@ from herdsman.drivers.canopen.eds import (
     pdo_entry,
     resolve_eds,
 )
+from herdsman.drivers.canopen.health import ENABLE_GRACE_READS, OPERATIONAL, DriveHealth
 from herdsman.drivers.canopen.objects import (
     COB,
     CONTROL_CHANGE_SET_IMMEDIATELY,
     CONTROL_NEW_SET_POINT,
     EMCY_BASE,
     MODE_OF_OPERATION,
-    NMT_STATE_NAMES,
-    STATUS_WARNING,
     Command,
     DriveState,
     NmtCommand,
     Obj,
     OperationMode,
-    describe_emcy,
-    describe_sdo_abort,
     drive_state,
 )
+from herdsman.drivers.canopen.sdo import SdoAccess
 from herdsman.drivers.canopen.setup import (
-    PDO_VALID_OFF,
     DriveInfo,
+    configure_drive,
     fault_reset,
     identify,
-    map_pdo,
     mismatch,
     step_state,
 )
-from herdsman.drivers.canopen.supervision import RPDO_TIMEOUT, EmcyPolicy, RpdoGapMonitor
+from herdsman.drivers.canopen.supervision import EmcyPolicy, RpdoGapMonitor
 from herdsman.drivers.errors import (
     BusOpenError,
     BusTimeoutError,
@@ -177,52 +175,14 @@ from herdsman.drivers.errors import (
 
 __all__ = ["CanOpenBus", "DriveInfo"]
 
-_LOG = logging.getLogger(__name__)
-
-_TAU: Final = 2.0 * math.pi
-_OPERATIONAL: Final = 0x05
 _BOOT_UP: Final = 0x00
-_QUICK_STOP_HOLD: Final = 6  # 0x605A: quick stop ramp, stay in QUICK STOP ACTIVE
-_ABORT_QUICK_STOP: Final = 3  # 0x6007: on a communication abort, quick stop
-_ENABLE_GRACE_READS: Final = 3
-_NOTIFIER_CYCLE_S: Final = 0.02  # how long closing may wait for the notifier thread
-_SYNCHRONOUS_EVERY_SYNC: Final = 1
-_ASYNCHRONOUS: Final = 255
-_TARGET_OBJECT: Final = {
-    OperationMode.PROFILE_VELOCITY: Obj.TARGET_VELOCITY,
-    OperationMode.PROFILE_POSITION: Obj.TARGET_POSITION,
-    OperationMode.PROFILE_TORQUE: Obj.TARGET_TORQUE,
-}
-_GOAL_KIND: Final = {
-    OperationMode.PROFILE_VELOCITY: GoalKind.VELOCITY,
-    OperationMode.PROFILE_POSITION: GoalKind.POSITION,
-    OperationMode.PROFILE_TORQUE: GoalKind.EFFORT,
-}
-_INT32: Final = 2**31
-
-
-class _FrameData(bytearray):
-    """The data buffer of a prebuilt frame; its deep copy is a plain ``bytearray`` copy.
-
-    python-can's virtual interface (tests and ``--emulate``) deep-copies every frame it
-    sends, once per receiver, and ``copy.deepcopy`` of a ``bytearray`` takes the generic
-    ``__reduce_ex__`` path, which costs more than the rest of the send. Interfaces to real
-    hardware serialise the data in ``send`` and never copy it: nothing changes there.
-    """
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> bytearray:
-        return bytearray(self)
-
-
-def _wrap32(value: int) -> int:
-    return (value + _INT32) % (2 * _INT32) - _INT32
 
 
 class CanOpenBus(BusBase):
     """CiA 402 drives on one CAN bus; see the module docstring.
 
-    A python-can error on send (or one that ended the receiving thread), a closed channel,
-    or a controller that reports bus-off or error-passive is a lost transport
+    A python-can error on send or receive, a closed channel, or a controller that reports
+    bus-off or error-passive is a lost transport
     (:class:`~herdsman.drivers.errors.BusLostError` from ``read``/``write``).
 
     Args:
@@ -235,7 +195,6 @@ class CanOpenBus(BusBase):
     Attributes:
         watchdog_rearms: Cycles after a driver stall whose RPDO re-enabled quick-stopped
             drives.
-        bad_frames: Frames on a drive's PDO, heartbeat or EMCY id that did not decode.
         failed_stops: Stop requests that could not be sent (the drive's deadline monitor
             stops it then).
     """
@@ -256,57 +215,39 @@ class CanOpenBus(BusBase):
         self._can: can.BusABC | None = None
         self._network: canopen.Network | None = None
         n = len(self._slots)
+        labels = [slot.label for slot in self._slots]
         self._ids = [int(slot.device_id) for slot in self._slots]
         self._modes = [MODE_OF_OPERATION[str(slot.mode)] for slot in self._slots]
         self._nodes: list[BaseNode402] = []
         self._info: list[DriveInfo] = []
-        # Per-slot state as plain lists: the cycle touches every slot one by one (one frame
-        # each), and at 6-24 drives list indexing is cheaper than numpy's per-element access.
-        self._fault = [""] * n
-        self._stopped = [True] * n
-        self._configured = [False] * n
-        self._misses = [0] * n
-        self._grace = [0] * n
-        self._heartbeat_s = [math.nan] * n
-        self._seen_heartbeats = [0] * n
-        self._seen_bootups = [0] * n
-        self._position_units = [0.0] * n
-        self._last_raw_position: list[int | None] = [None] * n
-        self._last_position_rad = [0.0] * n
+        self._sdo = SdoAccess(labels)
         self._gaps = RpdoGapMonitor(settings.watchdog_s)
-        self._emcy_policy = EmcyPolicy.from_config(config)
-        # EMCYs the bus table does not classify, waiting for a statusword to tell whether
-        # the drive stopped: (code, register, reads waited).
-        self._undecided: list[list[tuple[int, int, int]]] = [[] for _ in range(n)]
-        # A reason to fault a drive that only a stall of this driver would explain, held
-        # until the next write says whether there was one ("" if none).
-        self._held = [""] * n
-        self._warning_bit = [False] * n
-        self._warnings: list[tuple[int, str]] = []
-        self._set_point_toggle = False
-        # One can.Message per RPDO and one SYNC, built once (open): a cycle only rewrites
-        # their data bytes (see _send_rpdos).
-        self._rpdo_frames: list[can.Message] = []
-        self._sync_frame = can.Message(
-            arbitration_id=COB.SYNC, data=_FrameData(), is_extended_id=False
+        self._health = DriveHealth(
+            labels,
+            emcy_policy=EmcyPolicy.from_config(config),
+            gaps=self._gaps,
+            heartbeat_timeout_s=config.heartbeat_timeout_s,
+            missed_reads_to_fault=settings.missed_reads_to_fault,
         )
-        # Shared with the notifier thread (all under _rx):
-        self._rx = threading.Condition()
-        self._window = False
-        self._expected = [False] * n
-        self._pending = 0
-        self._tpdo: list[list[bytes | None]] = [[None, None] for _ in range(n)]
+        self._pdos = PdoCycle(self._ids, self._modes)
+        self._misses = [0] * n
+        self._set_point_toggle = False
+        self._sync_frame = can.Message(
+            arbitration_id=COB.SYNC, data=FrameData(), is_extended_id=False
+        )
+        self._reception = CanReception(self._on_frame, name=f"CAN receive '{config.name}'")
+        self._canopen_listeners: list[Any] = []
+        # COB-ID → this driver's own handler (heartbeats, EMCYs), for frames it receives.
+        self._own_handlers: dict[int, Any] = {}
+        # Written by whichever thread receives (under _rx): heartbeats, boot-ups, EMCYs.
+        self._rx = threading.Lock()
         self._heartbeats = [0] * n
         self._bootups = [0] * n
         self._nmt_state = [-1] * n
         self._emcy: list[list[tuple[int, int]]] = [[] for _ in range(n)]
         self._boot_event = [threading.Event() for _ in range(n)]
+        self._undecodable = 0
         self.watchdog_rearms = 0
-        self.bad_frames = 0
-        self._rpdo: list[PdoLayout] = []
-        self._tpdo_of: dict[int, tuple[int, int]] = {}  # COB-ID -> (slot, TPDO number)
-        self._canopen_listeners: list[Any] = []
-        self._tpdo_layouts: list[tuple[PdoLayout, PdoLayout]] = []
 
     # -- DeviceBus: identity -------------------------------------------------------------
 
@@ -314,6 +255,11 @@ class CanOpenBus(BusBase):
     def drives(self) -> tuple[DriveInfo, ...]:
         """What each drive reported at :meth:`open`, in slot order."""
         return tuple(self._info)
+
+    @property
+    def bad_frames(self) -> int:
+        """Frames on a drive's PDO, heartbeat or EMCY id that did not decode."""
+        return self._pdos.bad_frames + self._undecodable
 
     def slot_label(self, slot: int) -> str:
         """``"<bus> node <n>"``."""
@@ -351,10 +297,9 @@ class CanOpenBus(BusBase):
         """
         # A bus reopened after a lost transport starts from no nodes.
         self._nodes = []
-        self._tpdo_of = {}
+        self._own_handlers = {}
         self._can = self._open_can()
         network = canopen.Network(self._can)
-        network.NOTIFIER_CYCLE = _NOTIFIER_CYCLE_S
         self._network = network
         problems: list[str] = []
         infos: list[EdsInfo] = []
@@ -368,10 +313,12 @@ class CanOpenBus(BusBase):
             node_id = self._ids[slot]
             # Ours first: canopen's own heartbeat/EMCY handlers raise on malformed frames
             # and would keep these from running.
-            self._tpdo_of[COB.TPDO1 + node_id] = (slot, 0)
-            self._tpdo_of[COB.TPDO2 + node_id] = (slot, 1)
-            network.subscribe(COB.HEARTBEAT + node_id, partial(self._on_heartbeat, slot))
-            network.subscribe(EMCY_BASE + node_id, partial(self._on_emcy, slot))
+            on_heartbeat = partial(self._on_heartbeat, slot)
+            on_emcy = partial(self._on_emcy, slot)
+            network.subscribe(COB.HEARTBEAT + node_id, on_heartbeat)
+            network.subscribe(EMCY_BASE + node_id, on_emcy)
+            self._own_handlers[COB.HEARTBEAT + node_id] = on_heartbeat
+            self._own_handlers[EMCY_BASE + node_id] = on_emcy
             node = BaseNode402(node_id, object_dictionary(path, node_id))  # type: ignore[no-untyped-call]
             node.sdo.RESPONSE_TIMEOUT = self._config.timeout_s
             node.sdo.MAX_RETRIES = self._config.retries
@@ -379,12 +326,17 @@ class CanOpenBus(BusBase):
             self._nodes.append(node)
         if problems:
             raise self._bus_error(UnknownModelError, problems)
-        # The Notifier (made by connect) gets one listener: ours, which forwards all but
-        # the TPDOs to canopen's own.
+        # canopen's own dispatch (NMT, SDO, the handlers above) gets every frame that is
+        # not a TPDO; the TPDOs are the cycle's (see read).
         self._canopen_listeners = list(network.listeners)
-        network.listeners = [ReceiveListener(self._on_frame)]  # type: ignore[list-item]
-        network.connect()
-        self._build_layouts()
+        self._sdo.nodes = self._nodes
+        self._pdos.build([node.object_dictionary for node in self._nodes])
+        self._reception.start(self._can)
+        with self._reception.serving():
+            self._boot(infos)
+
+    def _boot(self, infos: Sequence[EdsInfo]) -> None:
+        """Reset, identify and configure every drive (frames received meanwhile)."""
         for slot in range(self.n_slots):
             self._boot_event[slot].clear()
             self._send_nmt(NmtCommand.RESET_COMMUNICATION, self._ids[slot])
@@ -398,7 +350,7 @@ class CanOpenBus(BusBase):
         for slot, spec in enumerate(self._slots):
             booted = self._boot_event[slot].is_set()
             try:
-                info = identify(self._ids[slot], infos[slot], partial(self._sdo_read, slot))
+                info = identify(self._ids[slot], infos[slot], partial(self._sdo.read, slot))
             except (BusTimeoutError, DeviceRefusedError) as err:
                 missing.append(f"{spec.label}: {err}" + ("" if booted else " (no boot-up)"))
                 continue
@@ -425,10 +377,10 @@ class CanOpenBus(BusBase):
         if mismatched:
             raise self._bus_error(DeviceMismatchError, mismatched)
         self._info = drives
-        self._scale_arrays()
+        self._pdos.scale(drives)
         for slot in no_boot_up:
             # It may not have reset: everything the cycle uses is written explicitly below.
-            self._warn(slot, f"{silent_boot}; accepted (set require_boot_up to refuse it)")
+            self._health.warn(slot, f"{silent_boot}; accepted (set require_boot_up to refuse it)")
         for slot in range(self.n_slots):
             self._configure(slot)
 
@@ -441,212 +393,70 @@ class CanOpenBus(BusBase):
         assert self._network is not None
         self._network.send_message(COB.NMT, bytes((command, node_id)))
 
-    def _build_layouts(self) -> None:
-        self._rpdo = []
-        self._rpdo_frames = []
-        self._tpdo_layouts = []
-        for slot, node in enumerate(self._nodes):
-            od = node.object_dictionary
-            target = pdo_entry(od, _TARGET_OBJECT[self._modes[slot]])
-            rpdo = PdoLayout([pdo_entry(od, Obj.CONTROLWORD), target])
-            self._rpdo.append(rpdo)
-            self._rpdo_frames.append(
-                can.Message(
-                    arbitration_id=COB.RPDO1 + self._ids[slot],
-                    data=_FrameData(rpdo.size),
-                    is_extended_id=False,
-                )
-            )
-            self._tpdo_layouts.append(
-                (
-                    PdoLayout([pdo_entry(od, Obj.STATUSWORD), pdo_entry(od, Obj.POSITION_ACTUAL)]),
-                    PdoLayout(
-                        [pdo_entry(od, Obj.VELOCITY_ACTUAL), pdo_entry(od, Obj.TORQUE_ACTUAL)]
-                    ),
-                )
-            )
-
-    # -- SDO helpers ------------------------------------------------------------------------
-
-    def _sdo_entry(self, slot: int, index: int, subindex: int) -> SdoVariable:
-        obj = self._nodes[slot].sdo[index]
-        entry = obj if isinstance(obj, SdoVariable) else obj[subindex]
-        assert isinstance(entry, SdoVariable)
-        return entry
-
-    def _sdo_read(self, slot: int, index: int, subindex: int = 0) -> int:
-        """Upload one object (with the bus's retries).
-
-        Raises:
-            BusTimeoutError: no answer.
-            DeviceRefusedError: an SDO abort.
-        """
-        label = self._slots[slot].label
-        try:
-            entry = self._sdo_entry(slot, index, subindex)
-        except KeyError as err:
-            raise DeviceRefusedError(
-                f"{label}: the EDS has no object 0x{index:04X}:{subindex}"
-            ) from err
-        try:
-            value = entry.raw
-        except SdoAbortedError as err:
-            raise DeviceRefusedError(
-                f"{label}: reading 0x{index:04X}:{subindex}: {describe_sdo_abort(err.code)}"
-            ) from err
-        except SdoCommunicationError as err:
-            raise BusTimeoutError(f"no SDO reply reading 0x{index:04X}:{subindex}") from err
-        return int(value)
-
-    def _sdo_write(self, slot: int, index: int, subindex: int, value: int) -> None:
-        """Download one object (with the bus's retries).
-
-        Raises:
-            BusTimeoutError: no answer.
-            DeviceRefusedError: an SDO abort.
-        """
-        label = self._slots[slot].label
-        try:
-            entry = self._sdo_entry(slot, index, subindex)
-            entry.raw = value
-        except KeyError as err:
-            raise DeviceRefusedError(
-                f"{label}: the EDS has no object 0x{index:04X}:{subindex}"
-            ) from err
-        except SdoAbortedError as err:
-            raise DeviceRefusedError(
-                f"{label}: writing 0x{index:04X}:{subindex} = {value}: "
-                f"{describe_sdo_abort(err.code)}"
-            ) from err
-        except SdoCommunicationError as err:
-            raise BusTimeoutError(
-                f"{label}: no SDO reply writing 0x{index:04X}:{subindex}"
-            ) from err
-
-    def _scale_arrays(self) -> None:
-        infos = self._info
-        self._rad_per_unit = np.array([_TAU / info.feed_units_per_rev for info in infos])
-        self._n_m_per_permille = np.array([info.rated_torque_n_m / 1000.0 for info in infos])
-        modes = self._modes
-        self._goal_kind = np.array([_GOAL_KIND[m] for m in modes], dtype=np.int8)
-        self._is_position = np.array([m == OperationMode.PROFILE_POSITION for m in modes])
-        self._is_torque = np.array([m == OperationMode.PROFILE_TORQUE for m in modes])
-        velocity_limit = np.array([float(info.max_velocity_units) for info in infos])
-        torque_limit = np.array([float(info.max_torque_permille) for info in infos])
-        self._goal_high = np.where(
-            self._is_torque,
-            np.minimum(torque_limit, 32767.0),
-            np.where(self._is_position, float(_INT32 - 1), np.minimum(velocity_limit, _INT32 - 1)),
-        )
-        self._goal_low = -self._goal_high
-        self._units_per_goal = np.where(
-            self._is_torque, 1.0 / self._n_m_per_permille, 1.0 / self._rad_per_unit
-        )
-        # The same as Python floats and bools, for the per-slot loops of the cycle.
-        self._rad_per_unit_list: list[float] = self._rad_per_unit.tolist()
-        self._n_m_per_permille_list: list[float] = self._n_m_per_permille.tolist()
-        self._goal_kind_list: list[int] = self._goal_kind.tolist()
-        self._is_position_list: list[bool] = self._is_position.tolist()
-        self._units_per_goal_list: list[float] = self._units_per_goal.tolist()
-        self._goal_low_list: list[float] = self._goal_low.tolist()
-        self._goal_high_list: list[float] = self._goal_high.tolist()
-
     def _heartbeat_ms(self) -> int:
         # The bus's heartbeat_period_s, else three heartbeats per consumer timeout: one lost
         # frame is not a fault.
         return max(1, int(self._config.node_heartbeat_period_s * 1000.0 + 1e-9))
 
     def _configure(self, slot: int) -> None:
-        """SDO configuration of one drive, then NMT start (lock-free: SDO is synchronous)."""
+        """SDO configuration of one drive, then NMT start (frames received meanwhile)."""
         node_id = self._ids[slot]
         od = self._nodes[slot].object_dictionary
-        eds = self._info[slot].eds
-        write = partial(self._sdo_write, slot)
-        write(Obj.PRODUCER_HEARTBEAT_TIME, 0, self._heartbeat_ms())
-        write(Obj.MODES_OF_OPERATION, 0, int(self._modes[slot]))
-        if eds.has_quick_stop_option:
-            write(Obj.QUICK_STOP_OPTION, 0, _QUICK_STOP_HOLD)
-        watchdog_ms = math.ceil(self._settings.watchdog_s * 1000.0)
-        if eds.has_abort_connection_option and watchdog_ms:
-            write(Obj.ABORT_CONNECTION_OPTION, 0, _ABORT_QUICK_STOP)
-        target = pdo_entry(od, _TARGET_OBJECT[self._modes[slot]])
-        map_pdo(
-            write,
-            Obj.RPDO1_COMMUNICATION,
-            Obj.RPDO1_MAPPING,
-            COB.RPDO1 + node_id,
-            [pdo_entry(od, Obj.CONTROLWORD), target],
-            transmission=_ASYNCHRONOUS,
-            event_timer_ms=watchdog_ms,
+        mode = self._modes[slot]
+        configure_drive(
+            partial(self._sdo.read, slot),
+            partial(self._sdo.write, slot),
+            label=self._slots[slot].label,
+            node_id=node_id,
+            od=od,
+            eds=self._info[slot].eds,
+            mode=mode,
+            target=pdo_entry(od, TARGET_OBJECT[mode]),
+            tpdo_layouts=self._pdos.tpdo_layouts[slot],
+            heartbeat_ms=self._heartbeat_ms(),
+            watchdog_ms=math.ceil(self._settings.watchdog_s * 1000.0),
         )
-        layouts = self._tpdo_layouts[slot]
-        for number, cob in enumerate((COB.TPDO1, COB.TPDO2)):
-            map_pdo(
-                write,
-                Obj.TPDO1_COMMUNICATION + number,
-                Obj.TPDO1_MAPPING + number,
-                cob + node_id,
-                list(layouts[number].entries),
-                transmission=_SYNCHRONOUS_EVERY_SYNC,
-                event_timer_ms=None,
-            )
-        for first, used in ((Obj.RPDO1_COMMUNICATION, 1), (Obj.TPDO1_COMMUNICATION, 2)):
-            for number in range(used, 4):
-                if first + number in od:
-                    cob_id = self._sdo_read(slot, first + number, 1)
-                    if not cob_id & PDO_VALID_OFF:
-                        write(first + number, 1, cob_id | PDO_VALID_OFF)
-        display = self._sdo_read(slot, Obj.MODES_OF_OPERATION_DISPLAY)
-        if display != self._modes[slot]:
-            raise DeviceRefusedError(
-                f"{self._slots[slot].label}: modes of operation display is {display}, "
-                f"not {int(self._modes[slot])} after configuration"
-            )
+        health = self._health
         with self._rx:
-            self._seen_bootups[slot] = self._bootups[slot]
+            health.seen_bootups[slot] = self._bootups[slot]
             self._nmt_state[slot] = -1
         self._send_nmt(NmtCommand.START, node_id)
-        self._configured[slot] = True
-        self._last_raw_position[slot] = None
+        health.configured[slot] = True
+        self._pdos.last_raw_position[slot] = None
         self._misses[slot] = 0
-        self._heartbeat_s[slot] = math.nan
+        health.heartbeat_s[slot] = math.nan
 
-    # -- receive side (notifier thread) ------------------------------------------------------
+    # -- receive side ------------------------------------------------------------------------
 
     def _on_frame(self, message: can.Message) -> None:
-        """The Notifier's listener: TPDOs straight to :meth:`_on_tpdo`, the rest to canopen.
+        """A frame received outside a read: a TPDO is late for its SYNC, the rest as below."""
+        if not (message.is_error_frame or message.is_remote_frame) and self._pdos.is_tpdo(
+            message.arbitration_id
+        ):
+            return  # never a value
+        self._on_other_frame(message)
 
-        Two TPDOs per drive are most of every cycle's frames, and they need none of
-        canopen's dispatch (error and remote frames are dropped, as canopen drops them).
+    def _on_other_frame(self, message: can.Message) -> None:
+        """A frame that is no TPDO: heartbeats and EMCYs to this driver, the rest to canopen.
+
+        canopen's own heartbeat and EMCY consumers keep state this driver never reads, so
+        they are passed by; its SDO client and NMT master get everything else, as its
+        Notifier listener would hand it (error and remote frames dropped).
         """
         if not (message.is_error_frame or message.is_remote_frame):
-            target = self._tpdo_of.get(message.arbitration_id)
-            if target is not None:
-                self._on_tpdo(target[0], target[1], message.data)
+            handler = self._own_handlers.get(message.arbitration_id)
+            if handler is not None:
+                handler(message.arbitration_id, message.data, message.timestamp)
                 return
         for listener in self._canopen_listeners:
             listener(message)
-
-    def _on_tpdo(self, slot: int, number: int, data: bytes | bytearray) -> None:
-        with self._rx:
-            if not self._window:
-                return  # late for its SYNC: never a value
-            pair = self._tpdo[slot]
-            if pair[number] is None and self._expected[slot]:
-                self._pending -= 1
-            pair[number] = bytes(data)
-            if self._pending <= 0:
-                self._rx.notify_all()
-
-    def _complete(self) -> bool:
-        return self._pending <= 0
 
     def _on_heartbeat(self, slot: int, can_id: int, data: bytes, timestamp: float) -> None:
         try:
             state = decode_heartbeat(data)
         except FrameError:
             with self._rx:
-                self.bad_frames += 1
+                self._undecodable += 1
             return
         with self._rx:
             self._heartbeats[slot] += 1
@@ -661,7 +471,7 @@ class CanOpenBus(BusBase):
             message = decode_emcy(data)
         except FrameError:
             with self._rx:
-                self.bad_frames += 1
+                self._undecodable += 1
             return
         with self._rx:
             self._emcy[slot].append((message.code, message.register))
@@ -676,60 +486,24 @@ class CanOpenBus(BusBase):
         and never latched. The hardware plant records each as a health event of the slot's
         robot (:meth:`~herdsman.controller.hal.health.RobotHealth.warn`).
         """
-        with self._rx:
-            warnings, self._warnings = self._warnings, []
-        return warnings
-
-    def _warn(self, slot: int, text: str) -> None:
-        _LOG.warning("%s: %s", self._slots[slot].label, text)
-        with self._rx:
-            self._warnings.append((slot, text))
+        return self._health.drain_warnings()
 
     def read(self, now_s: float) -> BusSample:
         """SYNC, then both TPDOs of every drive; missing or malformed ones are ``ok = False``.
 
         Raises:
-            BusLostError: the CAN channel is closed, bus-off or error-passive, or a send (or
-                the receiving thread) failed with a python-can error.
+            BusLostError: the CAN channel is closed, bus-off or error-passive, or a send or
+                receive failed with a python-can error.
         """
         n = self.n_slots
+        health = self._health
         threshold = self._settings.missed_reads_to_fault
-        configured = self._configured
+        configured = health.configured
         misses = self._misses
         expected = [configured[slot] and misses[slot] < threshold for slot in range(n)]
+        self._check_bus_state()
+        frames = self._receive_cycle(expected)
         with self._rx:
-            # Fresh pairs every cycle: once the window is closed the notifier no longer
-            # writes them, so they are read below without a copy.
-            frames: list[list[bytes | None]] = [[None, None] for _ in range(n)]
-            self._tpdo = frames
-            self._expected = expected
-            self._pending = 2 * sum(expected)
-            self._window = True
-        try:
-            self._check_bus_state()
-        except DriverError:
-            with self._rx:
-                self._window = False
-            raise
-        try:
-            assert self._network is not None
-            self._send_frame(self._network, self._sync_frame)
-            sent = True
-        except (can.CanError, OSError, RuntimeError, AssertionError) as err:
-            # No network or a python-can error on an open bus: the channel is gone.
-            if self.is_open and (
-                isinstance(err, (AssertionError, RuntimeError)) or self.is_transport_error(err)
-            ):
-                with self._rx:
-                    self._window = False
-                raise self._lost_error(
-                    "bus closed" if isinstance(err, AssertionError) else err
-                ) from err
-            sent = False
-        with self._rx:
-            if sent:
-                self._rx.wait_for(self._complete, timeout=self._config.timeout_s)
-            self._window = False
             heartbeats = list(self._heartbeats)
             bootups = list(self._bootups)
             nmt_state = list(self._nmt_state)
@@ -739,190 +513,56 @@ class CanOpenBus(BusBase):
             else:
                 emcys = [[]] * n  # none queued: nothing to take (the queues stay live)
         stalled = self._gaps.on_read(now_s)
-        ok = [False] * n
-        statuswords: list[int | None] = [None] * n
-        position_units = [0] * n
-        velocity_units = [0] * n
-        torque_permille = [0] * n
-        layouts = self._tpdo_layouts
+        pdos = self._pdos
+        ok, statuswords, position_units, velocity_units, torque_permille = pdos.decode(
+            frames, configured
+        )
+        health.check_cycle(now_s, statuswords, emcys, heartbeats, bootups, nmt_state, stalled)
         for slot in range(n):
-            first, second = frames[slot]
-            if first is None or second is None or not configured[slot]:
-                continue
-            try:
-                statusword, position_units[slot] = layouts[slot][0].unpack(first)
-                velocity_units[slot], torque_permille[slot] = layouts[slot][1].unpack(second)
-            except FrameError:
-                self.bad_frames += 1
-                continue
-            ok[slot] = True
-            statuswords[slot] = int(statusword)
-        # EMCYs and heartbeats first: an EMCY names the cause of the FAULT a statusword shows.
-        for slot in range(n):
-            self._check_emcys(slot, emcys[slot], statuswords[slot], stalled)
-            self._check_health(
-                slot, now_s, heartbeats[slot], bootups[slot], nmt_state[slot], stalled
-            )
-        for slot in range(n):
-            word = statuswords[slot]
-            if word is not None:
-                self._check_statusword(slot, word, stalled)
             misses[slot] = 0 if ok[slot] else misses[slot] + 1
-        position = self._positions(position_units, ok)
-        last_position_rad = self._last_position_rad
-        for slot in range(n):
-            if ok[slot]:
-                last_position_rad[slot] = position[slot]
+        position = pdos.positions(position_units, ok)
         # A slot that is not ok keeps 0 units: velocity and effort 0, as before.
-        velocity = [v * r for v, r in zip(velocity_units, self._rad_per_unit_list, strict=True)]
-        effort = [t * k for t, k in zip(torque_permille, self._n_m_per_permille_list, strict=True)]
+        velocity = [v * r for v, r in zip(velocity_units, pdos.rad_per_unit, strict=True)]
+        effort = [t * k for t, k in zip(torque_permille, pdos.n_m_per_permille, strict=True)]
         return BusSample(
             position_rad=np.array(position, dtype=float),
             velocity_rad_s=np.array(velocity, dtype=float),
             effort_n_m=np.array(effort, dtype=float),
             ok=np.array(ok, dtype=bool),
-            fault=tuple(self._fault),
+            fault=tuple(health.fault),
         )
 
-    def _positions(self, raw_units: list[int], ok: list[bool]) -> list[float]:
-        # Position actual is INT32: unwrap it so a long run never jumps by 2^32 units.
-        units = self._position_units
-        last_raw = self._last_raw_position
-        for slot, fresh in enumerate(ok):
-            if not fresh:
-                continue
-            value = raw_units[slot]
-            last = last_raw[slot]
-            if last is None:
-                units[slot] = float(value)
-            else:
-                units[slot] += _wrap32(value - last)
-            last_raw[slot] = value
-        return [u * r for u, r in zip(units, self._rad_per_unit_list, strict=True)]
+    def _receive_cycle(self, expected: list[bool]) -> list[Any]:
+        """The SYNC and its TPDOs, received in this thread (see :mod:`.cycle`).
 
-    def _latch(self, slot: int, reason: str) -> None:
-        if not self._fault[slot]:
-            self._fault[slot] = reason
-            self._stopped[slot] = True
-
-    def _check_statusword(self, slot: int, statusword: int, stalled: bool) -> None:
-        state = drive_state(statusword)
-        if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-            self._latch(slot, f"drive in {state.value} (statusword 0x{statusword:04X})")
-            return
-        warning = bool(statusword & STATUS_WARNING)
-        if warning and not self._warning_bit[slot]:
-            self._warn(slot, f"drive warning (statusword 0x{statusword:04X}, bit 7)")
-        self._warning_bit[slot] = warning
-        if self._stopped[slot]:
-            return
-        if state is DriveState.OPERATION_ENABLED:
-            self._grace[slot] = 0
-            return
-        if state is DriveState.QUICK_STOP_ACTIVE and stalled:
-            return  # the command watchdog stopped it; the next RPDO re-enables it
-        if self._grace[slot] > 0:
-            self._grace[slot] -= 1
-            return
-        shown = state.value if state is not None else "an undefined state"
-        reason = f"drive left OPERATION ENABLED: {shown} (statusword 0x{statusword:04X})"
-        if state is DriveState.QUICK_STOP_ACTIVE:
-            # The deadline monitor's reaction: a stall inside this very read would explain
-            # it, and only the next write's clock sample can tell.
-            if not self._held[slot]:
-                self._held[slot] = reason
-            return
-        self._latch(slot, reason)
-
-    def _check_emcys(
-        self,
-        slot: int,
-        emcys: Sequence[tuple[int, int]],
-        statusword: int | None,
-        stalled: bool,
-    ) -> None:
-        """Classify one drive's EMCYs (see :mod:`~herdsman.drivers.canopen.supervision`).
-
-        An EMCY the bus table does not classify waits for a statusword: FAULT makes it a
-        fault, a drive still working makes it a warning once a second statusword (sampled
-        surely after the EMCY) agrees.
+        Raises:
+            BusLostError: the channel is closed, or a send or receive failed.
         """
-        undecided = self._undecided[slot]
-        if not emcys and not undecided:
-            return
-        in_fault = statusword is not None and drive_state(statusword) in (
-            DriveState.FAULT,
-            DriveState.FAULT_REACTION_ACTIVE,
-        )
-        policy = self._emcy_policy
-        limit = self._settings.missed_reads_to_fault
-        waiting: list[tuple[int, int, int]] = []
-        for code, register, waited in [*undecided, *((c, r, 0) for c, r in emcys)]:
-            action = policy.configured(code)
-            if action is None:
-                if code == 0:
-                    continue
-                if in_fault:
-                    action = "fault"
-                elif (statusword is None or waited == 0) and waited < limit:
-                    waiting.append((code, register, waited + 1))
-                    continue
-                else:
-                    action = "warning"
-            text = f"EMCY 0x{code:04X} ({describe_emcy(code)}), error register 0x{register:02X}"
-            if action == "fault":
-                self._latch(slot, text)
-            elif action == "warning":
-                if code == RPDO_TIMEOUT:
-                    text += self._rpdo_timeout_cause(stalled)
-                self._warn(slot, text)
-        self._undecided[slot] = waiting
+        network, bus = self._network, self._can
+        if network is None or bus is None:
+            if self.is_open:
+                raise self._lost_error("bus closed")
+            return [None] * (2 * self.n_slots)
+        sync = self._sync_frame
 
-    def _rpdo_timeout_cause(self, stalled: bool) -> str:
-        if stalled:
-            return (
-                f": this driver sent no command for {self._gaps.last_gap_s:.2f} s; the drive "
-                "quick-stopped and the next RPDO re-enabled it"
-            )
-        return ": the drive missed RPDOs this driver sent (lost on the bus?)"
+        def send_sync() -> bool:
+            self._send_frame(network, sync)
+            return True
 
-    def _check_health(
-        self,
-        slot: int,
-        now_s: float,
-        heartbeats: int,
-        bootups: int,
-        nmt_state: int,
-        stalled: bool,
-    ) -> None:
-        """One drive's boot-ups and heartbeat (counts and state as the read took them).
-
-        Right after a stall of this driver its clock samples say nothing about when the
-        heartbeats came: the consumer timer starts again at ``now_s``.
-        """
-        if not self._configured[slot]:
-            return
-        if bootups != self._seen_bootups[slot]:
-            self._configured[slot] = False
-            self._latch(
-                slot,
-                "drive restarted (boot-up message): its PDO mapping and mode are lost; "
-                "re-arm re-configures it",
-            )
-            return
-        if heartbeats != self._seen_heartbeats[slot] or math.isnan(self._heartbeat_s[slot]):
-            self._seen_heartbeats[slot] = heartbeats
-            self._heartbeat_s[slot] = now_s
-            if nmt_state not in (-1, _OPERATIONAL):
-                name = NMT_STATE_NAMES.get(nmt_state, f"0x{nmt_state:02X}")
-                self._latch(slot, f"NMT state {name}, expected OPERATIONAL")
-            return
-        if stalled:
-            self._heartbeat_s[slot] = now_s
-            return
-        age_s = now_s - float(self._heartbeat_s[slot])
-        if age_s > self._config.heartbeat_timeout_s:
-            self._latch(slot, f"no heartbeat for {age_s:.2f} s")
+        try:
+            with self._reception.receiving():
+                self._reception.check()
+                return self._pdos.receive_tpdos(
+                    bus,
+                    expected,
+                    send_sync=send_sync,
+                    other=self._on_other_frame,
+                    budget_s=self._config.timeout_s,
+                )
+        except (can.CanError, OSError, RuntimeError) as err:
+            if not self.is_open:
+                return [None] * (2 * self.n_slots)
+            raise self._lost_error("bus closed" if isinstance(err, RuntimeError) else err) from err
 
     def write(self, kind: Int8Array, goal: FloatArray, now_s: float) -> None:
         """One RPDO per drive: enable operation + target, or the stop command if stopped.
@@ -936,54 +576,28 @@ class CanOpenBus(BusBase):
             return
         if not self._info:
             return
+        health = self._health
         stall_ended = self._gaps.on_write(now_s)
         if stall_ended:
             # The drives' deadline monitors quick-stopped them; this RPDO re-enables them.
             self.watchdog_rearms += 1
-            for slot, stopped in enumerate(self._stopped):
+            for slot, stopped in enumerate(health.stopped):
                 if not stopped:
-                    self._grace[slot] = _ENABLE_GRACE_READS
-        held = self._held
+                    health.grace[slot] = ENABLE_GRACE_READS
+        held = health.held
         for slot, reason in enumerate(held):
             if reason:
                 # What only a stall would have explained, and there was none: a fault.
                 held[slot] = ""
                 if not stall_ended:
-                    self._latch(slot, reason)
+                    health.latch(slot, reason)
         units = self._goal_units(kind, goal)
         self._set_point_toggle = not self._set_point_toggle
         self._send_rpdos(range(self.n_slots), units)
 
     def _goal_units(self, kind: Int8Array, goal: FloatArray) -> list[int]:
-        """SI goals → device units, clamped.
-
-        A wrong kind or a non-finite goal is the stop goal (zero velocity or torque, the
-        last measured position). One Python loop: cheaper than numpy's per-call overhead at
-        6-24 drives, and the same values (clamped first, so rounding never sees an
-        overflow; the limits are whole numbers, so clamp-then-round equals round-then-clamp;
-        ``round`` rounds half to even like ``np.rint``).
-        """
-        isfinite = math.isfinite
-        units: list[int] = []
-        for k, g, want, position, last, scale, low, high in zip(
-            np.asarray(kind).tolist(),
-            np.asarray(goal).tolist(),
-            self._goal_kind_list,
-            self._is_position_list,
-            self._last_position_rad,
-            self._units_per_goal_list,
-            self._goal_low_list,
-            self._goal_high_list,
-            strict=True,
-        ):
-            if k == want and isfinite(g):
-                target = g
-            elif position:
-                target = last
-            else:
-                target = 0.0
-            units.append(round(min(max(target * scale, low), high)))
-        return units
+        """SI goals → device units, clamped (:meth:`.cycle.PdoCycle.goal_units`)."""
+        return self._pdos.goal_units(kind, goal)
 
     def _check_bus_state(self) -> None:
         """Raise the controller's bus-off or error-passive state as a lost transport.
@@ -1005,22 +619,29 @@ class CanOpenBus(BusBase):
     def _send_frame(self, network: canopen.Network, frame: can.Message) -> None:
         """Send a prebuilt frame the way ``Network.send_message`` sends a new one.
 
-        Its send lock, then its check (which raises what killed the notifier thread).
+        Raises:
+            RuntimeError: the network has no bus (closed).
+            can.CanError: the send failed.
         """
         bus = network.bus
         if bus is None:
             raise RuntimeError("Not connected to CAN bus")
         with network.send_lock:
             bus.send(frame)
-        network.check()
 
     def _send_rpdos(self, slots: Iterable[int], units: Sequence[int]) -> None:
+        """The RPDOs of ``slots``, packed and sent back to back under one send lock.
+
+        python-can sends one frame per call (it has no batch send); the lock is taken
+        once for the whole batch, so a stop from another thread goes out between two
+        cycles' batches, never inside one and never into a half-written frame.
+        """
         network = self._network
         assert network is not None
         bus = network.bus
         if bus is None:
             raise RuntimeError("Not connected to CAN bus")
-        lock = network.send_lock
+        health = self._health
         stop_word = int(
             Command.SHUTDOWN if self._settings.stop == "torque_off" else Command.QUICK_STOP
         )
@@ -1030,35 +651,38 @@ class CanOpenBus(BusBase):
         position_word = enable_word | CONTROL_CHANGE_SET_IMMEDIATELY
         if self._set_point_toggle:
             position_word |= CONTROL_NEW_SET_POINT
-        configured, stopped, fault = self._configured, self._stopped, self._fault
-        is_position, frames, layouts = self._is_position_list, self._rpdo_frames, self._rpdo
-        for slot in slots:
-            if not configured[slot]:
-                continue
-            if stopped[slot] or fault[slot]:
-                word = stop_word
-            elif is_position[slot]:
-                word = position_word
-            else:
-                word = enable_word
-            frame = frames[slot]
-            try:
-                # The data is rewritten under the send lock: a stop from another thread
-                # never sends this frame half-written. Interfaces copy or serialise a
-                # frame inside send(), so reusing the message is safe.
-                with lock:
-                    layouts[slot].pack_into(frame.data, (word, units[slot]))
-                    bus.send(frame)
-                network.check()
-            except (can.CanError, OSError) as err:
-                if self.is_transport_error(err):
-                    raise self._lost_error(err) from err
+        configured, stopped, fault = health.configured, health.stopped, health.fault
+        pdos = self._pdos
+        is_position, frames, packs = pdos.is_position_list, pdos.rpdo_frames, pdos.rpdo_pack
+        send = bus.send
+        with network.send_lock:
+            for slot in slots:
+                if not configured[slot]:
+                    continue
+                if stopped[slot] or fault[slot]:
+                    word = stop_word
+                elif is_position[slot]:
+                    word = position_word
+                else:
+                    word = enable_word
+                frame = frames[slot]
+                try:
+                    packs[slot](frame.data, 0, word, units[slot])
+                except struct.error as err:
+                    raise FrameError(
+                        f"PDO values {(word, units[slot])} do not fit the layout: {err}"
+                    ) from err
+                try:
+                    send(frame)
+                except (can.CanError, OSError) as err:
+                    if self.is_transport_error(err):
+                        raise self._lost_error(err) from err
 
     def stop_slots(self, slots: np.ndarray) -> None:
         """Stop some drives; they get the stop command every cycle until re-armed. Never raises."""
         chosen = [int(s) for s in slots]
         for slot in chosen:
-            self._stopped[slot] = True
+            self._health.stopped[slot] = True
         if self._network is None or not self._info:
             return
         try:
@@ -1081,10 +705,11 @@ class CanOpenBus(BusBase):
             BusLostError: the transport failed meanwhile (the CAN interface went down).
         """
         try:
-            for slot in range(self.n_slots):
-                if self._fault[slot]:
-                    continue
-                self._enable(slot)
+            with self._reception.serving():
+                for slot in range(self.n_slots):
+                    if self._health.fault[slot]:
+                        continue
+                    self._enable(slot)
             self._after_enable(np.arange(self.n_slots), now_s)
         except Exception as err:
             if isinstance(err, DriverError) or not self.is_transport_error(err):
@@ -1095,7 +720,8 @@ class CanOpenBus(BusBase):
         units = self._goal_units(
             np.full(self.n_slots, GoalKind.STOP, dtype=np.int8), np.zeros(self.n_slots)
         )
-        self._send_rpdos([int(s) for s in slots if not self._fault[int(s)]], units)
+        fault = self._health.fault
+        self._send_rpdos([int(s) for s in slots if not fault[int(s)]], units)
         self._gaps.reset(now_s)
 
     def _enable_timeout_s(self) -> float:
@@ -1104,16 +730,17 @@ class CanOpenBus(BusBase):
     def _enable(self, slot: int) -> None:
         label = self._slots[slot].label
         mode = self._modes[slot]
-        position = self._sdo_read(slot, Obj.POSITION_ACTUAL)
-        signed = _wrap32(position)
-        self._last_position_rad[slot] = (
-            self._position_units[slot] if self._last_raw_position[slot] is not None else signed
-        ) * self._rad_per_unit_list[slot]
+        pdos = self._pdos
+        position = self._sdo.read(slot, Obj.POSITION_ACTUAL)
+        signed = wrap32(position)
+        pdos.last_position_rad[slot] = (
+            pdos.position_units[slot] if pdos.last_raw_position[slot] is not None else signed
+        ) * pdos.rad_per_unit[slot]
         if mode == OperationMode.PROFILE_POSITION:
-            self._sdo_write(slot, Obj.TARGET_POSITION, 0, signed)
+            self._sdo.write(slot, Obj.TARGET_POSITION, 0, signed)
         else:
-            self._sdo_write(slot, _TARGET_OBJECT[mode], 0, 0)
-        state = drive_state(self._sdo_read(slot, Obj.STATUSWORD))
+            self._sdo.write(slot, TARGET_OBJECT[mode], 0, 0)
+        state = drive_state(self._sdo.read(slot, Obj.STATUSWORD))
         if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
             raise DeviceFaultError(f"{label}: drive in FAULT; re-arm it")
         steps = (
@@ -1125,13 +752,13 @@ class CanOpenBus(BusBase):
             self._command(slot, Command.DISABLE_VOLTAGE, DriveState.SWITCH_ON_DISABLED)
         for command, reached in steps:
             self._command(slot, command, reached)
-        self._stopped[slot] = False
-        self._grace[slot] = _ENABLE_GRACE_READS
+        self._health.stopped[slot] = False
+        self._health.grace[slot] = ENABLE_GRACE_READS
 
     def _command(self, slot: int, command: Command, reached: DriveState) -> None:
         step_state(
-            partial(self._sdo_read, slot),
-            partial(self._sdo_write, slot),
+            partial(self._sdo.read, slot),
+            partial(self._sdo.write, slot),
             self._slots[slot].label,
             command,
             reached,
@@ -1147,42 +774,38 @@ class CanOpenBus(BusBase):
             DriverError: it refused its configuration or did not enable in time.
         """
         chosen = [int(s) for s in slots]
-        for slot in chosen:
-            label = self._slots[slot].label
-            try:
-                statusword = self._sdo_read(slot, Obj.STATUSWORD)
+        health = self._health
+        with self._reception.serving():
+            for slot in chosen:
+                label = self._slots[slot].label
+                try:
+                    statusword = self._sdo.read(slot, Obj.STATUSWORD)
+                    with self._rx:
+                        nmt_state = self._nmt_state[slot]
+                    if not health.configured[slot] or nmt_state not in (-1, OPERATIONAL):
+                        self._configure(slot)
+                    state = drive_state(statusword)
+                    if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
+                        fault_reset(
+                            partial(self._sdo.read, slot),
+                            partial(self._sdo.write, slot),
+                            label,
+                            self._enable_timeout_s(),
+                        )
+                except BusTimeoutError as err:
+                    raise DeviceMissingError(f"{label}: {err}") from err
+                health.forget(slot)
                 with self._rx:
-                    nmt_state = self._nmt_state[slot]
-                if not self._configured[slot] or nmt_state not in (-1, _OPERATIONAL):
-                    self._configure(slot)
-                state = drive_state(statusword)
-                if state in (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE):
-                    fault_reset(
-                        partial(self._sdo_read, slot),
-                        partial(self._sdo_write, slot),
-                        label,
-                        self._enable_timeout_s(),
-                    )
-            except BusTimeoutError as err:
-                raise DeviceMissingError(f"{label}: {err}") from err
-            self._fault[slot] = ""
-            self._held[slot] = ""
-            self._undecided[slot] = []
-            with self._rx:
-                self._emcy[slot].clear()
-            self._enable(slot)
-            self._misses[slot] = 0
-            self._heartbeat_s[slot] = now_s
+                    self._emcy[slot].clear()
+                self._enable(slot)
+                self._misses[slot] = 0
+                health.heartbeat_s[slot] = now_s
         self._after_enable(np.array(chosen, dtype=np.intp), now_s)
 
     def _release(self) -> None:
-        """Stop the notifier and release the CAN channel."""
-        network, self._network = self._network, None
-        if network is not None:
-            with contextlib.suppress(Exception):
-                if network.notifier is not None:
-                    network.notifier.stop(timeout=1.0)
-                network.notifier = None
+        """Stop the receiving thread and release the CAN channel."""
+        self._reception.stop()
+        self._network = None
         bus, self._can = self._can, None
         if bus is not None:
             bus.shutdown()

@@ -135,6 +135,11 @@ class PdoLayout:
         """Data bytes of the PDO."""
         return self._struct.size
 
+    @property
+    def format(self) -> str:
+        """The ``struct`` format of the PDO data (little-endian, e.g. ``"<Hi"``)."""
+        return self._struct.format
+
     def pack(self, values: Sequence[int]) -> bytes:
         """The PDO data for ``values`` (one integer per entry).
 

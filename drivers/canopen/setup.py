@@ -12,24 +12,29 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final
 
+from canopen.objectdictionary import ObjectDictionary
+
 from herdsman.drivers.bus import SlotSpec
-from herdsman.drivers.canopen.codec import PdoEntry
-from herdsman.drivers.canopen.eds import EdsInfo
+from herdsman.drivers.canopen.codec import PdoEntry, PdoLayout
+from herdsman.drivers.canopen.eds import EdsInfo, pdo_entry
 from herdsman.drivers.canopen.objects import (
     CIA402_PROFILE,
+    COB,
     Command,
     DriveState,
     Obj,
+    OperationMode,
     describe_emcy,
     drive_state,
 )
-from herdsman.drivers.errors import DeviceFaultError, DriverError
+from herdsman.drivers.errors import DeviceFaultError, DeviceRefusedError, DriverError
 
 __all__ = [
     "PDO_VALID_OFF",
     "DriveInfo",
     "SdoRead",
     "SdoWrite",
+    "configure_drive",
     "fault_reset",
     "identify",
     "map_pdo",
@@ -46,6 +51,10 @@ SdoWrite = Callable[[int, int, int], None]
 """One drive's SDO download: ``write(index, subindex, value)``."""
 
 _FAULT_STATES: Final = (DriveState.FAULT, DriveState.FAULT_REACTION_ACTIVE)
+_QUICK_STOP_HOLD: Final = 6  # 0x605A: quick stop ramp, stay in QUICK STOP ACTIVE
+_ABORT_QUICK_STOP: Final = 3  # 0x6007: on a communication abort, quick stop
+_SYNCHRONOUS_EVERY_SYNC: Final = 1
+_ASYNCHRONOUS: Final = 255
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -152,6 +161,69 @@ def map_pdo(
     if event_timer_ms is not None:
         write(communication, 5, event_timer_ms)
     write(communication, 1, cob_id)
+
+
+def configure_drive(
+    read: SdoRead,
+    write: SdoWrite,
+    *,
+    label: str,
+    node_id: int,
+    od: ObjectDictionary,
+    eds: EdsInfo,
+    mode: OperationMode,
+    target: PdoEntry,
+    tpdo_layouts: Sequence[PdoLayout],
+    heartbeat_ms: int,
+    watchdog_ms: int,
+) -> None:
+    """The SDO configuration of one drive, in PRE-OPERATIONAL (see the bus module's doc).
+
+    Heartbeat producer, mode of operation, quick stop and abort connection options, RPDO1
+    (controlword + ``target``, asynchronous, event timer ``watchdog_ms``), TPDO1 and TPDO2
+    (``tpdo_layouts``, synchronous every SYNC), every other PDO the EDS has invalidated,
+    and a check of the modes of operation display.
+
+    Raises:
+        BusTimeoutError: the drive stopped answering.
+        DeviceRefusedError: it refused a write, or shows another mode afterwards.
+    """
+    write(Obj.PRODUCER_HEARTBEAT_TIME, 0, heartbeat_ms)
+    write(Obj.MODES_OF_OPERATION, 0, int(mode))
+    if eds.has_quick_stop_option:
+        write(Obj.QUICK_STOP_OPTION, 0, _QUICK_STOP_HOLD)
+    if eds.has_abort_connection_option and watchdog_ms:
+        write(Obj.ABORT_CONNECTION_OPTION, 0, _ABORT_QUICK_STOP)
+    map_pdo(
+        write,
+        Obj.RPDO1_COMMUNICATION,
+        Obj.RPDO1_MAPPING,
+        COB.RPDO1 + node_id,
+        [pdo_entry(od, Obj.CONTROLWORD), target],
+        transmission=_ASYNCHRONOUS,
+        event_timer_ms=watchdog_ms,
+    )
+    for number, cob in enumerate((COB.TPDO1, COB.TPDO2)):
+        map_pdo(
+            write,
+            Obj.TPDO1_COMMUNICATION + number,
+            Obj.TPDO1_MAPPING + number,
+            cob + node_id,
+            list(tpdo_layouts[number].entries),
+            transmission=_SYNCHRONOUS_EVERY_SYNC,
+            event_timer_ms=None,
+        )
+    for first, used in ((Obj.RPDO1_COMMUNICATION, 1), (Obj.TPDO1_COMMUNICATION, 2)):
+        for number in range(used, 4):
+            if first + number in od:
+                cob_id = read(first + number, 1)
+                if not cob_id & PDO_VALID_OFF:
+                    write(first + number, 1, cob_id | PDO_VALID_OFF)
+    display = read(Obj.MODES_OF_OPERATION_DISPLAY)
+    if display != mode:
+        raise DeviceRefusedError(
+            f"{label}: modes of operation display is {display}, not {int(mode)} after configuration"
+        )
 
 
 def step_state(

@@ -156,6 +156,10 @@ class Cia402DoubleDrive:
         # canopen's NMT slave neither sends the boot-up nor restores objects on a reset:
         # the double takes NMT itself.
         network.unsubscribe(0, self.node.nmt.on_command)
+        # Its heartbeat producer (started when 0x1017 is written) sends on the wall clock,
+        # from python-can's cyclic send thread; the double's heartbeats follow its own
+        # clock (step), so a muted or emulated-time heartbeat is what the driver sees.
+        self.node._write_callbacks.remove(self.node.nmt.on_write)
         network.subscribe(0, self._on_nmt)
         network.subscribe(0x80, self._on_sync)
         self.node.add_read_callback(self._read_object)

@@ -61,13 +61,14 @@ def opened() -> Iterator[tuple[CanOpenBus, CanOpenEmulatedBus, can.BusABC]]:
 
 def _reference_units(driver: CanOpenBus, kind: np.ndarray, goal: np.ndarray) -> list[int]:
     # The vectorised conversion the cyclic loop replaces.
-    take = (kind == driver._goal_kind) & np.isfinite(goal)
+    pdos = driver._pdos
+    take = (kind == pdos.goal_kind) & np.isfinite(goal)
     target = np.where(take, goal, 0.0)
-    last = np.array(driver._last_position_rad)
-    target = np.where(driver._is_position & ~take, last, target)
+    last = np.array(pdos.last_position_rad)
+    target = np.where(pdos.is_position & ~take, last, target)
     with np.errstate(over="ignore"):  # a huge goal overflows to inf, which the clip bounds
-        scaled = target * driver._units_per_goal
-    units = np.clip(np.rint(scaled), driver._goal_low, driver._goal_high)
+        scaled = target * pdos.units_per_goal
+    units = np.clip(np.rint(scaled), pdos.goal_low, pdos.goal_high)
     return [int(u) for u in units]
 
 
@@ -120,7 +121,7 @@ def test_each_cycle_sends_the_reference_rpdo_of_every_drive(
         edge = CONTROL_NEW_SET_POINT if driver._set_point_toggle else 0
         for slot, mode in enumerate(MODES):
             word = enable | (CONTROL_CHANGE_SET_IMMEDIATELY | edge if mode == "position" else 0)
-            reference = driver._rpdo[slot].pack((word, expected_units[slot]))
+            reference = driver._pdos.rpdo[slot].pack((word, expected_units[slot]))
             assert sent[COB.RPDO1 + slot + 1] == reference
         sample = driver.read(cycle * 0.01)
         assert sample.ok.all()
@@ -132,4 +133,4 @@ def test_each_cycle_sends_the_reference_rpdo_of_every_drive(
     stop_word = int(
         Command.SHUTDOWN if driver._settings.stop == "torque_off" else Command.QUICK_STOP
     )
-    assert sent[COB.RPDO1 + 1] == driver._rpdo[0].pack((stop_word, 0))
+    assert sent[COB.RPDO1 + 1] == driver._pdos.rpdo[0].pack((stop_word, 0))
