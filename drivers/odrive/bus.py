@@ -5,9 +5,11 @@ The bus is a :class:`~herdsman.drivers.bus.DeviceBus`.
 One slot is one ODrive axis, addressed by its node id (the team file's ``id``, 0–62). The
 bus is opened with the team file's python-can ``interface``, channel (``port``) and bit rate,
 always passed explicitly (``can.Bus()`` without arguments would read ``~/can.conf`` and the
-environment), or the bus object an emulator hands over as ``port``. One
-:class:`can.Notifier` per bus feeds one listener that keeps the latest frame of each kind
-per axis; the control cycle never blocks on the bus.
+environment), or the bus object an emulator hands over as ``port``. The driver receives
+in the control thread (:mod:`~herdsman.drivers.can_reception`): each :meth:`ODriveCanBus.read`
+takes every frame that arrived since the last one in one pass and keeps the latest of each
+kind per axis, with no thread, lock or callback per frame; the cycle never blocks on the
+bus. A helper thread only drains the queue when nobody reads for a while.
 
 Per control cycle: one setpoint frame per axis (Set_Input_Vel, Set_Input_Pos or
 Set_Input_Torque, per the axis's mode) and no request at all: the driver reads the latest
@@ -80,7 +82,6 @@ interface; torques are N·m on both sides (the ODrive applies its torque constan
 
 from __future__ import annotations
 
-import contextlib
 import math
 import threading
 import time
@@ -92,7 +93,9 @@ import numpy as np
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import BusBase, BusSample, GoalKind, ReceiveListener, SlotSpec
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
+from herdsman.drivers.can_frames import FrameData
+from herdsman.drivers.can_reception import CanReception
 from herdsman.drivers.errors import (
     BusOpenError,
     DeviceFaultError,
@@ -139,23 +142,8 @@ _SETPOINT: Final = {
 # What the listener keeps: messages the axes send.
 _RECEIVED: Final = frozenset(command for command, spec in MESSAGES.items() if spec.sender == "axis")
 _ACCEPTED_MODELS: Final = frozenset({"odrive", "odrive-cansimple", "odrive-cansimple-0.6"})
-# Frames the listener may log per axis between two refreshes (~1 s of cyclic frames).
-_CHANGES_PER_SLOT: Final = 256
-# Notifier poll period: how long close() may wait for its thread.
-_NOTIFIER_POLL_S: Final = 0.05
-
-
-class _FrameData(bytearray):
-    """The data buffer of a prebuilt frame; its deep copy is a plain ``bytearray`` copy.
-
-    python-can's virtual interface (tests and ``--emulate``) deep-copies every frame it
-    sends, once per receiver, and ``copy.deepcopy`` of a ``bytearray`` takes the generic
-    ``__reduce_ex__`` path, which costs more than the rest of the send. Interfaces to real
-    hardware serialise the data in ``send`` and never copy it: nothing changes there.
-    """
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> bytearray:
-        return bytearray(self)
+# Longest a wait for a requested frame blocks in one receive (it checks its budget between).
+_WAIT_RECV_S: Final = 0.01
 
 
 def confirm_budget_s(config: BusConfig) -> float:
@@ -204,23 +192,19 @@ class ODriveCanBus(BusBase):
         super().__init__(config, slots, settings=settings, lock=threading.RLock())
         self._given = port
         self._can: can.BusABC | None = None
-        self._notifier: can.Notifier | None = None
+        self._reception = CanReception(self._on_message, name=f"CAN receive '{config.name}'")
         n = len(self._slots)
         self._ids = [int(slot.device_id) for slot in self._slots]
         self._control = [MODE_CONTROL[str(slot.mode)] for slot in self._slots]
         self._goal_kind = np.array([_MODE_GOAL[c] for c in self._control], dtype=np.int8)
-        # Written by the Notifier thread: command → (values, sequence number).
-        self._rx_cond = threading.Condition()
+        # Written by whichever thread receives (the reception's lock held): per axis,
+        # command → (values, sequence number) of the latest valid frame, and what came
+        # since the last _refresh ((slot, command) → values: the latest of each kind wins,
+        # as it would applied in order).
         self._rx: list[dict[Command, tuple[tuple[float, ...], int]]] = [{} for _ in range(n)]
         self._rx_count = 0
-        # What the listener stored since the last _refresh, in order (slot, command, values,
-        # sequence number): a refresh applies these instead of comparing every entry. If
-        # nobody refreshes for long the log is dropped and the next refresh compares all.
-        self._changes: list[tuple[int, Command, tuple[float, ...], int]] = []
-        self._changes_dropped = False
-        self._max_changes = _CHANGES_PER_SLOT * max(1, n)
+        self._unseen: dict[tuple[int, Command], tuple[float, ...]] = {}
         # Plant-time bookkeeping (control thread only).
-        self._seen_seq: list[dict[Command, int]] = [{} for _ in range(n)]
         self._seen_s: list[dict[Command, float]] = [{} for _ in range(n)]
         self._latest: list[dict[Command, tuple[float, ...]]] = [{} for _ in range(n)]
         # Per-slot state as plain lists: the cycle visits the slots one by one (one frame
@@ -248,7 +232,7 @@ class ODriveCanBus(BusBase):
             can.Message(
                 arbitration_id=arbitration_id(node, _SETPOINT[control]),
                 is_extended_id=False,
-                data=_FrameData(MESSAGES[_SETPOINT[control]].length),
+                data=FrameData(MESSAGES[_SETPOINT[control]].length),
             )
             if 0 <= node <= MAX_NODE_ID
             else None
@@ -289,11 +273,8 @@ class ODriveCanBus(BusBase):
         self._check_slots()
         # Frames from before a lost transport prove nothing about the axes now.
         n = self.n_slots
-        with self._rx_cond:
-            self._rx = [{} for _ in range(n)]
-            self._changes = []
-            self._changes_dropped = False
-        self._seen_seq = [{} for _ in range(n)]
+        self._rx = [{} for _ in range(n)]
+        self._unseen = {}
         self._seen_s = [{} for _ in range(n)]
         self._latest = [{} for _ in range(n)]
         if self._given is not None:
@@ -313,9 +294,7 @@ class ODriveCanBus(BusBase):
                     f"{self._config.interface!r} channel {self._config.port!r} at "
                     f"{self._config.baud_rate} bit/s: {err}"
                 ) from err
-        self._notifier = can.Notifier(
-            self._can, [ReceiveListener(self._on_message)], timeout=_NOTIFIER_POLL_S
-        )
+        self._reception.start(self._can)
         budget_s = confirm_budget_s(self._config)
         wanted = (Command.HEARTBEAT, Command.GET_ENCODER_ESTIMATES)
         self._wait(
@@ -368,11 +347,11 @@ class ODriveCanBus(BusBase):
             before = self._seq(slot, Command.GET_VERSION)
             for _ in range(self._config.retries + 1):
                 self._send(slot, Command.GET_VERSION, rtr=True)
-                if self._wait(lambda s=slot, b=before: self._seq(s, Command.GET_VERSION) != b,
-                              budget_s):
+                if self._wait(
+                    lambda s=slot, b=before: self._seq(s, Command.GET_VERSION) != b, budget_s
+                ):
                     break
-            with self._rx_cond:
-                reply = self._rx[slot].get(Command.GET_VERSION)
+            reply = self._rx[slot].get(Command.GET_VERSION)
             if reply is None or reply[1] == before:
                 problems.append(
                     f"{spec.label}: node {node} does not answer Get_Version (CAN Simple "
@@ -543,14 +522,15 @@ class ODriveCanBus(BusBase):
         Raises:
             BusLostError: what is wrong, as its cause.
         """
-        bus, notifier = self._can, self._notifier
-        if bus is None or notifier is None:
+        bus = self._can
+        if bus is None:
             # Never opened (or closed by its owner): nothing to lose.
             if self.is_open:
                 raise self._lost_error("bus closed")
             return
-        if notifier.exception is not None:
-            raise self._lost_error(notifier.exception)
+        error = self._reception.exception
+        if error is not None:
+            raise self._lost_error(error)
         state = bus.state
         if state is can.BusState.ERROR:
             raise self._lost_error("bus-off")
@@ -591,8 +571,7 @@ class ODriveCanBus(BusBase):
                     lambda s=slot, b=before: self._seq(s, Command.GET_ERROR) != b,
                     _reply_budget_s(self._config),
                 )
-                with self._rx_cond:
-                    reply = self._rx[slot].get(Command.GET_ERROR)
+                reply = self._rx[slot].get(Command.GET_ERROR)
                 if reply is not None and reply[1] != before and reply[0][0]:
                     raise DeviceFaultError(
                         f"{self._slots[slot].label}: still reports "
@@ -621,11 +600,8 @@ class ODriveCanBus(BusBase):
             self._send(slot, Command.SET_LIMITS, turns_s, current_limit_a)
 
     def _release(self) -> None:
-        """Stop the Notifier and release the channel (a given bus is left open)."""
-        notifier, self._notifier = self._notifier, None
-        if notifier is not None:
-            with contextlib.suppress(Exception):
-                notifier.stop(timeout=2.0)
+        """Stop the receiving helper and release the channel (a given bus is left open)."""
+        self._reception.stop()
         bus, self._can = self._can, None
         if bus is not None and bus is not self._given:
             bus.shutdown()
@@ -633,16 +609,16 @@ class ODriveCanBus(BusBase):
     # -- internals ----------------------------------------------------------------------
 
     def _on_message(self, msg: can.Message) -> None:
-        """Notifier thread: keep the latest valid frame of each kind per axis.
+        """Keep the latest valid frame of each kind per axis (the receiving thread's).
 
-        Must never raise (an exception would end the Notifier's thread).
+        Must never raise (garbage is counted, never a value).
         """
         try:
             if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
                 return
             # Not a route: another node, an unknown command id, or another master's command
             # to our axis.
-            route = self._routes.get(int(msg.arbitration_id))
+            route = self._routes.get(msg.arbitration_id)
             if route is None:
                 return
             slot, command, decode_exact = route
@@ -650,61 +626,71 @@ class ODriveCanBus(BusBase):
             if values is None:
                 self.garbage_frames += 1
                 return
-            with self._rx_cond:
-                self._rx_count += 1
-                self._rx[slot][command] = (values, self._rx_count)
-                if not self._changes_dropped:
-                    if len(self._changes) < self._max_changes:
-                        self._changes.append((slot, command, values, self._rx_count))
-                    else:
-                        self._changes_dropped = True
-                        self._changes = []
-                self._rx_cond.notify_all()
-        except Exception:  # see the docstring: the Notifier thread must survive garbage
+            self._rx_count += 1
+            self._rx[slot][command] = (values, self._rx_count)
+            self._unseen[slot, command] = values
+        except Exception:  # the cycle must survive garbage; it is counted
             self.garbage_frames += 1
 
+    def _receive_pending(self) -> None:
+        """Take every frame that arrived since the last receive (reception lock held).
+
+        Raises:
+            BusLostError: the channel failed.
+        """
+        bus = self._can
+        if bus is None:
+            return
+        recv, on_message = bus.recv, self._on_message
+        try:
+            while (message := recv(0.0)) is not None:
+                on_message(message)
+        except (can.CanError, OSError) as err:
+            raise self._lost_error(err) from err
+
     def _has(self, slot: int, command: Command) -> bool:
-        with self._rx_cond:
-            return command in self._rx[slot]
+        return command in self._rx[slot]
 
     def _seq(self, slot: int, command: Command) -> int:
-        with self._rx_cond:
-            entry = self._rx[slot].get(command)
-            return -1 if entry is None else entry[1]
+        entry = self._rx[slot].get(command)
+        return -1 if entry is None else entry[1]
 
     def _wait(self, predicate: Any, budget_s: float) -> bool:
-        """Wait (wall clock) until ``predicate()`` holds or ``budget_s`` has passed."""
+        """Receive (wall clock) until ``predicate()`` holds or ``budget_s`` has passed.
+
+        Raises:
+            BusLostError: the channel failed while waiting.
+        """
+        bus = self._can
         deadline = time.monotonic() + budget_s
-        with self._rx_cond:
-            while not predicate():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                # The predicate takes the condition's lock again (it is re-entrant).
-                self._rx_cond.wait(min(remaining, 0.01))
+        with self._reception.receiving():
+            if bus is None:
+                return bool(predicate())
+            try:
+                while not predicate():
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return False
+                    message = bus.recv(min(remaining, _WAIT_RECV_S))
+                    if message is not None:
+                        self._on_message(message)
+            except (can.CanError, OSError) as err:
+                raise self._lost_error(err) from err
         return True
 
     def _refresh(self, now_s: float) -> None:
-        """Take the listener's latest frames; a frame new since the last call is seen now."""
-        with self._rx_cond:
-            changes, self._changes = self._changes, []
-            dropped, self._changes_dropped = self._changes_dropped, False
-            snapshot = [dict(entries) for entries in self._rx] if dropped else []
-        if not dropped:
-            # Each logged frame is newer than what the last refresh saw; in order, so the
-            # latest of a kind wins, as below.
-            for slot, command, values, seq in changes:
-                self._seen_seq[slot][command] = seq
-                self._seen_s[slot][command] = now_s
-                self._latest[slot][command] = values
-            return
-        for slot, entries in enumerate(snapshot):
-            seen_seq, seen_s, latest = self._seen_seq[slot], self._seen_s[slot], self._latest[slot]
-            for command, (values, seq) in entries.items():
-                if seen_seq.get(command) != seq:
-                    seen_seq[command] = seq
-                    seen_s[command] = now_s
-                    latest[command] = values
+        """Receive what came, then see it now: a frame new since the last call is seen at ``now_s``.
+
+        Raises:
+            BusLostError: the channel failed.
+        """
+        with self._reception.receiving():
+            self._receive_pending()
+            unseen, self._unseen = self._unseen, {}
+        seen_s, latest = self._seen_s, self._latest
+        for (slot, command), values in unseen.items():
+            seen_s[slot][command] = now_s
+            latest[slot][command] = values
 
     def _heartbeat_age_s(self, slot: int, now_s: float) -> float:
         seen = self._seen_s[slot].get(Command.HEARTBEAT)

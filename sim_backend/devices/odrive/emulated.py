@@ -151,8 +151,11 @@ class TrackedVirtualBus(VirtualBus):
 
     A frame is *handled* once the reader (a Notifier) comes back for the next one, i.e.
     its listeners have returned. :meth:`wait_handled` blocks until every frame put into
-    this endpoint's queue so far has been handled, if a reader is active. ``after_send``
-    is called after each :meth:`send` (in the sender's thread).
+    this endpoint's queue so far has been handled, if a reader is active. The reader is
+    the last thread that *waited* in a receive (a timeout other than 0): a thread that
+    only polls (a driver draining its queue in its own read) takes frames in its own time,
+    and nothing waits for it. ``after_send`` is called after each :meth:`send` (in the
+    sender's thread).
     """
 
     def __init__(self, channel: str, *, after_send: Callable[[], None] | None = None) -> None:
@@ -175,7 +178,8 @@ class TrackedVirtualBus(VirtualBus):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         with self._cond:
-            self._reader = threading.current_thread()
+            if timeout != 0.0:
+                self._reader = threading.current_thread()
             self._handled = self._taken  # the reader is back: the last frame was handled
             self._cond.notify_all()
         message, filtered = super()._recv_internal(timeout)

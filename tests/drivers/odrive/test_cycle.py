@@ -1,9 +1,9 @@
-"""The ODrive driver's cyclic path: prebuilt setpoint frames and the listener's change log.
+"""The ODrive driver's cyclic path: prebuilt setpoint frames and what a read takes in.
 
 Setpoints go out in one prebuilt frame per axis whose data is rewritten each cycle; the
-payload must be what :func:`~herdsman.drivers.odrive.protocol.encode` gives. The listener logs what
-it stored so a read applies only that; when nobody reads for long the log is dropped and
-the read compares everything instead, with the same result.
+payload must be what :func:`~herdsman.drivers.odrive.protocol.encode` gives. Frames received
+between two reads leave one entry per axis and kind, the latest, however many came; the
+read sees exactly those.
 """
 
 from __future__ import annotations
@@ -46,13 +46,12 @@ def test_a_read_sees_the_latest_estimate_however_many_came(frames: int) -> None:
     for k in range(frames):
         for node in MODES:
             driver._on_message(_estimate(node, 0.25 * k + node))
-    assert driver._changes_dropped == (frames * len(MODES) > driver._max_changes)
+    assert len(driver._unseen) == len(MODES)  # one entry per axis and kind, the latest
     sample = driver.read(0.0)
     assert sample.ok.all()
     expected = [(0.25 * (frames - 1) + node) * 2 * math.pi for node in MODES]
     assert sample.position_rad == pytest.approx(expected)
-    assert not driver._changes_dropped
-    assert not driver._changes
+    assert not driver._unseen
     # Nothing new: the estimates age out instead of being seen again.
     assert not driver.read(1.0).ok.any()
     driver._on_message(_estimate(3, 9.0))
