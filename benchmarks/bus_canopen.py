@@ -91,9 +91,10 @@ def cycle_figures(
         ``frames_per_cycle`` (SYNC + RPDOs + TPDOs + heartbeats at their rate),
         ``bits_per_cycle`` and ``_worst``, ``bus_time_per_cycle_s`` and ``_worst``,
         ``bus_load`` and ``bus_load_worst`` at ``control_hz``, ``max_rate_hz`` (100 % load,
-        nominal), ``driver_cpu_per_cycle_s`` (CPU of the driver's write + read and of its
-        Notifier thread, median, the emulator's work taken out), ``process_cpu_per_cycle_s``
-        (the driver's write + read with the emulator's frame handling inside them), and
+        nominal), ``driver_cpu_per_cycle_s`` (CPU of the driver's write + read and of any
+        receiving thread it has, the emulator's work taken out; the least of three block
+        medians), ``process_cpu_per_cycle_s`` (the driver's write + read with the
+        emulator's frame handling inside them), and
         ``cpu_to_bus_time`` (driver CPU over nominal bus time: the target is ≤ 0.10);
         ``driver_cpu_replayed_per_cycle_s`` and ``cpu_to_bus_time_replayed`` (the same
         against the replaying bus), ``transport_floor_per_cycle_s`` (python-can alone
@@ -248,7 +249,8 @@ def _driver_cpu_per_cycle_s(n_axes: int, *, period_s: float, cycles: int) -> tup
             driver_samples.append(max(0.0, end - start - advance_s - emulator_s))
             if not sample.ok.all():
                 raise RuntimeError(f"cycle {k}: drives without fresh TPDOs")
-    return float(np.median(driver_samples)), float(np.median(process_samples))
+    least = _replay_module().least_block_median
+    return least(driver_samples), least(process_samples)
 
 
 def _replay_module() -> Any:

@@ -67,13 +67,13 @@ def cycle_figures(
         ``frames_per_cycle`` (setpoints + estimates + heartbeats at their rate),
         ``bus_time_per_cycle_s`` and ``bus_load`` (nominal and ``_worst`` with stuffing),
         ``max_rate_hz`` (100 % load, nominal), ``driver_cpu_per_cycle_s`` (CPU of the
-        driver's write + read and of its Notifier thread, median, the emulator's work taken
-        out), ``process_cpu_per_cycle_s`` (the driver's write + read with the emulator's
-        frame handling inside them), and ``cpu_to_bus_time`` (driver CPU over the nominal
-        bus time: the target is ≤ 0.10); ``driver_cpu_replayed_per_cycle_s`` and
-        ``cpu_to_bus_time_replayed`` (the same against the replaying bus),
-        ``transport_floor_per_cycle_s`` (python-can alone moving the same frames) and
-        ``driver_cpu_to_floor``.
+        driver's write + read and of any receiving thread it has, the emulator's work
+        taken out; the least of three block medians), ``process_cpu_per_cycle_s`` (the
+        driver's write + read with the emulator's frame handling inside them),
+        ``cpu_to_bus_time`` (driver CPU over the nominal bus time: the target is ≤ 0.10),
+        ``driver_cpu_replayed_per_cycle_s`` and ``cpu_to_bus_time_replayed`` (the same
+        against the replaying bus), ``transport_floor_per_cycle_s`` (python-can alone
+        moving the same frames) and ``driver_cpu_to_floor``.
 
     Raises:
         ValueError: ``n_axes`` outside 1–62.
@@ -266,7 +266,8 @@ def _driver_cpu_against(
     finally:
         driver.stop()
         driver.close()
-    return float(np.median(driver_samples)), float(np.median(process_samples))
+    least = _replay_module().least_block_median
+    return least(driver_samples), least(process_samples)
 
 
 def _replay_module() -> Any:

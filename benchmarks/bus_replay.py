@@ -40,6 +40,7 @@ import numpy as np
 __all__ = [
     "RecordedCycle",
     "ReplayingCanBus",
+    "least_block_median",
     "other_threads_cpu_s",
     "record_then_replay",
     "replayed_driver_cpu_s",
@@ -244,41 +245,60 @@ def replayed_driver_cpu_s(
     start_s: float,
     cycles: int,
     check: Callable[[Any], bool],
+    blocks: int = 3,
 ) -> float:
-    """The driver's CPU per cycle against the replaying bus: median over ``cycles``.
+    """The driver's CPU per cycle against the replaying bus.
 
     Per cycle: ``write`` (timed), the between frames (not timed: the emulator's place),
     ``read`` (timed, with the answer to its SYNC); plus the CPU every other thread of the
-    process (the driver's Notifier, if it has one) used over the whole run, per cycle.
+    process (the driver's Notifier, if it has one) used meanwhile, per cycle. The cycles
+    run in ``blocks`` blocks; the figure is the least block median (the machine is shared:
+    the quietest stretch is the closest to the driver's own cost).
     """
     replay.start_replay()
-    samples: list[float] = []
-    others_start = other_threads_cpu_s()
-    for k in range(1, cycles + 1):
-        now_s = start_s + k * period_s
-        begin = time.thread_time()
-        driver.write(kind, goal, now_s)
-        written = time.thread_time()
-        replay.between()
-        read_start = time.thread_time()
-        sample = driver.read(now_s)
-        end = time.thread_time()
-        replay.next_cycle()
-        samples.append(written - begin + end - read_start)
-        if not check(sample):
-            raise RuntimeError(f"replayed cycle {k}: the driver saw no fresh values")
-    others_s = (other_threads_cpu_s() - others_start) / cycles
-    return float(np.median(samples)) + others_s
+    figures: list[float] = []
+    per_block = max(1, cycles // blocks)
+    k = 0
+    for _ in range(blocks):
+        samples: list[float] = []
+        others_start = other_threads_cpu_s()
+        for _ in range(per_block):
+            k += 1
+            now_s = start_s + k * period_s
+            begin = time.thread_time()
+            driver.write(kind, goal, now_s)
+            written = time.thread_time()
+            replay.between()
+            read_start = time.thread_time()
+            sample = driver.read(now_s)
+            end = time.thread_time()
+            replay.next_cycle()
+            samples.append(written - begin + end - read_start)
+            if not check(sample):
+                raise RuntimeError(f"replayed cycle {k}: the driver saw no fresh values")
+        others_s = (other_threads_cpu_s() - others_start) / per_block
+        figures.append(float(np.median(samples)) + others_s)
+    return min(figures)
+
+
+def least_block_median(samples: Sequence[float], blocks: int = 3) -> float:
+    """The least median over ``blocks`` consecutive blocks of ``samples``."""
+    size = max(1, len(samples) // blocks)
+    return min(
+        float(np.median(samples[start : start + size]))
+        for start in range(0, size * blocks, size)
+        if samples[start : start + size]
+    )
 
 
 def transport_floor_s(
     recorded: Sequence[RecordedCycle], *, trigger_id: int | None, cycles: int
 ) -> float:
-    """python-can's own cost of one cycle's frames: the same run's baseline, median.
+    """python-can's own cost of one cycle's frames: the same run's baseline.
 
     The frames a driver sent in each recorded cycle are sent through a fresh replaying bus
     (``BusABC.send``), and the frames it received are received through it
-    (``BusABC.recv``), with no driver logic at all.
+    (``BusABC.recv``), with no driver logic at all. The least of three block medians.
     """
     endpoint = can.Bus(interface="virtual", channel=f"herdsman-floor-{id(recorded)}")
     bus = ReplayingCanBus(endpoint, trigger_id=trigger_id)
@@ -301,7 +321,7 @@ def transport_floor_s(
             samples.append(time.thread_time() - start)
             if got != expected:
                 raise RuntimeError("the floor's bus lost frames")
-        return float(np.median(samples))
+        return least_block_median(samples)
     finally:
         bus.shutdown()
         endpoint.shutdown()

@@ -17,8 +17,12 @@ from typing import Any
 from herdsman.config.hardware import BusConfig, BusProtocol
 from herdsman.drivers.bus import port_lock
 from herdsman.drivers.errors import BusOpenError
-from herdsman.drivers.modbus.bus import ModbusTransactionError, check_read_response, make_client
 from herdsman.drivers.modbus.register_map import load_map
+from herdsman.drivers.modbus.transactions import (
+    ModbusTransactionError,
+    check_read_response,
+    make_client,
+)
 
 __all__ = ["FoundUnit", "format_units", "scan_modbus"]
 

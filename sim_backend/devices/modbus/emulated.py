@@ -317,7 +317,7 @@ class ModbusEmulatedBus:
         The thread runs only while a driver is connected, so a plant that is never
         configured (or whose configuration fails) leaves no thread behind.
         """
-        from herdsman.drivers.modbus.bus import make_client
+        from herdsman.drivers.modbus.transactions import make_client
 
         self._start()
         return _StoppingClient(make_client(self._bus), self._stop_server)
