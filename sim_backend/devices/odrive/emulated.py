@@ -156,12 +156,19 @@ class TrackedVirtualBus(VirtualBus):
     only polls (a driver draining its queue in its own read) takes frames in its own time,
     and nothing waits for it. ``after_send`` is called after each :meth:`send` (in the
     sender's thread).
+
+    The bookkeeping sits in the path of every frame, so it takes no lock there: the
+    counts are ``itertools.count`` (whose ``next`` is atomic) and plain stores, and the
+    condition is only notified while :meth:`wait_handled` waits on it.
     """
 
     def __init__(self, channel: str, *, after_send: Callable[[], None] | None = None) -> None:
         super().__init__(channel=channel, receive_own_messages=False)
         self._after_send = after_send
         self._cond = threading.Condition()
+        self._waiting = 0
+        self._put_count = itertools.count(1)
+        self._take_count = itertools.count(1)
         self._puts = 0
         self._taken = 0
         self._handled = 0
@@ -173,19 +180,18 @@ class TrackedVirtualBus(VirtualBus):
             self.queue = counting
 
     def _counted_put(self) -> None:
-        with self._cond:
-            self._puts += 1
+        self._puts = next(self._put_count)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        with self._cond:
-            if timeout != 0.0:
-                self._reader = threading.current_thread()
-            self._handled = self._taken  # the reader is back: the last frame was handled
-            self._cond.notify_all()
+        if timeout != 0.0:
+            self._reader = threading.current_thread()
+        self._handled = self._taken  # the reader is back: the last frame was handled
+        if self._waiting:
+            with self._cond:
+                self._cond.notify_all()
         message, filtered = super()._recv_internal(timeout)
         if message is not None:
-            with self._cond:
-                self._taken += 1
+            self._taken = next(self._take_count)
         return message, filtered
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -196,20 +202,25 @@ class TrackedVirtualBus(VirtualBus):
 
     def wait_handled(self, timeout_s: float = _DRAIN_TIMEOUT_S) -> bool:
         """Block until the reader has handled every frame put so far (no reader: at once)."""
+        target = self._puts
         with self._cond:
-            target = self._puts
-            # Short waits: a reader that stopped (its Notifier was stopped) sends no notice.
-            for _ in range(max(1, int(timeout_s / 0.05))):
-                reader = self._reader
-                if (
-                    reader is None
-                    or reader is threading.current_thread()  # its own frames: nothing to wait
-                    or not reader.is_alive()
-                    or self._handled >= target
-                ):
-                    return True
-                self._cond.wait(0.05)
-            return False
+            self._waiting += 1
+            try:
+                # Short waits: a reader that stopped (its Notifier was stopped) sends no
+                # notice.
+                for _ in range(max(1, int(timeout_s / 0.05))):
+                    reader = self._reader
+                    if (
+                        reader is None
+                        or reader is threading.current_thread()  # its own frames: no wait
+                        or not reader.is_alive()
+                        or self._handled >= target
+                    ):
+                        return True
+                    self._cond.wait(0.05)
+                return False
+            finally:
+                self._waiting -= 1
 
     def shutdown(self) -> None:
         """Shut the endpoint down; waiters are released."""
