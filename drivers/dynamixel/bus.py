@@ -47,7 +47,7 @@ from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 
 from herdsman.config.hardware import BusConfig, HardwareConfig
 from herdsman.controller.hal.types import FloatArray, Int8Array
-from herdsman.drivers.bus import MODE_GOAL_KIND, BusBase, BusSample, GoalKind, SlotSpec
+from herdsman.drivers.bus import BusBase, BusSample, GoalKind, SlotSpec
 from herdsman.drivers.dynamixel.control_table import (
     Item,
     ModelInfo,
@@ -56,20 +56,25 @@ from herdsman.drivers.dynamixel.control_table import (
     model_by_name,
     model_by_number,
 )
-from herdsman.drivers.dynamixel.port import SerialPortHandler
+from herdsman.drivers.dynamixel.cycle import (
+    READ_LENGTH,
+    READ_START,
+    ReadPlan,
+    ServoUnits,
+    SyncWritePlan,
+    fast_records,
+)
+from herdsman.drivers.dynamixel.port import open_port_handler
 from herdsman.drivers.dynamixel.protocol import (
     BROADCAST_ID,
-    HEADER,
     Instruction,
     Packet,
     PacketParser,
-    crc16,
     encode_instruction,
     parse_fast_read_status,
     sync_read_parameters,
 )
 from herdsman.drivers.errors import (
-    BusOpenError,
     DeviceFaultError,
     DeviceMismatchError,
     DeviceMissingError,
@@ -82,10 +87,8 @@ __all__ = ["DynamixelBus", "ServoInfo", "open_port_handler"]
 _PROTOCOL_VERSION: Final = 2.0
 _ALERT_BIT: Final = 0x80
 _WATCHDOG_UNIT_S: Final = 0.020
-# Present Current (126, 2) + Present Velocity (128, 4) + Present Position (132, 4): the same
-# addresses on every X-series model (e-manual RAM tables); checked per model at open.
-_READ_START: Final = 126
-_READ_LENGTH: Final = 10
+_READ_START: Final = READ_START
+_READ_LENGTH: Final = READ_LENGTH
 _READ_ITEMS: Final = (Item.PRESENT_CURRENT, Item.PRESENT_VELOCITY, Item.PRESENT_POSITION)
 # The block as read: signed 16-bit current (or load), signed 32-bit velocity and position.
 _PRESENT: Final = struct.Struct("<hii")
@@ -93,19 +96,6 @@ _GOAL_4: Final = struct.Struct("<Bi")
 _GOAL_2: Final = struct.Struct("<Bh")
 _NO_READING: Final = (0, 0, 0)
 _SYNC_HEADER: Final = struct.Struct("<HH")  # SYNC_WRITE: start address, data length
-# A FAST_SYNC_READ combined status from its first error byte on, one record per servo
-# (e-manual, Fast Sync Read): error, id, the 10-byte block, the segment's CRC.
-_FAST_RECORD: Final = np.dtype(
-    [
-        ("error", "u1"),
-        ("id", "u1"),
-        ("current", "<i2"),
-        ("velocity", "<i4"),
-        ("position", "<i4"),
-        ("crc", "<u2"),
-    ]
-)
-_STUFFING_PATTERN: Final = b"\xff\xff\xfd"
 _FLUSH_LIMIT_S: Final = 0.05  # longest wait for late replies to stop (see _flush_late_replies)
 
 _MODE_REGISTER: Final = {
@@ -126,115 +116,6 @@ STALL_TIME_S: Final = 0.5
 # Goals below this (rad/s) are "stand still": a servo holding zero cannot be stalled.
 _STALL_MIN_GOAL_RAD_S: Final = 0.5
 _STALL_FRACTION: Final = 0.2
-
-
-@dataclass(frozen=True, eq=False)
-class _SyncWritePlan:
-    """One SYNC_WRITE of a cycle's goals, framed once: only the goal values change.
-
-    Attributes:
-        slots: The slots whose goals it carries, in packet order.
-        records: ``id, value`` per slot as the packet carries them (ids filled in).
-        instruction_and_header: Instruction byte, start address and data length: the first
-            bytes of the body, before the records.
-        head: Header, broadcast id and LEN of the packet without byte stuffing.
-        head_crc: CRC-16 of ``head`` followed by ``instruction_and_header``.
-    """
-
-    slots: np.ndarray
-    records: np.ndarray
-    instruction_and_header: bytes
-    head: bytes
-    head_crc: int
-
-    @classmethod
-    def build(
-        cls, ids: Sequence[int], slots: Sequence[int], address: int, size: int
-    ) -> _SyncWritePlan:
-        """The plan of one goal register (``size`` bytes at ``address``) for ``slots``."""
-        records = np.zeros(
-            len(slots), dtype=[("id", "u1"), ("value", "<i4" if size == 4 else "<i2")]
-        )
-        records["id"] = [ids[slot] for slot in slots]
-        body = bytes((Instruction.SYNC_WRITE,)) + _SYNC_HEADER.pack(address, size)
-        length = len(body) + records.nbytes + 2  # instruction, parameters and CRC
-        head = HEADER + bytes((BROADCAST_ID, length & 0xFF, length >> 8))
-        return cls(
-            slots=np.asarray(slots, dtype=np.intp),
-            records=records,
-            instruction_and_header=body,
-            head=head,
-            head_crc=crc16(body, crc16(head)),
-        )
-
-    def packet(self, units: FloatArray) -> bytes:
-        """The stuffed, CRC'd packet with these goals (register values, whole numbers).
-
-        The same bytes :func:`~herdsman.drivers.dynamixel.protocol.encode_instruction` gives:
-        a body that needs byte stuffing (rare: ``FF FF FD`` among the values) is encoded by
-        it; any other is the precomputed head, the records and the CRC continued from
-        ``head_crc``.
-        """
-        records = self.records
-        records["value"] = units[self.slots]
-        values = records.tobytes()
-        body = self.instruction_and_header + values
-        if _STUFFING_PATTERN in body:
-            return encode_instruction(BROADCAST_ID, Instruction.SYNC_WRITE, body[1:])
-        return self.head + body + crc16(values, self.head_crc).to_bytes(2, "little")
-
-
-@dataclass(frozen=True, eq=False)
-class _ReadPlan:
-    """The cycle's read of some slots, built once: its packet, reply budget and ids.
-
-    Attributes:
-        slots: The slots read, in request order.
-        index: The same as an index array.
-        request: The whole instruction packet (FAST_SYNC_READ or SYNC_READ).
-        budget_ms: How long to wait for the replies.
-        ids: The servos' ids in request order, as bytes (a fast-read status lists them so).
-    """
-
-    slots: tuple[int, ...]
-    index: np.ndarray
-    request: bytes
-    budget_ms: float
-    ids: bytes
-
-
-def _fast_records(packet: Packet, count: int) -> np.ndarray | None:
-    """The per-servo records of a combined fast-read status, or ``None`` if it is not ``count``.
-
-    The parser strips the packet's CRC (the last record's) and has checked it: it covers
-    every byte, the records' own CRCs included, so they are not checked again.
-    """
-    parameters = packet.parameters
-    if packet.error is None or len(parameters) != _FAST_RECORD.itemsize * count - 3:
-        return None
-    stream = bytes((packet.error,)) + parameters + b"\x00\x00"
-    return np.frombuffer(stream, dtype=_FAST_RECORD)
-
-
-def open_port_handler(
-    port_name: str,
-    *,
-    baud_rate: int,
-    latency_timer_ms: float,
-    serial_object: Any = None,
-) -> SerialPortHandler:
-    """An open SDK port handler on ``port_name`` (or on ``serial_object`` if given).
-
-    Raises:
-        BusOpenError: the port cannot be opened, or not at ``baud_rate``.
-    """
-    handler = SerialPortHandler(
-        serial_object if serial_object is not None else port_name,
-        latency_timer_ms=latency_timer_ms,
-    )
-    if not handler.setBaudRate(baud_rate):
-        raise BusOpenError(f"serial port {port_name!r} cannot run at {baud_rate} bps")
-    return handler
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -304,12 +185,16 @@ class DynamixelBus(BusBase):
         self._ids = [int(slot.device_id) for slot in self._slots]
         self._modes = [str(slot.mode) for slot in self._slots]
         self._info: list[ServoInfo] = []
+        # Per-slot state as plain lists (see cycle: the cycle works on lists).
         self._fault = [""] * n
-        self._stopped = np.zeros(n, dtype=bool)
-        self._last_position_rad = np.zeros(n)
-        self._goal_rad_s = np.zeros(n)
-        self._misses = np.zeros(n, dtype=np.int64)
-        self._stall_since_s = np.full(n, np.nan)
+        self._stopped = [False] * n
+        self._last_position_rad = [0.0] * n
+        self._goal_rad_s = [0.0] * n
+        self._misses = [0] * n
+        # Which slots are still asked (one byte each), recomputed when a miss count
+        # reaches the limit or a re-arm resets it (None: to recompute).
+        self._asked: bytes | None = None
+        self._stall_since_s = [math.nan] * n
         self._stall_watch = False
         self._last_write_s: float | None = None
         self._fast = False
@@ -321,8 +206,8 @@ class DynamixelBus(BusBase):
         """Times the driver waited out late replies after an incomplete read."""
         self._late_replies_possible = False
         # Per-cycle packets, built once per set of servos (see _goal_packets, _read_plan).
-        self._write_plans: dict[bytes, list[_SyncWritePlan]] = {}
-        self._read_plans: dict[bytes, _ReadPlan] = {}
+        self._write_plans: dict[bytes, list[SyncWritePlan]] = {}
+        self._read_plans: dict[bytes, ReadPlan] = {}
 
     # -- DeviceBus ----------------------------------------------------------------------
 
@@ -390,58 +275,21 @@ class DynamixelBus(BusBase):
         self._scale_arrays()
 
     def _scale_arrays(self) -> None:
-        """Per-slot unit conversions and goal limits, so cycles convert whole arrays."""
+        """Per-slot unit conversions and goal limits (:class:`.cycle.ServoUnits`)."""
         infos = self._info
-        models = [info.model for info in infos]
-        self._velocity_rad_s_per_unit = np.array([m.velocity_rad_s_per_unit for m in models])
-        self._position_rad_per_tick = np.array([m.position_rad_per_tick for m in models])
-        self._effort_n_m_per_unit = np.array(
-            [
-                m.current_a_per_unit * m.torque_n_m_per_a
-                if m.current_a_per_unit is not None
-                else (m.load_fraction_per_unit or 0.0) * m.stall_torque_n_m
-                for m in models
-            ]
-        )
-        # Current goals are in current units: N·m → A → units (0 where the model has none).
-        self._current_units_per_n_m = np.array(
-            [
-                1.0 / (m.torque_n_m_per_a * m.current_a_per_unit)
-                if m.current_a_per_unit is not None
-                else 0.0
-                for m in models
-            ]
-        )
         modes = self._modes
-        low, high = [], []
+        limits: list[tuple[int, int]] = []
         for info, mode in zip(infos, modes, strict=True):
             if mode == "velocity":
-                low.append(-info.velocity_limit)
-                high.append(info.velocity_limit)
+                limits.append((-info.velocity_limit, info.velocity_limit))
             elif mode == "position":
-                low.append(info.min_position_ticks)
-                high.append(info.max_position_ticks)
+                limits.append((info.min_position_ticks, info.max_position_ticks))
             elif mode == "extended_position":
                 bound = info.model.extended_position_limit_ticks
-                low.append(-bound)
-                high.append(bound)
+                limits.append((-bound, bound))
             else:
-                low.append(-info.current_limit)
-                high.append(info.current_limit)
-        self._goal_low = np.array(low, dtype=np.float64)
-        self._goal_high = np.array(high, dtype=np.float64)
-        self._is_velocity = np.array([mode == "velocity" for mode in modes])
-        self._is_position = np.array([mode.endswith("position") for mode in modes])
-        self._is_current = np.array([mode == "current" for mode in modes])
-        self._goal_kind = np.array([MODE_GOAL_KIND[mode] for mode in modes], dtype=np.int8)
-        # Register units per SI unit of each slot's goal (velocity, position or torque).
-        self._units_per_si = np.where(
-            self._is_velocity,
-            1.0 / self._velocity_rad_s_per_unit,
-            np.where(
-                self._is_position, 1.0 / self._position_rad_per_tick, self._current_units_per_n_m
-            ),
-        )
+                limits.append((-info.current_limit, info.current_limit))
+        self._units = ServoUnits([info.model for info in infos], modes, limits)
         self._goal_field = [
             info.model.fields[_MODE_GOAL_ITEM[mode]]
             for info, mode in zip(infos, modes, strict=True)
@@ -537,7 +385,7 @@ class DynamixelBus(BusBase):
                         "re-arm (reboot) it before activating"
                     )
                 self._enable(slot)
-        self._stopped[:] = False
+        self._stopped = [False] * self.n_slots
         self._last_write_s = now_s
 
     def _enable(self, slot: int) -> None:
@@ -589,45 +437,60 @@ class DynamixelBus(BusBase):
             raise self._lost_error("port closed")
         try:
             with self._lock:
-                units, ok, errors = self._read_present()
+                present, ok, errors = self._read_present()
                 # An alert bit: read Hardware Error Status (in slot order).
-                for slot in np.flatnonzero(ok & ((errors & _ALERT_BIT) != 0)).tolist():
-                    if not self._fault[slot]:
+                fault = self._fault
+                for slot, error in enumerate(errors):
+                    if error & _ALERT_BIT and ok[slot] and not fault[slot]:
                         self._check_hardware_error(slot)
         except self.transport_errors as err:
             if not self.is_transport_error(err):
                 raise
             raise self._lost_error(err) from err
-        effort = units[:, 0] * self._effort_n_m_per_unit
-        velocity = units[:, 1] * self._velocity_rad_s_per_unit
-        position = units[:, 2] * self._position_rad_per_tick
-        self._last_position_rad[ok] = position[ok]
-        self._misses[ok] = 0
-        self._misses[~ok] += 1
+        current, velocity_units, position_units = present
+        units = self._units
+        # A slot that is not ok read 0 units: 0 in SI (never passed on as a value).
+        effort = [c * k for c, k in zip(current, units.effort_n_m_per_unit, strict=True)]
+        velocity = [
+            v * k for v, k in zip(velocity_units, units.velocity_rad_s_per_unit, strict=True)
+        ]
+        position = [p * k for p, k in zip(position_units, units.position_rad_per_tick, strict=True)]
+        last_position, misses = self._last_position_rad, self._misses
+        threshold = self._settings.missed_reads_to_fault
+        for slot, fresh in enumerate(ok):
+            if fresh:
+                last_position[slot] = position[slot]
+                misses[slot] = 0
+            else:
+                misses[slot] += 1
+                if misses[slot] == threshold:
+                    self._asked = None
         self._supervise_stalls(velocity, ok, now_s)
         return BusSample(
-            position_rad=position,
-            velocity_rad_s=velocity,
-            effort_n_m=effort,
-            ok=ok,
+            position_rad=np.array(position, dtype=np.float64),
+            velocity_rad_s=np.array(velocity, dtype=np.float64),
+            effort_n_m=np.array(effort, dtype=np.float64),
+            ok=np.array(ok, dtype=bool),
             fault=tuple(self._fault),
         )
 
-    def _read_plan(self) -> _ReadPlan:
+    def _read_plan(self) -> ReadPlan:
         """The read of the servos still asked (lock held).
 
         A servo that missed ``missed_reads_to_fault`` reads in a row is given up on until it
         is re-armed: asking it every cycle would cost a timeout (and a flush) per cycle.
         """
-        asked = self._misses < self._settings.missed_reads_to_fault
-        key = asked.tobytes()
+        key = self._asked
+        if key is None:
+            threshold = self._settings.missed_reads_to_fault
+            key = self._asked = bytes(misses < threshold for misses in self._misses)
         plan = self._read_plans.get(key)
         if plan is None:
-            slots = tuple(int(s) for s in np.flatnonzero(asked))
+            slots = tuple(slot for slot, asked in enumerate(key) if asked)
             ids = bytes(self._ids[slot] for slot in slots)
             fast = self._fast
             instruction = Instruction.FAST_SYNC_READ if fast else Instruction.SYNC_READ
-            plan = _ReadPlan(
+            plan = ReadPlan(
                 slots=slots,
                 index=np.asarray(slots, dtype=np.intp),
                 request=encode_instruction(
@@ -637,15 +500,19 @@ class DynamixelBus(BusBase):
                 else b"",
                 budget_ms=self._reply_budget_ms(slots, fast=fast),
                 ids=ids,
+                records=ReadPlan.records_struct(len(slots)),
             )
             self._read_plans[key] = plan
         return plan
 
-    def _read_present(self) -> tuple[FloatArray, np.ndarray, np.ndarray]:
+    def _read_present(
+        self,
+    ) -> tuple[tuple[Sequence[int], Sequence[int], Sequence[int]], list[bool], list[int]]:
         """Present current, velocity and position of every slot in register units (lock held).
 
-        Returns ``(units, ok, errors)``: an ``n × 3`` array (0 where ``ok`` is false: never
-        passed on as values), which slots answered, and each reply's error byte.
+        Returns ``((current, velocity, position), ok, errors)``: per slot the three register
+        values (0 where ``ok`` is false: never passed on as values), whether it answered,
+        and its reply's error byte.
         """
         n = self.n_slots
         plan = self._read_plan()
@@ -656,61 +523,80 @@ class DynamixelBus(BusBase):
             pass
         elif self._fast and not any(self._fault[s] for s in slots):
             packet = self._fast_read_packet(plan)
-            records = None if packet is None else _fast_records(packet, len(slots))
-            if records is not None and records["id"].tobytes() == plan.ids:
-                # The usual cycle: every servo answered, in request order. Decoded as whole
-                # arrays straight from the packet.
-                units = np.zeros((n, 3))
-                ok = np.zeros(n, dtype=bool)
-                errors = np.zeros(n, dtype=np.int64)
-                index = plan.index
-                units[index, 0] = records["current"]
-                units[index, 1] = records["velocity"]
-                units[index, 2] = records["position"]
-                ok[index] = True
-                errors[index] = records["error"]
-                return units, ok, errors
+            stream = (
+                None
+                if packet is None
+                else fast_records(packet.error, packet.parameters, len(slots))
+            )
+            if stream is not None:
+                values = plan.records.unpack(stream)
+                if bytes(values[1::6]) == plan.ids:
+                    # The usual cycle: every servo answered, in request order, decoded in
+                    # one unpack straight from the packet.
+                    return self._scatter(slots, values)
             if packet is None or not self._fast_entries(packet, slots, raw, error_bytes):
                 self.fast_read_fallbacks += 1
                 raw = [None] * n
                 self._sync_read(slots, raw, error_bytes)
         else:
             self._sync_read(slots, raw, error_bytes)
-        ok = np.fromiter((data is not None for data in raw), dtype=bool, count=n)
-        # Unpack every reply in C, then scale whole arrays (missing slots read as 0 here).
-        units = np.array(
-            [_PRESENT.unpack(data) if data is not None else _NO_READING for data in raw],
-            dtype=np.float64,
-        ).reshape(n, 3)
-        return units, ok, np.array(error_bytes, dtype=np.int64)
+        readings = [_PRESENT.unpack(data) if data is not None else _NO_READING for data in raw]
+        current, velocity, position = zip(*readings, strict=True) if readings else ((), (), ())
+        ok = [data is not None for data in raw]
+        return (current, velocity, position), ok, error_bytes
 
-    def _supervise_stalls(self, velocity_rad_s: FloatArray, ok: np.ndarray, now_s: float) -> None:
-        goal = self._goal_rad_s
-        magnitude = np.abs(goal)
-        lagging = (
-            ok
-            & ~self._stopped
-            & (magnitude >= _STALL_MIN_GOAL_RAD_S)
-            & (velocity_rad_s * np.sign(goal) < _STALL_FRACTION * magnitude)
-        )
-        since = self._stall_since_s
-        if not lagging.any():
+    def _scatter(
+        self, slots: tuple[int, ...], values: tuple[int, ...]
+    ) -> tuple[tuple[Sequence[int], Sequence[int], Sequence[int]], list[bool], list[int]]:
+        """A whole fast-read status (flat records of ``slots``) as per-slot readings."""
+        n = self.n_slots
+        if len(slots) == n:  # every servo asked: request order is slot order
+            return (values[2::6], values[3::6], values[4::6]), [True] * n, list(values[0::6])
+        current, velocity, position = [0] * n, [0] * n, [0] * n
+        ok = [False] * n
+        errors = [0] * n
+        for k, slot in enumerate(slots):
+            base = 6 * k
+            errors[slot] = values[base]
+            current[slot] = values[base + 2]
+            velocity[slot] = values[base + 3]
+            position[slot] = values[base + 4]
+            ok[slot] = True
+        return (current, velocity, position), ok, errors
+
+    def _supervise_stalls(self, velocity_rad_s: list[float], ok: list[bool], now_s: float) -> None:
+        goal, stopped, since = self._goal_rad_s, self._stopped, self._stall_since_s
+        lagging: list[int] = []
+        for slot, (fresh, g, v) in enumerate(zip(ok, goal, velocity_rad_s, strict=True)):
+            magnitude = abs(g)
+            if (
+                fresh
+                and not stopped[slot]
+                and magnitude >= _STALL_MIN_GOAL_RAD_S
+                and (v if g > 0 else -v) < _STALL_FRACTION * magnitude
+            ):
+                lagging.append(slot)
+        if not lagging:
             # The usual cycle: nothing lags, so only a running timer needs clearing.
             if self._stall_watch:
-                since[:] = np.nan
+                self._stall_since_s = [math.nan] * self.n_slots
                 self._stall_watch = False
             return
         self._stall_watch = True
-        since[~lagging] = np.nan
-        since[lagging & np.isnan(since)] = now_s
-        for slot in np.flatnonzero(lagging & (now_s - since >= STALL_TIME_S)):
-            if not self._fault[slot]:
+        lags = set(lagging)
+        for slot in range(self.n_slots):
+            if slot not in lags:
+                since[slot] = math.nan
+            elif math.isnan(since[slot]):
+                since[slot] = now_s
+        for slot in lagging:
+            if now_s - since[slot] >= STALL_TIME_S and not self._fault[slot]:
                 self._fault[slot] = (
                     f"stalled: turning at {velocity_rad_s[slot]:.2f} rad/s for "
                     f"{now_s - since[slot]:.2f} s against a goal of {goal[slot]:.2f} rad/s "
                     "(jammed or overloaded)"
                 )
-                self._stopped[slot] = True
+                stopped[slot] = True
 
     def _send(self, instruction: Instruction, parameters: bytes | bytearray) -> None:
         """Broadcast one instruction packet, built (and byte-stuffed) by our codec."""
@@ -805,7 +691,7 @@ class DynamixelBus(BusBase):
         latency_ms = float(self._port.latency_timer_ms)
         return reply_bytes * byte_ms + delay_us / 1000.0 + 2.0 * latency_ms + 2.0
 
-    def _fast_read_packet(self, plan: _ReadPlan) -> Packet | None:
+    def _fast_read_packet(self, plan: ReadPlan) -> Packet | None:
         """Send the plan's FAST_SYNC_READ; its combined status, or ``None`` (lock held)."""
         self._send_packet(plan.request)
         # One combined status; a missing servo leaves it short, and the parser never
@@ -870,9 +756,9 @@ class DynamixelBus(BusBase):
             raise self._lost_error(err) from err
         self._last_write_s = now_s
 
-    def _goal_plans(self) -> list[_SyncWritePlan]:
+    def _goal_plans(self) -> list[SyncWritePlan]:
         """The SYNC_WRITE plans of the servos that take goals now (stopped and faulted don't)."""
-        key = self._stopped.tobytes() + bytes(map(bool, self._fault))
+        key = bytes(self._stopped) + bytes(map(bool, self._fault))
         plans = self._write_plans.get(key)
         if plans is None:
             live = [s for s in range(self.n_slots) if not (self._stopped[s] or self._fault[s])]
@@ -881,13 +767,13 @@ class DynamixelBus(BusBase):
                 field = self._goal_field[slot]
                 groups.setdefault((field.address, field.size), []).append(slot)
             plans = [
-                _SyncWritePlan.build(self._ids, slots, address, size)
+                SyncWritePlan(self._ids, slots, address, size)
                 for (address, size), slots in groups.items()
             ]
             self._write_plans[key] = plans
         return plans
 
-    def _sync_write_goals(self, slots: Sequence[int], units: FloatArray) -> None:
+    def _sync_write_goals(self, slots: Sequence[int], units: Sequence[int]) -> None:
         """One SYNC_WRITE per goal register among ``slots`` (lock held)."""
         groups: dict[tuple[int, int], bytearray] = {}
         for slot in slots:
@@ -899,21 +785,18 @@ class DynamixelBus(BusBase):
         for (address, size), params in groups.items():
             self._send(Instruction.SYNC_WRITE, _SYNC_HEADER.pack(address, size) + params)
 
-    def _goal_array(self, kind: Int8Array, goal: FloatArray) -> FloatArray:
+    def _goal_array(self, kind: Int8Array, goal: FloatArray) -> list[int]:
         """Goals in SI at the shaft → register values, clamped to each servo's limits.
 
         A goal whose kind is not the one its servo's mode takes, or that is not finite, is
         the stop goal: zero velocity or current, or the last measured position.
         """
-        take = (kind == self._goal_kind) & np.isfinite(goal)
-        target = np.where(take, goal, 0.0)
-        target = np.where(self._is_position & ~take, self._last_position_rad, target)
-        units: FloatArray = np.clip(
-            np.rint(target * self._units_per_si), self._goal_low, self._goal_high
-        )
-        velocity = self._is_velocity
-        self._goal_rad_s[velocity] = units[velocity] * self._velocity_rad_s_per_unit[velocity]
-        return units
+        units = self._units
+        values = units.goal_units(kind, goal, self._last_position_rad)
+        goal_rad_s = self._goal_rad_s
+        for slot, scale in units.velocity_slots:
+            goal_rad_s[slot] = values[slot] * scale
+        return values
 
     def _field_of(self, item: Item) -> Any:
         for info in self._info:
@@ -962,8 +845,9 @@ class DynamixelBus(BusBase):
                     self._zero_goals(chosen)
         except Exception:  # stopping must never raise: the device watchdog backs it up
             self.failed_stops += 1
-        self._stopped[chosen] = True
-        self._goal_rad_s[chosen] = 0.0
+        for slot in chosen:
+            self._stopped[slot] = True
+            self._goal_rad_s[slot] = 0.0
 
     def _zero_goals(self, slots: Sequence[int]) -> None:
         stop = np.full(self.n_slots, GoalKind.STOP, dtype=np.int8)
@@ -1014,8 +898,9 @@ class DynamixelBus(BusBase):
                 self._enable(slot)
                 self._stopped[slot] = False
                 self._goal_rad_s[slot] = 0.0
-                self._stall_since_s[slot] = np.nan
+                self._stall_since_s[slot] = math.nan
                 self._misses[slot] = 0
+                self._asked = None
 
     def _release(self) -> None:
         """Close the port (an emulated serial object is closed too)."""

@@ -458,8 +458,12 @@ _COMMON_RANGES: Final[dict[Item, tuple[int, int]]] = {
 
 _ALL_MODES: Final = frozenset(OperatingMode)
 _NO_CURRENT_MODES: Final = frozenset(
-    {OperatingMode.VELOCITY, OperatingMode.POSITION, OperatingMode.EXTENDED_POSITION,
-     OperatingMode.PWM}
+    {
+        OperatingMode.VELOCITY,
+        OperatingMode.POSITION,
+        OperatingMode.EXTENDED_POSITION,
+        OperatingMode.PWM,
+    }
 )
 
 
@@ -659,8 +663,16 @@ MODELS: Final[Mapping[int, ModelInfo]] = MappingProxyType(
 
 BAUD_RATES: Final[Mapping[int, int]] = MappingProxyType(
     # Baud Rate (8) index → bits per second (e-manual, X series; X330 stops at index 6).
-    {0: 9_600, 1: 57_600, 2: 115_200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
-     6: 4_000_000, 7: 4_500_000}
+    {
+        0: 9_600,
+        1: 57_600,
+        2: 115_200,
+        3: 1_000_000,
+        4: 2_000_000,
+        5: 3_000_000,
+        6: 4_000_000,
+        7: 4_500_000,
+    }
 )
 """Baud Rate (8) register value → bits per second."""
 

@@ -40,7 +40,7 @@ import serial
 
 from herdsman.drivers.errors import BusOpenError
 
-__all__ = ["SDK_LATENCY_TIMER_MS", "SerialLike", "SerialPortHandler"]
+__all__ = ["SDK_LATENCY_TIMER_MS", "SerialLike", "SerialPortHandler", "open_port_handler"]
 
 SDK_LATENCY_TIMER_MS = 16.0
 """dynamixel-sdk's default USB latency allowance (``port_handler.LATENCY_TIMER``)."""
@@ -181,3 +181,24 @@ class SerialPortHandler(dynamixel_sdk.PortHandler):  # type: ignore[misc]
     ) -> None:
         if self.is_open:
             self.closePort()
+
+
+def open_port_handler(
+    port_name: str,
+    *,
+    baud_rate: int,
+    latency_timer_ms: float,
+    serial_object: Any = None,
+) -> SerialPortHandler:
+    """An open SDK port handler on ``port_name`` (or on ``serial_object`` if given).
+
+    Raises:
+        BusOpenError: the port cannot be opened, or not at ``baud_rate``.
+    """
+    handler = SerialPortHandler(
+        serial_object if serial_object is not None else port_name,
+        latency_timer_ms=latency_timer_ms,
+    )
+    if not handler.setBaudRate(baud_rate):
+        raise BusOpenError(f"serial port {port_name!r} cannot run at {baud_rate} bps")
+    return handler

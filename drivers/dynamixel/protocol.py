@@ -146,6 +146,8 @@ def _make_crc_table() -> tuple[int, ...]:
 
 
 _CRC_TABLE: Final = _make_crc_table()
+_STATUS: Final = int(Instruction.STATUS)
+_INSTRUCTIONS: Final[dict[int, Instruction]] = {int(i): i for i in Instruction}
 
 
 def _make_crc_table_16(table: tuple[int, ...]) -> tuple[int, ...]:
@@ -174,14 +176,14 @@ def crc16(data: bytes | bytearray | memoryview, crc: int = 0) -> int:
     Returns:
         The 16-bit CRC; the packet carries it little-endian.
     """
-    view = bytes(data)
-    pairs = len(view) // 2
+    size = len(data)
+    pairs = size // 2
     if pairs:
         table16 = _CRC_TABLE_16
-        for word in struct.unpack_from(f">{pairs}H", view):
+        for word in struct.unpack_from(f">{pairs}H", data):
             crc = table16[crc ^ word]
-    if len(view) % 2:
-        crc = ((crc << 8) ^ _CRC_TABLE[((crc >> 8) ^ view[-1]) & 0xFF]) & 0xFFFF
+    if size % 2:
+        crc = ((crc << 8) ^ _CRC_TABLE[((crc >> 8) ^ data[size - 1]) & 0xFF]) & 0xFFFF
     return crc
 
 
@@ -307,7 +309,7 @@ class Packet:
     @property
     def is_status(self) -> bool:
         """Whether this is a status (reply) packet."""
-        return self.instruction == Instruction.STATUS
+        return self.instruction == _STATUS
 
     @property
     def is_fast_read_status(self) -> bool:
@@ -386,7 +388,7 @@ class PacketParser:
             device_id = buffer[4]
             length = buffer[5] | (buffer[6] << 8)
             instruction = buffer[7]
-            minimum = _MIN_STATUS_LENGTH if instruction == Instruction.STATUS else 3
+            minimum = _MIN_STATUS_LENGTH if instruction == _STATUS else 3
             if (
                 device_id > MAX_DEVICE_ID and device_id != BROADCAST_ID
             ) or not minimum <= length <= self.max_length:
@@ -411,7 +413,7 @@ class PacketParser:
     @staticmethod
     def _decode(device_id: int, body: bytes) -> Packet:
         instruction = body[0]
-        if instruction == Instruction.STATUS:
+        if instruction == _STATUS:
             if device_id != BROADCAST_ID:
                 body = unstuff(body)
             return Packet(device_id, _known(instruction), body[2:], body[1])
@@ -420,10 +422,7 @@ class PacketParser:
 
 
 def _known(instruction: int) -> int:
-    try:
-        return Instruction(instruction)
-    except ValueError:
-        return instruction
+    return _INSTRUCTIONS.get(instruction, instruction)
 
 
 # --- instruction parameter layouts -------------------------------------------------------
@@ -533,9 +532,7 @@ def parse_sync_write_parameters(parameters: bytes) -> tuple[int, int, dict[int, 
     records = parameters[4:]
     if length == 0 or len(records) % (length + 1):
         raise ValueError(f"SYNC_WRITE records of {length} bytes do not fit {len(records)} bytes")
-    data = {
-        records[i]: records[i + 1 : i + 1 + length] for i in range(0, len(records), length + 1)
-    }
+    data = {records[i]: records[i + 1 : i + 1 + length] for i in range(0, len(records), length + 1)}
     return address, length, data
 
 
