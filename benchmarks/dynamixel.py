@@ -13,13 +13,22 @@ Printed per case (JSON lines):
 
 * ``wire_limit_hz``: the cycle rate the bytes and return delays allow, computed from the
   protocol for exactly the packets the driver sends (no USB latency, as in buses.md);
-* ``achieved_hz``: cycles per second measured (wall clock, everything included: the
-  driver, dynamixel-sdk, the wait for the wire, and the emulator's own CPU time, which a
-  real bus does not cost — so this is conservative);
-* ``fraction_of_wire_limit``: achieved / limit (target ≥ 0.9);
-* ``achieved_hz_without_emulator``: the same with the emulator's CPU time subtracted; it
-  can read above the limit, because the emulator partly computes while the previous
-  packet is still on the (modelled) wire;
+* ``achieved_hz``: cycles per second the driver reaches (wall clock, everything included)
+  against a *replaying bus in another process* behind a pseudo-terminal
+  (:mod:`bus_dynamixel_replay`): the emulator's replies recorded once, answered at wire
+  time (request bytes, return delays, reply bytes at the baud rate) and nothing else, so
+  the rate is bounded by the wire, the pseudo-terminal and the driver, not by an emulator;
+  ``fraction_of_wire_limit``: achieved / limit (target ≥ 0.9); ``incomplete_reads``: reads
+  of the measured cycles whose reply came too late (the other process not scheduled in
+  time on a loaded machine; their time stays in the rate);
+* ``achieved_hz_emulator_process``: the same against the emulated servos served in another
+  process (:class:`~herdsman.sim_backend.devices.dynamixel.process.EmulatorProcess`, wire
+  time on): bounded too by the emulator's own time per request (its servo physics and
+  reply in Python), which is longer than the wire time at 4 Mbit/s;
+* ``achieved_hz_emulator_in_process``: the same with the emulated servos in this process
+  (an in-process serial port in wire-time mode): the emulator's CPU time is in the cycle;
+  ``achieved_hz_without_emulator``: that with the emulator's CPU time subtracted (it can
+  read above the limit: the emulator partly computes while a packet is on the wire);
 * ``driver_cpu_us``: the driver's time per cycle (median) against a *replaying* port: each
   request is answered at once with the bytes the emulator gave for that request (recorded
   in a warm-up), so no emulator work is in it at all, only the driver, dynamixel-sdk's
@@ -34,7 +43,7 @@ Printed per case (JSON lines):
   costs nothing beyond moving the bytes);
 * ``table_hz``: the figure of the table in buses.md (4-byte reads, SYNC_READ), for scale.
 
-Run: ``python benchmarks/dynamixel.py [--cycles 400] [--plain-sync-read]``
+Run: ``python benchmarks/dynamixel.py [--cycles 400] [--sizes 6 12 24] [--plain-sync-read]``
 """
 
 from __future__ import annotations
@@ -61,6 +70,7 @@ from herdsman.drivers.dynamixel.bus import DynamixelBus
 from herdsman.drivers.dynamixel.control_table import model_by_name
 from herdsman.drivers.hardware_plant import SlotSpec
 from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.process import EmulatorProcess
 from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
@@ -99,6 +109,31 @@ def wire_time_s(n: int, baud: int, rdt_us: float, *, fast: bool) -> float:
     return (write + request + reply) * 10.0 / baud + delays * rdt_us * 1e-6
 
 
+def _config(n: int, baud: int, port: str, *, fast: bool) -> tuple[BusConfig, list[SlotSpec]]:
+    config = BusConfig(
+        name="bench",
+        protocol="dynamixel",
+        port=port,
+        baud_rate=baud,
+        latency_timer_ms=1.0,
+        fast_sync_read=fast,
+    )
+    slots = [
+        SlotSpec(device_id=i + 1, mode="velocity", model=None, min_firmware=None, label=f"id {i}")
+        for i in range(n)
+    ]
+    return config, slots
+
+
+def _chain(n: int, baud: int, rdt_us: float) -> ServoChain:
+    model = model_by_name("XM430-W350")
+    servos = [
+        EmulatedServo(i + 1, model, baud_rate_bps=baud, return_delay_time_s=rdt_us * 1e-6)
+        for i in range(n)
+    ]
+    return ServoChain(servos)
+
+
 def _bus(
     n: int,
     baud: int,
@@ -110,12 +145,7 @@ def _bus(
 ) -> tuple[Any, Any]:
     """The driver open and active on ``n`` emulated servos; the emulator's time is counted
     in the returned one-element list, on ``clock``."""
-    model = model_by_name("XM430-W350")
-    servos = [
-        EmulatedServo(i + 1, model, baud_rate_bps=baud, return_delay_time_s=rdt_us * 1e-6)
-        for i in range(n)
-    ]
-    chain = ServoChain(servos)
+    chain = _chain(n, baud, rdt_us)
     serial = InProcessSerial(chain, baudrate=baud, wire_time=wire_time)
     emulator_s = [0.0]
     respond = chain.respond
@@ -140,18 +170,7 @@ def _bus(
             emulator_s[0] += clock() - start
 
     chain.advance = timed_advance  # type: ignore[method-assign]
-    config = BusConfig(
-        name="bench",
-        protocol="dynamixel",
-        port="emulated://bench",
-        baud_rate=baud,
-        latency_timer_ms=1.0,
-        fast_sync_read=fast,
-    )
-    slots = [
-        SlotSpec(device_id=i + 1, mode="velocity", model=None, min_firmware=None, label=f"id {i}")
-        for i in range(n)
-    ]
+    config, slots = _config(n, baud, "emulated://bench", fast=fast)
     bus = DynamixelBus(config, slots, settings=HardwareConfig(watchdog_s=0.0), port=serial)
     bus.open()
     bus.activate(0.0)
@@ -287,6 +306,91 @@ def _replayed_cycle_s(
     return statistics.median(samples), statistics.median(floor)
 
 
+def _cycles_s(bus: Any, n: int, cycles: int) -> tuple[float, int]:
+    """Wall-clock seconds per cycle (write + read) after a warm-up, and the incomplete reads.
+
+    Against another process a reply can come too late for its read on a loaded machine
+    (the other process not scheduled within the reply budget): such a cycle is counted,
+    and its time (the wait, the late reply flushed) stays in the rate.
+    """
+    kind = np.full(n, GoalKind.VELOCITY, dtype=np.int8)
+    goal = np.linspace(-2.0, 2.0, n)
+    for _ in range(20):
+        bus.write(kind, goal, 0.0)
+        bus.read(0.0)
+    incomplete = 0
+    start = time.perf_counter()
+    for _ in range(cycles):
+        bus.write(kind, goal, 0.0)
+        if not bus.read(0.0).ok.all():
+            incomplete += 1
+    return (time.perf_counter() - start) / cycles, incomplete
+
+
+def _driver_on(port: str, n: int, baud: int, *, fast: bool) -> Any:
+    config, slots = _config(n, baud, port, fast=fast)
+    bus = DynamixelBus(config, slots, settings=HardwareConfig(watchdog_s=0.0))
+    try:
+        bus.open()
+        bus.activate(0.0)
+    except BaseException:
+        bus.close()
+        raise
+    return bus
+
+
+def _replayed_process_cycle_s(
+    n: int, baud: int, rdt_us: float, *, fast: bool, cycles: int
+) -> tuple[float, int]:
+    """Wall seconds per cycle against the replaying bus in another process (see the doc)."""
+    from bus_dynamixel_replay import ReplayProcess
+
+    # Record every request of a whole session (open, activation, cycles) and the
+    # emulator's reply to it; the driver sends the same requests to the replayer.
+    chain = _chain(n, baud, rdt_us)
+    table: dict[bytes, Any] = {}
+    respond = chain.respond
+
+    def recording(request: bytes, **kwargs: Any) -> Any:
+        chunks = respond(request, **kwargs)
+        table[bytes(request)] = list(chunks)
+        return chunks
+
+    chain.respond = recording  # type: ignore[method-assign]
+    config, slots = _config(n, baud, "emulated://record", fast=fast)
+    serial = InProcessSerial(chain, baudrate=baud, wire_time=False)
+    recorder = DynamixelBus(config, slots, settings=HardwareConfig(watchdog_s=0.0), port=serial)
+    recorder.open()
+    recorder.activate(0.0)
+    _cycles_s(recorder, n, 5)
+    recorder.close()
+    with ReplayProcess(table) as path:
+        bus = _driver_on(path, n, baud, fast=fast)
+        try:
+            return _cycles_s(bus, n, cycles)
+        finally:
+            bus.close()
+
+
+def _emulator_process_cycle_s(
+    n: int, baud: int, rdt_us: float, *, fast: bool, cycles: int
+) -> tuple[float, int]:
+    """Wall seconds per cycle against the emulated servos served in another process."""
+    with EmulatorProcess(
+        ids=range(1, n + 1),
+        transport="pty",
+        baud_rate=baud,
+        wire_time=True,
+        return_delay_us=rdt_us,
+    ) as emulator:
+        assert emulator.url is not None
+        bus = _driver_on(emulator.url, n, baud, fast=fast)
+        try:
+            return _cycles_s(bus, n, cycles)
+        finally:
+            bus.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cycles", type=int, default=400)
@@ -297,6 +401,12 @@ def main() -> None:
     print(json.dumps({"machine": describe_machine()}))
     for n in args.sizes:
         for baud, rdt_us in CASES:
+            replayed_s, replayed_incomplete = _replayed_process_cycle_s(
+                n, baud, rdt_us, fast=fast, cycles=args.cycles
+            )
+            served_s, served_incomplete = _emulator_process_cycle_s(
+                n, baud, rdt_us, fast=fast, cycles=args.cycles
+            )
             bus, emulator_s = _bus(n, baud, rdt_us, wire_time=True, fast=fast)
             cycle_s, cycle_without_emulator_s = _measure(bus, emulator_s, n, args.cycles)
             used_fast = bus.uses_fast_sync_read
@@ -317,8 +427,13 @@ def main() -> None:
                         "return_delay_us": rdt_us,
                         "read": "fast_sync_read" if used_fast else "sync_read",
                         "wire_limit_hz": round(1.0 / wire_s, 1),
-                        "achieved_hz": round(1.0 / cycle_s, 1),
-                        "fraction_of_wire_limit": round(wire_s / cycle_s, 3),
+                        "achieved_hz": round(1.0 / replayed_s, 1),
+                        "fraction_of_wire_limit": round(wire_s / replayed_s, 3),
+                        "incomplete_reads": replayed_incomplete,
+                        "achieved_hz_emulator_process": round(1.0 / served_s, 1),
+                        "fraction_of_wire_limit_emulator_process": round(wire_s / served_s, 3),
+                        "incomplete_reads_emulator_process": served_incomplete,
+                        "achieved_hz_emulator_in_process": round(1.0 / cycle_s, 1),
                         "achieved_hz_without_emulator": round(1.0 / cycle_without_emulator_s, 1),
                         "driver_cpu_us": round(driver_s * 1e6, 1),
                         "driver_cpu_fraction_of_wire": round(driver_s / wire_s, 3),

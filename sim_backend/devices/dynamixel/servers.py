@@ -34,7 +34,7 @@ from typing import Final
 
 from herdsman.drivers.dynamixel.control_table import BAUD_RATES
 from herdsman.drivers.dynamixel.protocol import PacketParser
-from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain, wire_time_s
 from herdsman.sim_backend.devices.dynamixel.transports import schedule_replies, wait_until
 
 __all__ = ["PtyServer", "TcpServer", "serve_pty", "serve_tcp"]
@@ -77,6 +77,12 @@ class _Server:
         chunks = self.chain.respond(data, now_s=now_s, baud_rate=baud_rate, parser=parser)
         self.requests += 1
         if not chunks:
+            if self.wire_time:
+                # A request without a reply (a SYNC_WRITE) still holds the half-duplex line
+                # while it is sent: the next request's reply queues behind it.
+                self._line_free_s = max(received_s, self._line_free_s) + wire_time_s(
+                    len(data), baud_rate or 1_000_000
+                )
             return
         arrivals, free_s = schedule_replies(
             chunks,
