@@ -20,7 +20,10 @@ Printed per case (JSON lines):
   the rate is bounded by the wire, the pseudo-terminal and the driver, not by an emulator;
   ``fraction_of_wire_limit``: achieved / limit (target ≥ 0.9); ``incomplete_reads``: reads
   of the measured cycles whose reply came too late (the other process not scheduled in
-  time on a loaded machine; their time stays in the rate);
+  time on a loaded machine; their time stays in the rate); ``floor_hz``: the same run's
+  baseline, the same requests written and the same replies awaited through the same
+  ``PortHandler`` and pseudo-terminal with no driver (what the transport and the replaying
+  process allow), and ``fraction_of_floor``: achieved / floor;
 * ``achieved_hz_emulator_process``: the same against the emulated servos served in another
   process (:class:`~herdsman.sim_backend.devices.dynamixel.process.EmulatorProcess`, wire
   time on): bounded too by the emulator's own time per request (its servo physics and
@@ -71,7 +74,7 @@ from herdsman.drivers.dynamixel.control_table import model_by_name
 from herdsman.drivers.hardware_plant import SlotSpec
 from herdsman.sim_backend.devices.dynamixel.chain import ServoChain
 from herdsman.sim_backend.devices.dynamixel.process import EmulatorProcess
-from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo, MotorParameters
 from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
 READ_BYTES = 10  # Present Current 2 + Velocity 4 + Position 4
@@ -271,7 +274,13 @@ def _replayed_cycle_s(
         return write(data)
 
     replay.write = keep  # type: ignore[method-assign]
-    for _ in range(20):  # warm-up, recording the emulator's replies
+    # Warm-up, recording the emulator's replies. The emulated servos follow the wall
+    # clock: run until they have reached their goals (ten velocity lags), so that the
+    # replayed replies are a usual cycle's, with no servo lagging behind its goal.
+    settled_s = time.perf_counter() + 10 * MotorParameters().velocity_time_constant_s
+    warm = 0
+    while warm < 20 or time.perf_counter() < settled_s:
+        warm += 1
         bus.write(kind, goal, 0.0)
         if not bus.read(0.0).ok.all():
             raise RuntimeError("a servo did not answer during the benchmark")
@@ -341,19 +350,23 @@ def _driver_on(port: str, n: int, baud: int, *, fast: bool) -> Any:
 
 def _replayed_process_cycle_s(
     n: int, baud: int, rdt_us: float, *, fast: bool, cycles: int
-) -> tuple[float, int]:
-    """Wall seconds per cycle against the replaying bus in another process (see the doc)."""
+) -> tuple[float, int, float]:
+    """Against the replaying bus in another process (see the module doc): wall seconds
+    per cycle, incomplete reads, and the same run's floor (seconds per cycle of the same
+    requests and replies through the same port with no driver)."""
     from bus_dynamixel_replay import ReplayProcess
 
     # Record every request of a whole session (open, activation, cycles) and the
     # emulator's reply to it; the driver sends the same requests to the replayer.
     chain = _chain(n, baud, rdt_us)
     table: dict[bytes, Any] = {}
+    requests: list[bytes] = []
     respond = chain.respond
 
     def recording(request: bytes, **kwargs: Any) -> Any:
         chunks = respond(request, **kwargs)
         table[bytes(request)] = list(chunks)
+        requests.append(bytes(request))
         return chunks
 
     chain.respond = recording  # type: ignore[method-assign]
@@ -364,12 +377,34 @@ def _replayed_process_cycle_s(
     recorder.activate(0.0)
     _cycles_s(recorder, n, 5)
     recorder.close()
+    cycle = requests[-2:]  # the last cycle's SYNC_WRITE and read request
+    reply_bytes = sum(len(chunk.data) for request in cycle for chunk in table[request])
     with ReplayProcess(table) as path:
         bus = _driver_on(path, n, baud, fast=fast)
         try:
-            return _cycles_s(bus, n, cycles)
+            cycle_s, incomplete = _cycles_s(bus, n, cycles)
+            floor_s = _port_cycle_s(bus._port, cycle, reply_bytes, cycles)
         finally:
             bus.close()
+    return cycle_s, incomplete, floor_s
+
+
+def _port_cycle_s(port: Any, requests: list[bytes], reply_bytes: int, cycles: int) -> float:
+    """Wall seconds per cycle of ``requests`` and their replies through ``port``, no driver."""
+    start = time.perf_counter()
+    for _ in range(cycles):
+        for request in requests:
+            port.clearPort()
+            port.writePort(request)
+        port.setPacketTimeoutMillis(50.0)
+        got = 0
+        while got < reply_bytes:
+            available = port.getBytesAvailable()
+            if available:
+                got += len(port.readPort(available))
+            elif port.isPacketTimeout():
+                break
+    return (time.perf_counter() - start) / cycles
 
 
 def _emulator_process_cycle_s(
@@ -401,7 +436,7 @@ def main() -> None:
     print(json.dumps({"machine": describe_machine()}))
     for n in args.sizes:
         for baud, rdt_us in CASES:
-            replayed_s, replayed_incomplete = _replayed_process_cycle_s(
+            replayed_s, replayed_incomplete, port_floor_s = _replayed_process_cycle_s(
                 n, baud, rdt_us, fast=fast, cycles=args.cycles
             )
             served_s, served_incomplete = _emulator_process_cycle_s(
@@ -430,6 +465,8 @@ def main() -> None:
                         "achieved_hz": round(1.0 / replayed_s, 1),
                         "fraction_of_wire_limit": round(wire_s / replayed_s, 3),
                         "incomplete_reads": replayed_incomplete,
+                        "floor_hz": round(1.0 / port_floor_s, 1),
+                        "fraction_of_floor": round(port_floor_s / replayed_s, 3),
                         "achieved_hz_emulator_process": round(1.0 / served_s, 1),
                         "fraction_of_wire_limit_emulator_process": round(wire_s / served_s, 3),
                         "incomplete_reads_emulator_process": served_incomplete,

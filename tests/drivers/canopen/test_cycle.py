@@ -1,9 +1,11 @@
-"""The CANopen driver's cyclic path: RPDO payloads and goal conversion, frame by frame.
+"""The CANopen driver's cyclic path: RPDO payloads, goal conversion and TPDO decoding.
 
 The cycle rewrites one prebuilt frame per drive and converts goals in one Python loop; these
 tests pin both to the reference: ``PdoLayout.pack`` of the CiA 402 controlword and the
 target numpy computes (``clip(rint(goal × units per goal))``, the stop goal where the kind
-is wrong or the goal is not finite).
+is wrong or the goal is not finite). A cycle's TPDOs are decoded at once (one ``struct`` for
+the whole bus) when all are there and well formed, else drive by drive: both give each
+drive's ``PdoLayout.unpack``, and a missing or malformed TPDO is never a value.
 """
 
 from __future__ import annotations
@@ -134,3 +136,56 @@ def test_each_cycle_sends_the_reference_rpdo_of_every_drive(
         Command.SHUTDOWN if driver._settings.stop == "torque_off" else Command.QUICK_STOP
     )
     assert sent[COB.RPDO1 + 1] == driver._pdos.rpdo[0].pack((stop_word, 0))
+
+
+_word = st.integers(0, 0xFFFF)
+_int32 = st.integers(-(2**31), 2**31 - 1)
+_int16 = st.integers(-(2**15), 2**15 - 1)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    values=st.lists(st.tuples(_word, _int32, _int32, _int16), min_size=4, max_size=4),
+    broken=st.sets(st.integers(0, 7), max_size=3),
+    missing=st.sets(st.integers(0, 7), max_size=2),
+)
+def test_a_cycles_tpdos_decode_at_once_as_drive_by_drive_and_broken_ones_are_never_values(
+    opened: tuple[CanOpenBus, CanOpenEmulatedBus, can.BusABC],
+    values: list[tuple[int, int, int, int]],
+    broken: set[int],
+    missing: set[int],
+) -> None:
+    pdos = opened[0]._pdos
+    frames: list[bytes | None] = []
+    for slot, (word, position, velocity, torque) in enumerate(values):
+        first, second = pdos.tpdo_layouts[slot]
+        frames.append(first.pack((word, position)))
+        frames.append(second.pack((velocity, torque)))
+    for index in broken:
+        data = frames[index]
+        assert data is not None
+        frames[index] = data[:-1]  # a wrong length (DLC): another mapping, or corruption
+    for index in missing:
+        frames[index] = None
+    bad_before = pdos.bad_frames
+    ok, words, positions, velocities, torques = pdos.decode(frames, [True] * 4)
+    spoilt = {index // 2 for index in broken | missing}
+    for slot, (word, position, velocity, torque) in enumerate(values):
+        if slot in spoilt:
+            assert not ok[slot]
+            assert (words[slot], positions[slot], velocities[slot], torques[slot]) == (
+                None,
+                0,
+                0,
+                0,
+            )
+        else:
+            assert ok[slot]
+            assert (words[slot], positions[slot], velocities[slot], torques[slot]) == (
+                word,
+                position,
+                velocity,
+                torque,
+            )
+    only_broken = {index // 2 for index in broken} - {index // 2 for index in missing}
+    assert pdos.bad_frames - bad_before == len(only_broken)

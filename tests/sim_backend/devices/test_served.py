@@ -1,4 +1,7 @@
-"""The served emulator in its own process: pty with the SDK's own PortHandler, TCP, no leaks."""
+"""The served emulator in its own process: pty with the SDK's own PortHandler, TCP, no leaks.
+
+Also the served line's timing rule for a request that gets no reply.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +13,18 @@ import time
 import dynamixel_sdk as sdk
 import pytest
 
+from herdsman.drivers.dynamixel.control_table import model_by_name
 from herdsman.drivers.dynamixel.port import SerialPortHandler
+from herdsman.drivers.dynamixel.protocol import (
+    BROADCAST_ID,
+    Instruction,
+    encode_instruction,
+    sync_write_parameters,
+)
 from herdsman.sim_backend.devices.dynamixel import EmulatorProcess, EmulatorStartError
+from herdsman.sim_backend.devices.dynamixel.chain import ServoChain, wire_time_s
+from herdsman.sim_backend.devices.dynamixel.servers import PtyServer
+from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo
 
 OK = sdk.COMM_SUCCESS
 
@@ -115,3 +128,18 @@ def test_a_bad_command_line_is_reported() -> None:
     )
     assert done.returncode == 2
     assert "--ids or --servo" in done.stderr
+
+
+def test_a_request_without_a_reply_keeps_the_line_busy_for_its_wire_time() -> None:
+    # A SYNC_WRITE gets no reply, but it is on the half-duplex line while it is sent: the
+    # reply to the next request cannot start before it has gone.
+    model = model_by_name("XM430-W350")
+    chain = ServoChain([EmulatedServo(1, model), EmulatedServo(2, model)])
+    goals = sync_write_parameters(104, 4, {1: (100).to_bytes(4, "little"), 2: bytes(4)})
+    request = encode_instruction(BROADCAST_ID, Instruction.SYNC_WRITE, goals)
+    sent: list[bytes] = []
+    with PtyServer(chain, wire_time=True) as server:
+        before_s = time.perf_counter()
+        server._reply(request, sent.append, baud_rate=1_000_000)
+        assert not sent
+        assert server._line_free_s >= before_s + wire_time_s(len(request), 1_000_000)
