@@ -11,8 +11,11 @@ For 6, 12 and 24 axes per bus, one JSON line per family:
   RTU wire limit (11-bit characters and 3.5-character gaps);
 
 each with ``driver_cpu_per_cycle_s`` measured against that family's emulator in this
-process (the emulator's own handling taken out) and ``cpu_to_bus_time``, the issue's
-target being ≤ 0.10: the drivers must never be the bottleneck.
+process (the emulator's own handling taken out) and ``cpu_to_bus_time``, the target being
+≤ 0.10: the drivers must never be the bottleneck. The CAN families also give the same
+against a replaying python-can bus (no emulator, no virtual interface) and the same run's
+transport floor (python-can alone moving the same frames), see ``bus_replay``. Every line
+carries ``machine`` (CPU model and vector features, cores, versions).
 
 Run: ``python benchmarks/buses.py [--axes 6 12 24] [--cycles 200]``
 """
@@ -38,7 +41,7 @@ def main() -> None:
     parser.add_argument("--axes", type=int, nargs="+", default=[6, 12, 24])
     parser.add_argument("--cycles", type=int, default=200)
     args = parser.parse_args()
-    print(json.dumps({"machine": describe_machine()}), flush=True)
+    machine = describe_machine()
     for n in args.axes:
         for family, figures in (
             ("canopen", lambda n=n: bus_canopen.cycle_figures(n, cycles=args.cycles)),
@@ -46,7 +49,8 @@ def main() -> None:
             ("modbus_rtu", lambda n=n: bus_modbus.cycle_figures(n, cycles=args.cycles)),
         ):
             row = {"family": family, "axes": n, **figures()}
-            print(json.dumps({k: rounded(v) for k, v in row.items()}), flush=True)
+            rounded_row = {k: rounded(v) for k, v in row.items()}
+            print(json.dumps({**rounded_row, "machine": machine}), flush=True)
 
 
 if __name__ == "__main__":

@@ -44,7 +44,8 @@ Printed per case (JSON lines):
   the same replies read through the same ``PortHandler`` and replaying port, with no
   driver; ``driver_cpu_to_floor``: ``driver_cpu_us`` over it (1.0 would be a driver that
   costs nothing beyond moving the bytes);
-* ``table_hz``: the figure of the table in buses.md (4-byte reads, SYNC_READ), for scale.
+* ``table_hz``: the figure of the table in buses.md (4-byte reads, SYNC_READ), for scale;
+* ``machine``: CPU model and vector features, cores, versions.
 
 Run: ``python benchmarks/dynamixel.py [--cycles 400] [--sizes 6 12 24] [--plain-sync-read]``
 """
@@ -433,7 +434,7 @@ def main() -> None:
     parser.add_argument("--plain-sync-read", action="store_true")
     args = parser.parse_args()
     fast = not args.plain_sync_read
-    print(json.dumps({"machine": describe_machine()}))
+    machine = describe_machine()
     for n in args.sizes:
         for baud, rdt_us in CASES:
             replayed_s, replayed_incomplete, port_floor_s = _replayed_process_cycle_s(
@@ -481,6 +482,7 @@ def main() -> None:
                         "transport_floor_us": round(floor_s * 1e6, 1),
                         "driver_cpu_to_floor": round(driver_s / floor_s, 2),
                         "table_hz": TABLE_HZ.get((n, baud, rdt_us)),
+                        "machine": machine,
                     }
                 ),
                 flush=True,
