@@ -121,6 +121,9 @@ def _config(n: int, baud: int, port: str, *, fast: bool) -> tuple[BusConfig, lis
         baud_rate=baud,
         latency_timer_ms=1.0,
         fast_sync_read=fast,
+        # Against another process on a loaded machine a configuration reply can miss its
+        # few-millisecond budget; the cycle's reads are never retried (the rate counts them).
+        retries=5,
     )
     slots = [
         SlotSpec(device_id=i + 1, mode="velocity", model=None, min_firmware=None, label=f"id {i}")
