@@ -32,11 +32,12 @@ Printed per case (JSON lines):
   (an in-process serial port in wire-time mode): the emulator's CPU time is in the cycle;
   ``achieved_hz_without_emulator``: that with the emulator's CPU time subtracted (it can
   read above the limit: the emulator partly computes while a packet is on the wire);
-* ``driver_cpu_us``: the driver's time per cycle (median) against a *replaying* port: each
-  request is answered at once with the bytes the emulator gave for that request (recorded
-  in a warm-up), so no emulator work is in it at all, only the driver, dynamixel-sdk's
-  ``PortHandler`` and a port that hands bytes over; ``driver_cpu_fraction_of_wire``: that
-  over the cycle's wire time (target ≤ 0.10);
+* ``driver_cpu_us``: the driver's CPU per cycle (least of three block medians) against a
+  *replaying* port: each request is answered at once with the bytes the emulator gave for
+  that request (recorded in a warm-up long enough for the servos to reach their goals),
+  so no emulator work is in it at all, only the driver, dynamixel-sdk's ``PortHandler``
+  and a port that hands bytes over; ``driver_cpu_fraction_of_wire``: that over the
+  cycle's wire time (target ≤ 0.10);
 * ``driver_cpu_us_emulator_subtracted``: the same cycle against the emulator with replies
   instant (wire time off), the emulator's own time (its time step and its answer) taken
   out, mean; the in-process port's bookkeeping stays in;
@@ -54,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -79,6 +81,7 @@ from herdsman.sim_backend.devices.dynamixel.servo import EmulatedServo, MotorPar
 from herdsman.sim_backend.devices.dynamixel.transports import InProcessSerial
 
 READ_BYTES = 10  # Present Current 2 + Velocity 4 + Position 4
+_BLOCKS = 3  # measured cycles run in blocks; the quietest block counts
 WRITE_BYTES = 4  # Goal Velocity
 CASES = [  # (baud rate, return delay time in µs): the three columns of the buses.md table
     (1_000_000, 500.0),
@@ -113,17 +116,16 @@ def wire_time_s(n: int, baud: int, rdt_us: float, *, fast: bool) -> float:
     return (write + request + reply) * 10.0 / baud + delays * rdt_us * 1e-6
 
 
-def _config(n: int, baud: int, port: str, *, fast: bool) -> tuple[BusConfig, list[SlotSpec]]:
+def _config(
+    n: int, baud: int, port: str, *, fast: bool, latency_timer_ms: float = 1.0
+) -> tuple[BusConfig, list[SlotSpec]]:
     config = BusConfig(
         name="bench",
         protocol="dynamixel",
         port=port,
         baud_rate=baud,
-        latency_timer_ms=1.0,
+        latency_timer_ms=latency_timer_ms,
         fast_sync_read=fast,
-        # Against another process on a loaded machine a configuration reply can miss its
-        # few-millisecond budget; the cycle's reads are never retried (the rate counts them).
-        retries=5,
     )
     slots = [
         SlotSpec(device_id=i + 1, mode="velocity", model=None, min_firmware=None, label=f"id {i}")
@@ -264,7 +266,8 @@ class ReplayingSerial:
 def _replayed_cycle_s(
     n: int, baud: int, rdt_us: float, *, fast: bool, cycles: int
 ) -> tuple[float, float]:
-    """(driver CPU seconds per cycle, transport floor per cycle), medians, replaying port."""
+    """(driver CPU seconds per cycle, transport floor per cycle), replaying port: the least
+    of three block medians each."""
     bus, _ = _bus(n, baud, rdt_us, wire_time=False, fast=fast)
     replay = ReplayingSerial(bus._port.ser)
     bus._port.ser = replay
@@ -316,11 +319,25 @@ def _replayed_cycle_s(
                 raise RuntimeError("the replaying port gave no reply")
         floor.append(clock() - start)
     bus.close()
-    return statistics.median(samples), statistics.median(floor)
+    return _least_block_median(samples), _least_block_median(floor)
+
+
+def _least_block_median(samples: list[float], blocks: int = 3) -> float:
+    """The least median over ``blocks`` consecutive blocks: the machine is shared, and the
+    quietest stretch is the closest to the code's own cost."""
+    size = max(1, len(samples) // blocks)
+    return min(
+        statistics.median(samples[start : start + size])
+        for start in range(0, size * blocks, size)
+        if samples[start : start + size]
+    )
 
 
 def _cycles_s(bus: Any, n: int, cycles: int) -> tuple[float, int]:
     """Wall-clock seconds per cycle (write + read) after a warm-up, and the incomplete reads.
+
+    The cycles run in three blocks; the figure is the fastest block's (the machine is
+    shared: the quietest stretch is the closest to what the setup allows).
 
     Against another process a reply can come too late for its read on a loaded machine
     (the other process not scheduled within the reply budget): such a cycle is counted,
@@ -332,16 +349,24 @@ def _cycles_s(bus: Any, n: int, cycles: int) -> tuple[float, int]:
         bus.write(kind, goal, 0.0)
         bus.read(0.0)
     incomplete = 0
-    start = time.perf_counter()
-    for _ in range(cycles):
-        bus.write(kind, goal, 0.0)
-        if not bus.read(0.0).ok.all():
-            incomplete += 1
-    return (time.perf_counter() - start) / cycles, incomplete
+    best_s = math.inf
+    per_block = max(1, cycles // _BLOCKS)
+    for _ in range(_BLOCKS):
+        start = time.perf_counter()
+        for _ in range(per_block):
+            bus.write(kind, goal, 0.0)
+            if not bus.read(0.0).ok.all():
+                incomplete += 1
+        best_s = min(best_s, (time.perf_counter() - start) / per_block)
+    return best_s, incomplete
 
 
 def _driver_on(port: str, n: int, baud: int, *, fast: bool) -> Any:
-    config, slots = _config(n, baud, port, fast=fast)
+    # Another process on a loaded machine may answer a few milliseconds late: a reply
+    # budget of 2 × 20 ms + 2 ms waits for it instead of timing out (a retried request's
+    # second reply, arriving late, would be taken for the next request's: Protocol 2.0
+    # has no sequence numbers). A late reply's wait stays in the measured rate.
+    config, slots = _config(n, baud, port, fast=fast, latency_timer_ms=20.0)
     bus = DynamixelBus(config, slots, settings=HardwareConfig(watchdog_s=0.0))
     try:
         bus.open()
@@ -394,21 +419,26 @@ def _replayed_process_cycle_s(
 
 
 def _port_cycle_s(port: Any, requests: list[bytes], reply_bytes: int, cycles: int) -> float:
-    """Wall seconds per cycle of ``requests`` and their replies through ``port``, no driver."""
-    start = time.perf_counter()
-    for _ in range(cycles):
-        for request in requests:
-            port.clearPort()
-            port.writePort(request)
-        port.setPacketTimeoutMillis(50.0)
-        got = 0
-        while got < reply_bytes:
-            available = port.getBytesAvailable()
-            if available:
-                got += len(port.readPort(available))
-            elif port.isPacketTimeout():
-                break
-    return (time.perf_counter() - start) / cycles
+    """Wall seconds per cycle of ``requests`` and their replies through ``port``, no driver
+    (the fastest of three blocks, as :func:`_cycles_s`)."""
+    best_s = math.inf
+    per_block = max(1, cycles // _BLOCKS)
+    for _ in range(_BLOCKS):
+        start = time.perf_counter()
+        for _ in range(per_block):
+            for request in requests:
+                port.clearPort()
+                port.writePort(request)
+            port.setPacketTimeoutMillis(50.0)
+            got = 0
+            while got < reply_bytes:
+                available = port.getBytesAvailable()
+                if available:
+                    got += len(port.readPort(available))
+                elif port.isPacketTimeout():
+                    break
+        best_s = min(best_s, (time.perf_counter() - start) / per_block)
+    return best_s
 
 
 def _emulator_process_cycle_s(
