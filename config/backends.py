@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any, Final
+from typing import Any, Final, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
-from herdsman.config._messages import located_messages
+from herdsman.config._messages import custom_error, describe, located_messages
 from herdsman.config._model import ConfigModel
 
 __all__ = [
+    "MAX_PARALLEL_MODELS",
     "TEAM_FILE_OPTIONS",
     "BackendOptions",
     "MujocoOptions",
@@ -32,6 +33,10 @@ __all__ = [
     "SimOptions",
     "options_problems",
 ]
+
+
+MAX_PARALLEL_MODELS: Final = 8
+"""Most MuJoCo models a ``mujoco`` group may be split into (``options.parallel_models``)."""
 
 
 class ScheduledFault(ConfigModel):
@@ -82,6 +87,25 @@ class MujocoOptions(BackendOptions):
     solver_iterations: int = Field(
         default=20, ge=1, description="most constraint-solver iterations per physics step"
     )
+    parallel_models: Literal["auto"] | int = Field(
+        default="auto",
+        description="how many MuJoCo models the group is split into, stepped side by side "
+        "on the machine's cores (robots that may touch always share one): 'auto' (two for "
+        "a group of about 10 hoppers or 2 bicyclists and more, else one), 1 (one model: "
+        f"every robot in one contact solver) or up to {MAX_PARALLEL_MODELS}",
+    )
+
+    @field_validator("parallel_models", mode="before")
+    @classmethod
+    def _parallel_models(cls, value: object) -> object:
+        # One message for both forms the key takes, rather than one per form.
+        if value == "auto" and isinstance(value, str):
+            return value
+        if type(value) is int and 1 <= value <= MAX_PARALLEL_MODELS:
+            return value
+        raise custom_error(
+            f"must be 'auto' or an integer from 1 to {MAX_PARALLEL_MODELS}; got {describe(value)}"
+        )
 
 
 TEAM_FILE_OPTIONS: Final[Mapping[str, type[BackendOptions]]] = {

@@ -1,10 +1,13 @@
 r"""Articulated rigid-body plant on MuJoCo: hoppers, bicyclists and wheeled robots in one model.
 
-Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`. The whole group is ONE MuJoCo
-model, generated at ``configure`` from the spec: every robot's character
+Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`. The group's MuJoCo model is
+generated at ``configure`` from the spec: every robot's character
 (:mod:`herdsman.sim_backend.characters`, chosen by ``robot.model``) writes an MJCF fragment, and
 :func:`herdsman.sim_backend.articulated_mjcf.group_mjcf` splices them with a ground plane into one
 document. No model is written by hand for any group size.
+
+A large group is simulated in several models stepped side by side, one per core (below,
+"Models side by side"); a small one, or any group with ``parallel_models = 1``, in one.
 
 Physics
 -------
@@ -34,7 +37,7 @@ Physics
   ground's contype/conaffinity bits, so feet, wheels and fallen bodies touch it as they
   touch the plane; a flat course builds exactly the model it built without terrain.
 * ``advance(until_s)`` runs whole physics steps, in as few ``mujoco.mj_step(model, data,
-  nstep=k)`` calls as possible (split only where a scheduled fault is due). Plant time is
+  nstep=k)`` calls per model as possible (split only where a scheduled fault is due). Plant time is
   set to ``until_s`` exactly; physics time is the last whole step at or before it (the
   step count is an integer, so neither drifts), so the state may be up to one step older
   than ``time_s`` when ``until_s`` is not a whole number of steps away.
@@ -78,7 +81,48 @@ robot that goes bad in a step is put back where it was before that step, at rest
 actuators off and its solver warm start cleared, and is faulted with the reason
 ``"physics unstable (non-finite or runaway state)"``. The other robots keep the result of
 the step. A single robot cannot be reset in a shared model (``mj_resetData`` resets the
-group), hence this repair.
+group), hence this repair. Each model of a group split into several has its own guard
+(:class:`~herdsman.sim_backend.articulated_section.ModelSection`).
+
+Models side by side
+-------------------
+
+One MuJoCo model steps on one core. A group whose physics is large enough
+(:data:`AUTO_SPLIT_MIN_WEIGHT`: about 10 hoppers or 2 bicyclists) is split, with the
+default ``parallel_models = "auto"``, into two models (``parallel_models = k``: into k,
+``1``: never), stepped at once on worker threads (MuJoCo's step runs without Python's
+global interpreter lock; :mod:`herdsman.sim_backend.articulated_threads`).
+
+* **Who shares a model.** Robots of different models share no contact solver and cannot
+  touch, so the group is cut only between robots that are apart: robots whose boxes
+  (their colliding geoms' bounding spheres, grown by :data:`PARTITION_MARGIN_M`) overlap,
+  and transitively those near them, always share a model; those clusters are ordered along
+  the group's long axis and cut into runs of about equal physics work
+  (:func:`~herdsman.sim_backend.articulated_section.partition_robots`).
+* **Keeping apart.** Before every ``advance`` the plant checks whether two robots of
+  different models may touch before it ends: their boxes, each grown by
+  :data:`SAFETY_MARGIN_M` plus the distance its fastest part (the root's speed plus its
+  rotation rate times its reach) covers in the advance, overlap. If so, the group is cut
+  anew and each model whose robots changed is compiled again, every robot carrying its
+  whole MuJoCo state across (:mod:`herdsman.sim_backend.articulated_transfer`: joints,
+  actuator states and controls, the solver's warm start), with its servos' gains and
+  held forces. Every :data:`BALANCE_PERIOD_S` of plant time the plant also cuts the
+  group anew if that makes the heaviest model at least :data:`BALANCE_GAIN` lighter (a
+  group that starts as one cluster splits once it spreads). All of this depends on the
+  state only: a seed gives the same run, on any number of cores (with one core the models
+  are stepped one after another).
+* **The same physics?** A robot's step in its own model is the step it has in a model
+  of the whole group when the solver treats the robots apart: the PGS solver on
+  constraint islands (hoppers, wheeled robots) gives the same trajectories to the bit.
+  Newton without islands (any group with closed loops: the bicyclists) solves the whole
+  model's constraints as one system with one convergence test, so a robot's result
+  depends on the others' to within the solver's tolerance: the trajectories of a split
+  group differ from those of one model at rounding level at first, then as a chaotic
+  system's do (``benchmarks/characters.py`` prints the drift of the group figures).
+* ``model``, ``data`` are those of a group in one model (a split group raises
+  :class:`~herdsman.controller.hal.SpecError`; :attr:`ArticulatedPlant.sections` gives
+  every model); names (``robot_prefix``), ``robot_physics_state``,
+  ``set_robot_physics_state``, ``apply_impulse`` and faults work the same either way.
 
 Cost per tick
 -------------
@@ -86,7 +130,12 @@ Cost per tick
 Reading the state, applying efforts, the stability and fall checks and the contact scan
 are compiled passes over MuJoCo's arrays (:mod:`herdsman.sim_backend._articulated_kernels`,
 numba), small beside the physics steps themselves. ``physics_wall_s`` counts the time
-spent inside MuJoCo's step.
+spent inside MuJoCo's step (for a split group, the wall time from the start to the end of
+the models' steps side by side, their guards' passes included).
+
+A split group does more of its per-tick work beside the physics: each model's thread
+reads its robots' state into the next ``read``'s arrays, scans its contacts and measures
+its robots' bounds for the next check, right after its last step of an ``advance``.
 
 Around each ``mj_step`` call the guard makes two compiled calls: before it, one pass that
 checks the state and copies it into a preallocated snapshot (two buffers, swapped after a
@@ -109,6 +158,8 @@ Options (``PlantSetup.options``: :class:`~herdsman.config.backends.MujocoOptions
   seeded Gaussian horizontal force of this standard deviation (N, per axis), held for the
   call: gusts and ground unevenness, for robustness runs.
 * ``solver_iterations`` (default 20): most constraint-solver iterations per step.
+* ``parallel_models`` (default ``"auto"``): how many models the group is split into
+  (above, "Models side by side"); ``1`` keeps every robot in one model.
 
 Unknown keys raise :class:`~herdsman.controller.hal.SpecError`. The setup's scheduled faults
 (``PlantSetup.scheduled_faults``) each fire at the first physics step at or after their
@@ -117,10 +168,11 @@ time, as the reduced-order plant's do.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from collections.abc import Mapping
-from typing import ClassVar, Final
+from collections.abc import Mapping, Sequence
+from typing import ClassVar, Final, NamedTuple
 
 import mujoco
 import numpy as np
@@ -143,48 +195,99 @@ from herdsman.sim_backend import _articulated_kernels as kernels
 from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
 from herdsman.sim_backend.articulated_model import (
     _STEP_TOLERANCE,
-    ModelLayout,
-    Snapshot,
     explicit_damping_is_accurate,
     physics_step_for,
-    rpy_from_quaternion,
 )
-from herdsman.sim_backend.articulated_transfer import (
-    RobotPhysicsState,
-    read_robot_state,
-    write_robot_state,
+from herdsman.sim_backend.articulated_section import (
+    BOUNDS_COLUMNS,
+    RUNAWAY_SPEED,
+    ModelSection,
+    heaviest_part,
+    partition_robots,
+    robot_weights,
 )
-from herdsman.sim_backend.characters.base import Character, load_character
+from herdsman.sim_backend.articulated_threads import run_side_by_side
+from herdsman.sim_backend.articulated_transfer import RobotPhysicsState
+from herdsman.sim_backend.characters.base import Character, CharacterFragment, load_character
 from herdsman.sim_backend.faults import (
     FaultingPlant,
     checked_robot_index,
     resolve_scheduled_faults,
 )
-from herdsman.sim_backend.terrain import height_grid, load_heights, start_heights_m
+from herdsman.sim_backend.terrain import HeightGrid, height_grid, load_heights, start_heights_m
 
-__all__ = ["RUNAWAY_SPEED", "UNSTABLE_REASON", "ArticulatedPlant"]
+__all__ = [
+    "AUTO_SPLIT_MIN_WEIGHT",
+    "BALANCE_GAIN",
+    "BALANCE_PERIOD_S",
+    "PARTITION_MARGIN_M",
+    "RUNAWAY_SPEED",
+    "SAFETY_MARGIN_M",
+    "UNSTABLE_REASON",
+    "ArticulatedPlant",
+    "SimulatedModel",
+]
 
-RUNAWAY_SPEED: Final = 1.0e3
-"""A joint or body faster than this (m/s or rad/s) is a simulation that has blown up."""
 UNSTABLE_REASON: Final = "physics unstable (non-finite or runaway state)"
+AUTO_SPLIT_MIN_WEIGHT: Final = 100.0
+"""Least physics work (degrees of freedom plus 5 per equality-constraint row, summed over
+the group: a hopper 10, a bicyclist 50) of a group that ``parallel_models = "auto"`` splits
+into two models. Below it the second thread's hand-over costs about what it saves."""
+SAFETY_MARGIN_M: Final = 0.1
+"""Distance by which each robot's box is grown, besides its motion, when the plant checks
+that robots of different models stay apart (room for the joints' own motion)."""
+PARTITION_MARGIN_M: Final = 0.25
+"""The same growth when the group is cut: wider than :data:`SAFETY_MARGIN_M`, so that a
+cut is not undone by the next check."""
+BALANCE_PERIOD_S: Final = 1.0
+"""Plant time between two looks at whether cutting the group anew balances it better."""
+BALANCE_GAIN: Final = 0.85
+"""A new cut is made when its heaviest model has at most this share of the weight of the
+heaviest model now."""
 
-_NO_ROBOTS: Final = np.zeros(0, dtype=np.intp)
 _NO_PAIRS: Final = np.zeros((0, 2), dtype=np.intp)
 _NO_KEYS: Final = np.zeros(0, dtype=np.int64)
-_EFFORT: Final = int(CommandMode.EFFORT)
-# What the stability guard's check after a step found (kernels.sound_and_falls).
-_CHECKED_UNSOUND: Final = 0
-_CHECKED_OK: Final = 1
-_CHECKED_FELL: Final = 2
+
+
+class SimulatedModel(NamedTuple):
+    """One of the MuJoCo models a group is simulated in (:attr:`ArticulatedPlant.sections`).
+
+    Attributes:
+        robots: (R,) spec indices of the robots it holds, ascending.
+        model: The compiled model.
+        data: Its data. Writing to it bypasses the safety filter.
+    """
+
+    robots: IntArray
+    model: mujoco.MjModel
+    data: mujoco.MjData
+
+
+def _advance_section(
+    section: ModelSection,
+    n_steps: int,
+    health: Int8Array,
+    cos_fall_tilt: float,
+    finish: bool,
+    root_out: FloatArray,
+    joint_out: FloatArray,
+    bounds_out: FloatArray,
+) -> bool:
+    """One model's part of an advance, on the thread that steps it; whether any fell."""
+    fell = section.step(n_steps, health, cos_fall_tilt)
+    if finish:
+        section.finish_advance(root_out, joint_out, bounds_out)
+    return fell
 
 
 class ArticulatedPlant(FaultingPlant):
-    """A group of articulated characters simulated in one MuJoCo model.
+    """A group of articulated characters simulated on MuJoCo, in one model or side by side.
 
     Backend ``"mujoco"`` of :func:`herdsman.controller.hal.create_plant`; the module docstring gives
-    the physics, the meaning of commands and state, the stability guard and the options.
-    ``configure`` builds the model (so it may take a moment for a large group) and puts
-    every robot at its start pose at time 0.
+    the physics, the meaning of commands and state, the stability guard, how a large group
+    is split into models stepped side by side, and the options. ``configure`` builds the
+    models (so it may take a moment for a large group) and puts every robot at its start
+    pose at time 0.
 
     Args:
         spec: Robots and joints; every robot's model needs a character in
@@ -206,6 +309,8 @@ class ArticulatedPlant(FaultingPlant):
         physics_step_s: The fixed physics step in use (s).
         physics_wall_s: Wall-clock time spent inside MuJoCo's step so far (s), to tell the
             physics' share of a run from the controllers'.
+        unstable_repairs: How many times the stability guard isolated a robot.
+        model_rebuilds: How many times a split group was cut anew (models compiled again).
 
     Example:
         >>> from herdsman.controller.hal import create_plant
@@ -243,47 +348,95 @@ class ArticulatedPlant(FaultingPlant):
                     f"robot {robot.name!r}: joints {names} do not match model {robot.model!r}, "
                     f"which needs {wanted}; build the spec with robot_models.build_spec"
                 )
-        self._prefixes = tuple(f"r{index}/" for index in range(spec.n_robots))
-        self._model: mujoco.MjModel | None = None
-        self._data: mujoco.MjData | None = None
-        self._layout: ModelLayout | None = None
         n = spec.n_robots
+        self._prefixes = tuple(f"r{index}/" for index in range(n))
+        self._sections: list[ModelSection] = []
+        self._section_of: IntArray = np.zeros(n, dtype=np.intp)
+        self._section_count = 1
+        self._fragments: list[CharacterFragment] = []
+        self._physics_options: PhysicsOptions | None = None
+        self._grid: HeightGrid | None = None
+        self._level_m = 0.0
+        # The solver options decided on the model of the whole group, given to every model.
+        self._model_options: tuple[int, int, int, int] | None = None
+        self._weights: FloatArray = np.ones(n)
         self._time_s = 0.0
         self._steps = 0
         self._next_fault = 0
         self._fault_steps = np.zeros(0, dtype=np.int64)
         self._contact_pairs = _NO_PAIRS
         self._contact_keys = np.zeros(0, dtype=np.int64)
+        self._disturbance_n: FloatArray = np.zeros((n, 2))
+        # A split group's threads read the next state and bounds after their last step;
+        # anything that changes the MuJoCo state from outside drops them.
+        self._prefetched: tuple[FloatArray, FloatArray] | None = None
+        self._bounds: FloatArray = np.zeros((n, BOUNDS_COLUMNS))
+        self._bounds_current = False
+        self._next_balance_s = BALANCE_PERIOD_S
         self.contact_events = 0
         self.unstable_repairs = 0
+        self.model_rebuilds = 0
         self.physics_wall_s = 0.0
         self._rng = np.random.default_rng(setup.seed)
-        self._last_good: Snapshot | None = None
-        # The buffer the next "before" snapshot is copied into (never ``_last_good``
-        # itself): the two are swapped after a sound step, so no step allocates.
-        self._spare: Snapshot | None = None
-        self._fallen: BoolArray = np.zeros(n, dtype=np.bool_)
         self._cos_fall_tilt = math.cos(self._options.fall_tilt_rad)
 
     # ---- access for inspection ----------------------------------------------------------
 
     @property
     def model(self) -> mujoco.MjModel:
-        """The compiled MuJoCo model (after ``configure``), for viewers and tests."""
+        """The compiled MuJoCo model (after ``configure``), for viewers and tests.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: the group is simulated in several models (see :attr:`sections`).
+        """
         self._require("model", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        assert self._model is not None
-        return self._model
+        return self._only_section("model").model
 
     @property
     def data(self) -> mujoco.MjData:
-        """The MuJoCo data (after ``configure``). Writing to it bypasses the safety filter."""
+        """The MuJoCo data (after ``configure``). Writing to it bypasses the safety filter.
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+            SpecError: the group is simulated in several models (see :attr:`sections`).
+        """
         self._require("data", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        assert self._data is not None
-        return self._data
+        return self._only_section("data").data
+
+    @property
+    def sections(self) -> tuple[SimulatedModel, ...]:
+        """Every MuJoCo model the group is simulated in now, with its robots (one or more).
+
+        A model and its robots change when a split group is cut anew (at an ``advance``).
+
+        Raises:
+            LifecycleError: the plant is not configured (or is shut down).
+        """
+        self._require("sections", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
+        self._state_changed()  # the caller may write to the data
+        return tuple(
+            SimulatedModel(section.robots.copy(), section.model, section.data)
+            for section in self._sections
+        )
 
     def robot_prefix(self, robot_index: int) -> str:
-        """Prefix of every MuJoCo name of robot ``robot_index`` (e.g. ``"r3/"``)."""
+        """Prefix of every MuJoCo name of robot ``robot_index`` (e.g. ``"r3/"``), in any model."""
         return self._prefixes[checked_robot_index(self.spec, robot_index)]
+
+    def _only_section(self, what: str) -> ModelSection:
+        if len(self._sections) != 1:
+            raise SpecError(
+                f"{what}: the group is simulated in {len(self._sections)} MuJoCo models side "
+                "by side; see sections, or give the backend parallel_models = 1"
+            )
+        self._state_changed()
+        return self._sections[0]
+
+    def _state_changed(self) -> None:
+        """The MuJoCo state may change from outside: the prefetched state and bounds go."""
+        self._prefetched = None
+        self._bounds_current = False
 
     # ---- lifecycle hooks ------------------------------------------------------------------
 
@@ -308,7 +461,7 @@ class ArticulatedPlant(FaultingPlant):
                 level_m = setup.terrain.level_height_m
             position[:, 2] = level_m
         robot_rngs = self._rng.spawn(n)
-        fragments = [
+        self._fragments = [
             self._characters[robot.model].fragment(
                 robot,
                 prefix=self._prefixes[index],
@@ -324,23 +477,94 @@ class ArticulatedPlant(FaultingPlant):
         explicit = all(
             getattr(character, "explicit_damping", False) for character in self._characters.values()
         )
+        self._physics_options = PhysicsOptions(
+            timestep_s=self.physics_step_s,
+            solver_iterations=options.solver_iterations,
+            explicit_damping=explicit,
+        )
+        self._grid, self._level_m = grid, level_m
+        self._model_options = None
+        everyone = np.arange(n, dtype=np.intp)
+        model = self._compile(everyone)
+        whole = ModelSection(spec, self._prefixes, everyone, model)
+        for fragment in self._fragments:
+            for name, speed in fragment.initial_qvel.items():
+                whole.data.qvel[self._dof_of(model, name)] = speed
+        self._sections = [whole]
+        self._section_of = np.zeros(n, dtype=np.intp)
+        self._time_s = 0.0
+        self._steps = 0
+        tolerance = _STEP_TOLERANCE * self.physics_step_s
+        self._fault_steps = np.array(
+            [
+                max(0, math.ceil((fault.at_s - tolerance) / self.physics_step_s))
+                for fault in self._scheduled_faults
+            ],
+            dtype=np.int64,
+        )
+        self._disturbance_n = np.zeros((n, 2))
+        self._state_changed()
+        self._disable_all()
+        mujoco.mj_forward(model, whole.data)
+        whole.take_snapshots()
+        self._weights = robot_weights(spec, whole.layout, model)
+        self._section_count = self._models_wanted()
+        self._next_balance_s = BALANCE_PERIOD_S
+        if self._section_count > 1:
+            whole.bounds_into(self._bounds)
+            self._bounds_current = True
+            parts = partition_robots(
+                self._bounds,
+                self._weights,
+                self._section_count,
+                horizon_s=0.0,
+                margin_m=PARTITION_MARGIN_M,
+            )
+            if len(parts) > 1:
+                self._rebuild(parts)
+        self._update_contacts()
+        self._fire_due_faults()
+        self._warm_kernels()
+
+    def _models_wanted(self) -> int:
+        """How many models the group is to be split into (the option, resolved)."""
+        wanted = self._options.parallel_models
+        if wanted == "auto":
+            return 2 if float(self._weights.sum()) >= AUTO_SPLIT_MIN_WEIGHT else 1
+        return min(int(wanted), self.spec.n_robots)
+
+    def _compile(self, robots: IntArray) -> mujoco.MjModel:
+        """The model of some of the group's robots, with the group's solver options.
+
+        The first model compiled after ``configure`` began (the whole group's) decides
+        those options; every later one gets the same.
+        """
+        assert self._physics_options is not None
         xml = group_mjcf(
-            fragments,
-            PhysicsOptions(
-                timestep_s=self.physics_step_s,
-                solver_iterations=options.solver_iterations,
-                explicit_damping=explicit,
-            ),
-            terrain=grid,
-            level_m=level_m,
+            [self._fragments[index] for index in robots.tolist()],
+            self._physics_options,
+            terrain=self._grid,
+            level_m=self._level_m,
         )
         try:
             model = mujoco.MjModel.from_xml_string(xml)
         except ValueError as err:
             raise SpecError(f"MuJoCo refused the group's model: {err}") from err
-        if grid is not None:
-            load_heights(model, grid)
-        if explicit and not explicit_damping_is_accurate(model):
+        if self._grid is not None:
+            load_heights(model, self._grid)
+        if self._model_options is None:
+            self._model_options = self._solver_options(model)
+        integrator, solver, disabled, enabled = self._model_options
+        model.opt.integrator = integrator
+        model.opt.solver = solver
+        model.opt.disableflags = disabled
+        model.opt.enableflags = enabled
+        return model
+
+    def _solver_options(self, model: mujoco.MjModel) -> tuple[int, int, int, int]:
+        """Integrator, solver and flags for the group, decided on the whole group's model."""
+        assert self._physics_options is not None
+        if self._physics_options.explicit_damping and not explicit_damping_is_accurate(model):
             # A character's claim the model does not bear out: integrate implicitly.
             model.opt.integrator = int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)
             model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
@@ -359,29 +583,48 @@ class ArticulatedPlant(FaultingPlant):
             )
         # Repair one robot instead of MuJoCo resetting the whole group on a bad state.
         model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
-        data = mujoco.MjData(model)
-        for fragment in fragments:
-            for name, speed in fragment.initial_qvel.items():
-                data.qvel[self._dof_of(model, name)] = speed
-        self._model, self._data = model, data
-        self._layout = ModelLayout(spec, model, self._prefixes)
-        self._time_s = 0.0
-        self._steps = 0
-        tolerance = _STEP_TOLERANCE * self.physics_step_s
-        self._fault_steps = np.array(
-            [
-                max(0, math.ceil((fault.at_s - tolerance) / self.physics_step_s))
-                for fault in self._scheduled_faults
-            ],
-            dtype=np.int64,
+        return (
+            int(model.opt.integrator),
+            int(model.opt.solver),
+            int(model.opt.disableflags),
+            int(model.opt.enableflags),
         )
-        self._disable_all()
-        mujoco.mj_forward(model, data)
-        self._last_good = self._snapshot()
-        self._spare = self._snapshot()
-        self._update_contacts()
-        self._fire_due_faults()
-        self._warm_kernels()
+
+    def _rebuild(self, parts: Sequence[IntArray]) -> None:
+        """Simulate the group in one model per part, carrying every robot's state across.
+
+        A model whose robots stay the same is kept as it is; every other is compiled for
+        its part, and each of its robots continues from its state in the model it was in
+        (joints, actuators, warm start, the servos' gains, the force held on it).
+        """
+        old = self._sections
+        kept = {tuple(section.robots.tolist()): section for section in old}
+        sections: list[ModelSection] = []
+        for part in parts:
+            same = kept.get(tuple(part.tolist()))
+            if same is not None:
+                sections.append(same)
+                continue
+            section = ModelSection(self.spec, self._prefixes, part, self._compile(part))
+            sources = sorted({int(self._section_of[robot]) for robot in part.tolist()})
+            gains: dict[int, tuple[float, float]] = {}
+            for source in sources:
+                gains.update(old[source].servo_gains())
+            section.set_servo_gains(gains)
+            section.data.time = old[sources[0]].data.time
+            section.set_root_forces(self._disturbance_n)
+            section.set_states(
+                {
+                    robot: old[int(self._section_of[robot])].state_of(robot)
+                    for robot in part.tolist()
+                }
+            )
+            sections.append(section)
+        self._sections = sections
+        for place, section in enumerate(sections):
+            self._section_of[section.robots] = place
+        self.model_rebuilds += 1
+        self._state_changed()
 
     def _warm_kernels(self) -> None:
         """Load every compiled pass now, so that the first ticks of a run do not pay for it.
@@ -389,39 +632,45 @@ class ArticulatedPlant(FaultingPlant):
         Called with the argument types of the control ticks; compiles only the first time
         after an edit of :mod:`herdsman.sim_backend._articulated_kernels`.
         """
-        _, data, layout = self._parts()
         n = self.spec.n_robots
         self._on_read()
-        self._unstable_robots()
-        spare = self._spare
-        assert spare is not None  # its contents are overwritten before any use
-        kernels.snapshot_if_sound(
-            data.qpos,
-            data.qvel,
-            data.act,
-            data.qacc_warmstart,
-            RUNAWAY_SPEED,
-            spare.qpos,
-            spare.qvel,
-            spare.act,
-            spare.warmstart,
-        )
-        # Into a scratch mask: falls are checked after physics steps only.
-        scratch = np.zeros(n, np.bool_)
-        kernels.find_falls(data.qpos, layout.root_qpos, self._health, self._cos_fall_tilt, scratch)
-        kernels.sound_and_falls(
-            data.qpos,
-            data.qvel,
-            data.act,
-            data.qacc_warmstart,
-            RUNAWAY_SPEED,
-            layout.root_qpos,
-            self._health,
-            self._cos_fall_tilt,
-            scratch,
-        )
-        kernels.contact_keys(data.contact.geom[:0], layout.geom_robot, n)
-        kernels.any_robot_pair(data.contact.geom[:0], layout.geom_robot)
+        for section in self._sections:
+            data, layout = section.data, section.layout
+            section.unstable_robots()
+            spare = section.snapshot()
+            kernels.snapshot_if_sound(
+                data.qpos,
+                data.qvel,
+                data.act,
+                data.qacc_warmstart,
+                RUNAWAY_SPEED,
+                spare.qpos,
+                spare.qvel,
+                spare.act,
+                spare.warmstart,
+            )
+            # Into a scratch mask: falls are checked after physics steps only.
+            scratch = np.zeros(section.robots.size, np.bool_)
+            health = self._health[section.robots]
+            kernels.find_falls(data.qpos, layout.root_qpos, health, self._cos_fall_tilt, scratch)
+            kernels.sound_and_falls(
+                data.qpos,
+                data.qvel,
+                data.act,
+                data.qacc_warmstart,
+                RUNAWAY_SPEED,
+                layout.root_qpos,
+                health,
+                self._cos_fall_tilt,
+                scratch,
+            )
+            kernels.contact_keys(data.contact.geom[:0], layout.geom_robot, n)
+            kernels.any_robot_pair(data.contact.geom[:0], layout.geom_robot)
+            if self._section_count > 1:
+                section.bounds_into(np.zeros((n, BOUNDS_COLUMNS)))
+        if self._section_count > 1:
+            kernels.any_near_across(self._bounds, self._section_of, 0.0, SAFETY_MARGIN_M)
+            kernels.near_pairs(self._bounds[:0], 0.0, PARTITION_MARGIN_M)
 
     @staticmethod
     def _checked_velocities(spec: PlantSpec, velocity: FloatArray | None) -> FloatArray | None:
@@ -456,43 +705,20 @@ class ArticulatedPlant(FaultingPlant):
         self._disable_all()
 
     def _on_shutdown(self) -> None:
-        # MuJoCo's model and data hold memory only: drop them.
-        self._model = None
-        self._data = None
-        self._layout = None
-        self._last_good = None
-        self._spare = None
+        # MuJoCo's models and data hold memory only: drop them.
+        self._sections = []
+        self._fragments = []
+        self._prefetched = None
 
     # ---- commands ---------------------------------------------------------------------------
-
-    def _parts(self) -> tuple[mujoco.MjModel, mujoco.MjData, ModelLayout]:
-        assert self._model is not None
-        assert self._data is not None
-        assert self._layout is not None
-        return self._model, self._data, self._layout
 
     def _disable_all(self) -> None:
         n_joints = self.spec.n_joints
         self._apply(np.full(n_joints, CommandMode.DISABLED, dtype=np.int8), np.zeros(n_joints))
 
     def _apply(self, mode: Int8Array, value: FloatArray) -> None:
-        model, data, layout = self._parts()
-        kernels.apply_efforts(
-            mode, value, layout.effort_joint, layout.effort_actuator, _EFFORT, data.ctrl
-        )
-        if layout.velocity_joint.size:
-            servo_mode = mode[layout.velocity_joint]
-            servo_on = servo_mode != CommandMode.EFFORT
-            data.ctrl[layout.velocity_actuator] = np.where(
-                servo_mode == CommandMode.VELOCITY, value[layout.velocity_joint], 0.0
-            )
-            gain = np.where(servo_on, layout.velocity_gain, 0.0)
-            model.actuator_gainprm[layout.velocity_actuator, 0] = gain
-            model.actuator_biasprm[layout.velocity_actuator, 2] = -gain
-            # A servo that is off tracks the measured speed, so turning it on starts there.
-            off = ~servo_on
-            if off.any():
-                data.act[layout.velocity_act[off]] = data.qvel[layout.velocity_dof[off]]
+        for section in self._sections:
+            section.apply(mode, value)
 
     def _on_write(self, commands: JointCommands) -> None:
         if self._n_faulted:
@@ -506,42 +732,31 @@ class ArticulatedPlant(FaultingPlant):
 
     def _disable_robots(self, robots: IntArray) -> None:
         """Torque off (and brakes on) for some robots, leaving the others' commands."""
-        model, data, layout = self._parts()
-        mine = np.isin(layout.actuator_robot, robots)
-        effort = mine[layout.effort_actuator]
-        data.ctrl[layout.effort_actuator[effort]] = 0.0
-        if layout.velocity_actuator.size:
-            servo = mine[layout.velocity_actuator]
-            actuators = layout.velocity_actuator[servo]
-            data.ctrl[actuators] = 0.0
-            model.actuator_gainprm[actuators, 0] = layout.velocity_gain[servo]
-            model.actuator_biasprm[actuators, 2] = -layout.velocity_gain[servo]
+        for place in np.unique(self._section_of[robots]).tolist():
+            self._sections[place].disable(robots)
 
     # ---- state ------------------------------------------------------------------------------
 
     def _on_read(self) -> PlantState:
-        _, data, layout = self._parts()
-        n, j = self.spec.n_robots, self.spec.n_joints
-        # Two allocations and one compiled pass; every field is a C-contiguous block.
-        root = np.empty((4, n, 3))
-        joint = np.empty((3, j))
-        kernels.read_state(
-            data.qpos,
-            data.qvel,
-            data.qfrc_actuator,
-            layout.root_qpos,
-            layout.root_dof,
-            layout.joint_qpos,
-            layout.joint_dof,
-            root,
-            joint,
-        )
+        n = self.spec.n_robots
+        if self._prefetched is not None:
+            # Read by the models' threads after their last step; handed out once.
+            root, joint = self._prefetched
+            self._prefetched = None
+        else:
+            # Two allocations and one compiled pass per model; every field is a
+            # C-contiguous block.
+            root = np.empty((4, n, 3))
+            joint = np.empty((3, self.spec.n_joints))
+            for section in self._sections:
+                section.read_into(root, joint)
         health = self._health.copy()
         if self._n_faulted:
             last_good = np.where(health == Health.OK, self._time_s, self._fault_time_s)
         else:
-            last_good = np.full(n, self._time_s)
-        return PlantState(
+            last_good = np.empty(n)
+            last_good.fill(self._time_s)
+        return PlantState.assemble(
             time_s=float(self._time_s),
             position_world_m=root[0],
             attitude_rpy_rad=root[1],
@@ -557,16 +772,20 @@ class ArticulatedPlant(FaultingPlant):
         )
 
     def _update_contacts(self) -> None:
-        _, data, layout = self._parts()
+        """The contacts of every model now (outside ``advance``: after a change of state)."""
+        for section in self._sections:
+            section.contact_keys = section.current_contact_keys()
+        self._merge_contacts()
+
+    def _merge_contacts(self) -> None:
+        """The group's contact pairs from its models' keys; new pairs count as events."""
         n = self.spec.n_robots
+        found = [section.contact_keys for section in self._sections if section.contact_keys.size]
         pairs, keys = _NO_PAIRS, _NO_KEYS
-        if data.ncon:
-            geom = data.contact.geom[: data.ncon]
-            # Most steps have contacts with the ground only: answered without an array.
-            if kernels.any_robot_pair(geom, layout.geom_robot):
-                keys = kernels.contact_keys(geom, layout.geom_robot, n)
-                pairs = np.stack(np.divmod(keys, n), axis=1).astype(np.intp)
-        if keys.size:
+        if found:
+            # Robots touch only within a model: the models' keys never overlap.
+            keys = found[0] if len(found) == 1 else np.sort(np.concatenate(found))
+            pairs = np.stack(np.divmod(keys, n), axis=1).astype(np.intp)
             self.contact_events += int(np.setdiff1d(keys, self._contact_keys).size)
         self._contact_pairs, self._contact_keys = pairs, keys
 
@@ -577,166 +796,123 @@ class ArticulatedPlant(FaultingPlant):
             raise SpecError(
                 f"advance({until_s!r}) would go back in time: the plant is at {self._time_s!r} s"
             )
-        _, data, layout = self._parts()
         exact = until_s / self.physics_step_s
         due = math.floor(exact + _STEP_TOLERANCE * max(1.0, exact))
-        if due > self._steps and self._options.disturbance_force_std_n > 0.0:
-            force = self._rng.normal(
-                0.0, self._options.disturbance_force_std_n, (self.spec.n_robots, 2)
-            )
-            data.xfrc_applied[layout.root_body, :2] = force
+        if due > self._steps:
+            if self._options.disturbance_force_std_n > 0.0:
+                self._disturbance_n = self._rng.normal(
+                    0.0, self._options.disturbance_force_std_n, (self.spec.n_robots, 2)
+                )
+                for section in self._sections:
+                    section.set_root_forces(self._disturbance_n)
+            if self._section_count > 1:
+                self._keep_apart((due - self._steps + 1) * self.physics_step_s)
         stepped = False
         while self._steps < due:
             self._fire_due_faults()
             chunk_end = due
             if self._next_fault < self._fault_steps.size:
                 chunk_end = min(due, max(int(self._fault_steps[self._next_fault]), self._steps + 1))
-            checked = self._step_guarded(chunk_end - self._steps)
+            repair_time_s = self._fault_time_now_s()
+            fell = self._step_sections(chunk_end - self._steps, finish=chunk_end == due)
             self._steps = chunk_end
-            # The fall check after the step ran inside the guard's check unless it repaired.
-            if checked == _CHECKED_UNSOUND:
-                self._check_falls()
-            elif checked == _CHECKED_FELL:
-                self._fault_fallen()
+            for section in self._sections:
+                if section.repaired:
+                    self.unstable_repairs += len(section.repaired)
+                    for robot in section.repaired:
+                        self._set_fault(robot, UNSTABLE_REASON, repair_time_s)
+                    section.repaired.clear()
+            for section, any_fell in zip(self._sections, fell, strict=True):
+                if any_fell:
+                    for robot, reason in section.fall_reasons():
+                        self._set_fault(robot, reason, self._fault_time_now_s())
             stepped = True
         self._time_s = float(until_s)
         self._fire_due_faults()
         if stepped:
-            self._update_contacts()
+            self._merge_contacts()
 
-    def _snapshot(self) -> Snapshot:
-        _, data, _ = self._parts()
-        return Snapshot(
-            time=float(data.time),
-            qpos=data.qpos.copy(),
-            qvel=data.qvel.copy(),
-            act=data.act.copy(),
-            warmstart=data.qacc_warmstart.copy(),
-        )
+    def _step_sections(self, n_steps: int, *, finish: bool) -> list[bool]:
+        """Step every model ``n_steps`` under its guard, side by side; whether any fell in each.
 
-    def _restore(self, snapshot: Snapshot) -> None:
-        _, data, _ = self._parts()
-        data.time = snapshot.time
-        data.qpos[:] = snapshot.qpos
-        data.qvel[:] = snapshot.qvel
-        data.act[:] = snapshot.act
-        data.qacc_warmstart[:] = snapshot.warmstart
-
-    def _unstable_robots(self) -> IntArray:
-        """Robots whose state is non-finite or running away (usually none: fast path)."""
-        _, data, layout = self._parts()
-        qpos, qvel, act = data.qpos, data.qvel, data.act
-        if kernels.state_is_sound(qpos, qvel, act, data.qacc_warmstart, RUNAWAY_SPEED):
-            return _NO_ROBOTS
-        with np.errstate(invalid="ignore"):
-            bad_dof = ~(np.abs(qvel) < RUNAWAY_SPEED) | ~np.isfinite(data.qacc_warmstart)
-        robots = np.concatenate(
-            (
-                layout.qpos_robot[~np.isfinite(qpos)],
-                layout.dof_robot[bad_dof],
-                layout.act_robot[~np.isfinite(act)],
-            )
-        )
-        return np.unique(robots[robots >= 0])
-
-    def _step_guarded(self, n_steps: int) -> int:
-        """``mj_step(nstep=n_steps)`` under the stability guard.
-
-        Returns:
-            :data:`_CHECKED_OK` or :data:`_CHECKED_FELL`: the step was sound and the robots
-            that fell in it are marked in ``_fallen`` (not yet faulted);
-            :data:`_CHECKED_UNSOUND`: it was repaired, falls are not yet looked for.
+        ``finish``: the last steps of the advance, after which each model scans its
+        contacts (and, for a split group, reads its robots' state and bounds).
         """
-        model, data, layout = self._parts()
-        before = self._spare
-        assert before is not None
-        # Fast path: the check and the copy of the state from before the step in one pass.
-        if not kernels.snapshot_if_sound(
-            data.qpos,
-            data.qvel,
-            data.act,
-            data.qacc_warmstart,
-            RUNAWAY_SPEED,
-            before.qpos,
-            before.qvel,
-            before.act,
-            before.warmstart,
-        ):
-            bad = self._unstable_robots()
-            if bad.size:
-                # Someone wrote a bad state between advances: repair from the last good one.
-                assert self._last_good is not None
-                self._quarantine(bad, self._last_good)
-            before = self._snapshot()
-        before.time = float(data.time)
-        start_s = time.perf_counter()
-        mujoco.mj_step(model, data, nstep=n_steps)
-        self.physics_wall_s += time.perf_counter() - start_s
-        checked = int(
-            kernels.sound_and_falls(
-                data.qpos,
-                data.qvel,
-                data.act,
-                data.qacc_warmstart,
-                RUNAWAY_SPEED,
-                layout.root_qpos,
-                self._health,
-                self._cos_fall_tilt,
-                self._fallen,
+        health, cos_fall_tilt = self._health, self._cos_fall_tilt
+        if len(self._sections) == 1:
+            section = self._sections[0]
+            before_s = section.physics_wall_s
+            fell = section.step(n_steps, health, cos_fall_tilt)
+            self.physics_wall_s += section.physics_wall_s - before_s
+            if finish:
+                section.finish_advance()
+            return [fell]
+        n = self.spec.n_robots
+        root = np.empty((4, n, 3))
+        joint = np.empty((3, self.spec.n_joints))
+        tasks = [
+            functools.partial(
+                _advance_section,
+                section,
+                n_steps,
+                health,
+                cos_fall_tilt,
+                finish,
+                root,
+                joint,
+                self._bounds,
             )
-        )
-        if checked != _CHECKED_UNSOUND:
-            self._spare, self._last_good = self._last_good, before
-            return checked
-        # Undo the call and replay it step by step, to find and isolate the robots that
-        # went bad before they contaminate the others through contacts or the solver.
-        self._restore(before)
-        for _ in range(n_steps):
-            step_start = self._snapshot()
-            mujoco.mj_step(model, data)
-            bad = self._unstable_robots()
-            if bad.size:
-                self._quarantine(bad, step_start)
-        self._last_good = self._snapshot()
-        return _CHECKED_UNSOUND
+            for section in self._sections
+        ]
+        start_s = time.perf_counter()
+        fell = run_side_by_side(tasks)
+        self.physics_wall_s += time.perf_counter() - start_s
+        if finish:
+            self._prefetched = (root, joint)
+            self._bounds_current = True
+        else:
+            self._state_changed()
+        return fell
 
-    def _quarantine(self, robots: IntArray, good: Snapshot) -> None:
-        """Put ``robots`` back at their pose in ``good``, at rest, actuators off; fault them."""
-        _, data, layout = self._parts()
-        qpos_mask = np.isin(layout.qpos_robot, robots)
-        dof_mask = np.isin(layout.dof_robot, robots)
-        act_mask = np.isin(layout.act_robot, robots)
-        restored = good.qpos[qpos_mask]
-        if not np.isfinite(restored).all():
-            assert self._last_good is not None
-            restored = self._last_good.qpos[qpos_mask]
-        data.qpos[qpos_mask] = restored
-        data.qvel[dof_mask] = 0.0
-        data.act[act_mask] = 0.0
-        data.qacc_warmstart[dof_mask] = 0.0
-        # Anything else non-finite (a solver warm start fed by the bad robot) restarts cold.
-        data.qacc_warmstart[~np.isfinite(data.qacc_warmstart)] = 0.0
-        self.unstable_repairs += int(robots.size)
-        for robot in robots.tolist():
-            self._set_fault(int(robot), UNSTABLE_REASON, self._fault_time_now_s())
+    def _keep_apart(self, horizon_s: float) -> None:
+        """Before an advance: cut the group anew if robots of two models may touch in it.
 
-    def _check_falls(self) -> None:
-        _, data, layout = self._parts()
-        fallen = self._fallen
-        if kernels.find_falls(
-            data.qpos, layout.root_qpos, self._health, self._cos_fall_tilt, fallen
+        Also, every :data:`BALANCE_PERIOD_S`, if a new cut balances the models better.
+
+        Args:
+            horizon_s: The advance's length plus one physics step (s): the bounds are
+                those of the bodies' places one step before the state.
+        """
+        if not self._bounds_current:
+            for section in self._sections:
+                section.bounds_into(self._bounds)
+            self._bounds_current = True
+        parts: list[IntArray] | None = None
+        if len(self._sections) > 1 and kernels.any_near_across(
+            self._bounds, self._section_of, horizon_s, SAFETY_MARGIN_M
         ):
-            self._fault_fallen()
+            parts = self._cut(horizon_s)
+        elif self._time_s >= self._next_balance_s:
+            self._next_balance_s = self._time_s + BALANCE_PERIOD_S
+            candidate = self._cut(horizon_s)
+            now = [section.robots for section in self._sections]
+            if heaviest_part(candidate, self._weights) <= BALANCE_GAIN * heaviest_part(
+                now, self._weights
+            ):
+                parts = candidate
+        if parts is not None:
+            self._rebuild(parts)
+        # The steps will move the robots.
+        self._bounds_current = False
 
-    def _fault_fallen(self) -> None:
-        """Fault the robots marked in ``_fallen``, each with its tilt as the reason."""
-        _, data, layout = self._parts()
-        robots = np.flatnonzero(self._fallen)
-        quat = data.qpos[layout.root_qpos[robots, None] + np.arange(3, 7)]
-        rpy = rpy_from_quaternion(quat)
-        for robot, (roll, pitch, _) in zip(robots.tolist(), rpy.tolist(), strict=True):
-            axis, angle = ("roll", roll) if abs(roll) >= abs(pitch) else ("pitch", pitch)
-            self._set_fault(robot, f"fell over ({axis} {angle:.2f} rad)", self._fault_time_now_s())
+    def _cut(self, horizon_s: float) -> list[IntArray]:
+        return partition_robots(
+            self._bounds,
+            self._weights,
+            self._section_count,
+            horizon_s=horizon_s,
+            margin_m=PARTITION_MARGIN_M,
+        )
 
     # ---- health -----------------------------------------------------------------------------
 
@@ -778,9 +954,9 @@ class ArticulatedPlant(FaultingPlant):
         impulse = np.asarray(impulse_world_n_s, dtype=np.float64)
         if impulse.shape != (3,) or not np.isfinite(impulse).all():
             raise SpecError(f"an impulse is three finite numbers (N·s), got {impulse_world_n_s}")
-        _, data, layout = self._parts()
-        dof = int(layout.root_dof[index])
-        data.qvel[dof : dof + 3] += impulse / layout.root_mass_kg[index]
+        section = self._sections[int(self._section_of[index])]
+        section.add_velocity(index, impulse / section.root_mass_kg(index))
+        self._state_changed()
 
     def robot_physics_state(self, robot_index: int) -> RobotPhysicsState:
         """A copy of one robot's MuJoCo state, to carry it into another model of the group.
@@ -790,8 +966,8 @@ class ArticulatedPlant(FaultingPlant):
             SpecError: no such robot.
         """
         self._require("robot_physics_state()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        model, data, _ = self._parts()
-        return read_robot_state(model, data, self.robot_prefix(robot_index))
+        index = checked_robot_index(self.spec, robot_index)
+        return self._sections[int(self._section_of[index])].state_of(index)
 
     def set_robot_physics_state(self, states: Mapping[int, RobotPhysicsState]) -> None:
         """Put robots' states (from :meth:`robot_physics_state` of another model) into theirs.
@@ -807,9 +983,11 @@ class ArticulatedPlant(FaultingPlant):
             SpecError: no such robot, or a state of another kind of robot.
         """
         self._require("set_robot_physics_state()", LifecycleState.INACTIVE, LifecycleState.ACTIVE)
-        model, data, _ = self._parts()
+        by_section: dict[int, dict[int, RobotPhysicsState]] = {}
         for robot_index, state in states.items():
-            write_robot_state(model, data, self.robot_prefix(robot_index), state)
-        mujoco.mj_forward(model, data)
-        self._last_good = self._snapshot()
+            index = checked_robot_index(self.spec, robot_index)
+            by_section.setdefault(int(self._section_of[index]), {})[index] = state
+        for place, part in by_section.items():
+            self._sections[place].set_states(part)
+        self._state_changed()
         self._update_contacts()

@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from herdsman.controller.hal.errors import SpecError
-from herdsman.controller.hal.types import CommandMode, FloatArray, JointKind, PlantSpec
+from herdsman.controller.hal.types import CommandMode, FloatArray, IntArray, JointKind, PlantSpec
 from herdsman.sim_backend.characters.base import VELOCITY_ACTUATOR_SUFFIX
 
 __all__ = [
@@ -120,16 +120,37 @@ class Snapshot:
 
 
 class ModelLayout:
-    """Where each robot's and joint's numbers live in the compiled model.
+    """Where each robot's and joint's numbers live in a compiled model of the group.
 
+    A model holds all of the group's robots or some of them (``robots``, the spec indices
+    of those it holds, ascending; see :mod:`herdsman.sim_backend.articulated_section`).
     Attributes use MuJoCo's addresses: ``qpos`` index, ``qvel`` (dof) index, actuator id.
+    Per-robot arrays (``root_*``) follow ``robots``, per-joint arrays (``joint_qpos``,
+    ``joint_dof``) follow ``joints``; ``effort_joint`` and ``velocity_joint`` are spec joint
+    indices, and the robot of each body part (``geom_robot``, ``qpos_robot``, ``dof_robot``,
+    ``actuator_robot``, ``act_robot``) is its spec index (−1: the world), so commands and
+    contacts of the whole group's arrays apply to the model as they are.
+
+    Args:
+        spec: The group's spec.
+        model: The compiled model.
+        prefixes: Every robot's name prefix, by spec index.
+        robots: Spec indices of the robots the model holds, ascending; None: all.
     """
 
-    def __init__(self, spec: PlantSpec, model: mujoco.MjModel, prefixes: tuple[str, ...]) -> None:
-        n = spec.n_robots
+    def __init__(
+        self,
+        spec: PlantSpec,
+        model: mujoco.MjModel,
+        prefixes: tuple[str, ...],
+        robots: IntArray | None = None,
+    ) -> None:
+        held = np.arange(spec.n_robots, dtype=np.intp) if robots is None else robots
+        self.robots: IntArray = np.ascontiguousarray(held, dtype=np.intp)
+        n = self.robots.size
         self.root_body = np.empty(n, dtype=np.intp)
-        for index, prefix in enumerate(prefixes):
-            name = f"{prefix}root"
+        for local, index in enumerate(self.robots.tolist()):
+            name = f"{prefixes[index]}root"
             body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
             robot = spec.robots[index].name
             if body < 0:
@@ -139,13 +160,16 @@ class ModelLayout:
                 raise SpecError(f"robot {robot!r}: body {name!r} needs a <freejoint/> first")
             if model.body_parentid[body] != 0:
                 raise SpecError(f"robot {robot!r}: body {name!r} must be a top-level body")
-            self.root_body[index] = body
+            self.root_body[local] = body
         root_joint = model.body_jntadr[self.root_body]
         self.root_qpos = model.jnt_qposadr[root_joint].astype(np.intp)
         self.root_dof = model.jnt_dofadr[root_joint].astype(np.intp)
         self.root_mass_kg = model.body_subtreemass[self.root_body].astype(np.float64)
 
-        j = spec.n_joints
+        held_mask = np.zeros(spec.n_robots, dtype=np.bool_)
+        held_mask[self.robots] = True
+        self.joints: IntArray = np.flatnonzero(held_mask[spec.joint_robot_index]).astype(np.intp)
+        j = self.joints.size
         self.joint_qpos = np.empty(j, dtype=np.intp)
         self.joint_dof = np.empty(j, dtype=np.intp)
         effort_actuator = np.full(j, -1, dtype=np.intp)
@@ -154,7 +178,8 @@ class ModelLayout:
             JointKind.REVOLUTE: mujoco.mjtJoint.mjJNT_HINGE,
             JointKind.PRISMATIC: mujoco.mjtJoint.mjJNT_SLIDE,
         }
-        for index, spec_joint in enumerate(spec.joints):
+        for local, index in enumerate(self.joints.tolist()):
+            spec_joint = spec.joints[index]
             prefix = prefixes[spec_joint.robot_index]
             where = f"robot {spec.robots[spec_joint.robot_index].name!r}, joint {spec_joint.name!r}"
             name = f"{prefix}{spec_joint.name}"
@@ -163,8 +188,8 @@ class ModelLayout:
                 raise SpecError(f"{where}: the model has no joint {name!r}")
             if model.jnt_type[joint_id] != expected_type[spec_joint.kind]:
                 raise SpecError(f"{where}: MuJoCo joint {name!r} is not a {spec_joint.kind} joint")
-            self.joint_qpos[index] = model.jnt_qposadr[joint_id]
-            self.joint_dof[index] = model.jnt_dofadr[joint_id]
+            self.joint_qpos[local] = model.jnt_qposadr[joint_id]
+            self.joint_dof[local] = model.jnt_dofadr[joint_id]
             for mode, suffix, table in (
                 (CommandMode.EFFORT, "", effort_actuator),
                 (CommandMode.VELOCITY, VELOCITY_ACTUATOR_SUFFIX, velocity_actuator),
@@ -184,20 +209,22 @@ class ModelLayout:
                     or model.actuator_trnid[actuator, 0] != joint_id
                 ):
                     raise SpecError(f"{where}: actuator {actuator_name!r} does not drive it")
-                table[index] = actuator
-        self.effort_joint = np.flatnonzero(effort_actuator >= 0)
-        self.effort_actuator = effort_actuator[self.effort_joint]
-        self.velocity_joint = np.flatnonzero(velocity_actuator >= 0)
-        self.velocity_actuator = velocity_actuator[self.velocity_joint]
+                table[local] = actuator
+        effort_local = np.flatnonzero(effort_actuator >= 0)
+        self.effort_joint = self.joints[effort_local]
+        self.effort_actuator = effort_actuator[effort_local]
+        velocity_local = np.flatnonzero(velocity_actuator >= 0)
+        self.velocity_joint = self.joints[velocity_local]
+        self.velocity_actuator = velocity_actuator[velocity_local]
         self.velocity_act = model.actuator_actadr[self.velocity_actuator].astype(np.intp)
         if np.any(self.velocity_act < 0):
             raise SpecError("every velocity servo needs a first-order filter (dyntype)")
         self.velocity_gain = model.actuator_gainprm[self.velocity_actuator, 0].copy()
-        self.velocity_dof = self.joint_dof[self.velocity_joint]
+        self.velocity_dof = self.joint_dof[velocity_local]
 
-        # Robot of every body, geom, qpos, dof and activation (−1: the world).
+        # Robot (spec index) of every body, geom, qpos, dof and activation (−1: the world).
         robot_of_root = np.full(model.nbody, -1, dtype=np.intp)
-        robot_of_root[self.root_body] = np.arange(n)
+        robot_of_root[self.root_body] = self.robots
         body_robot = robot_of_root[model.body_rootid]
         self.geom_robot = body_robot[model.geom_bodyid]
         joint_robot = body_robot[model.jnt_bodyid]
@@ -215,3 +242,11 @@ class ModelLayout:
             address = int(model.actuator_actadr[actuator])
             count = int(model.actuator_actnum[actuator])
             self.act_robot[address : address + count] = self.actuator_robot[actuator]
+        # Every geom that collides, with its robot's place in ``robots`` (for the bounds
+        # of each robot's reach: where another model's robots must keep away from).
+        colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        local_of_root = np.full(model.nbody, -1, dtype=np.intp)
+        local_of_root[self.root_body] = np.arange(n)
+        geom_local = local_of_root[model.body_rootid[model.geom_bodyid]]
+        self.reach_geom: IntArray = np.flatnonzero(colliding & (geom_local >= 0)).astype(np.intp)
+        self.reach_geom_robot: IntArray = geom_local[self.reach_geom]
