@@ -181,7 +181,6 @@ from herdsman.config.backends import BackendOptions, MujocoOptions
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.plant import LifecycleState, PlantSetup
 from herdsman.controller.hal.types import (
-    BoolArray,
     CommandMode,
     FloatArray,
     Health,
@@ -842,11 +841,11 @@ class ArticulatedPlant(FaultingPlant):
         if len(self._sections) == 1:
             section = self._sections[0]
             before_s = section.physics_wall_s
-            fell = section.step(n_steps, health, cos_fall_tilt)
+            any_fell = section.step(n_steps, health, cos_fall_tilt)
             self.physics_wall_s += section.physics_wall_s - before_s
             if finish:
                 section.finish_advance()
-            return [fell]
+            return [any_fell]
         n = self.spec.n_robots
         root = np.empty((4, n, 3))
         joint = np.empty((3, self.spec.n_joints))

@@ -435,12 +435,16 @@ class ModelSection:
             model.actuator_biasprm[actuators, 2] = -layout.velocity_gain[servo]
 
     def servo_gains(self) -> dict[int, tuple[float, float]]:
-        """The velocity servos' gain and velocity bias now, by spec joint (switched by
-        commands, so a robot carried into another model keeps its servos' state)."""
+        """The velocity servos' gain and velocity bias now, by spec joint.
+
+        Commands switch them, so a robot carried into another model takes them along.
+        """
         layout = self.layout
         gains = self.model.actuator_gainprm[layout.velocity_actuator, 0].tolist()
         biases = self.model.actuator_biasprm[layout.velocity_actuator, 2].tolist()
-        return dict(zip(layout.velocity_joint.tolist(), zip(gains, biases, strict=True), strict=True))
+        return dict(
+            zip(layout.velocity_joint.tolist(), zip(gains, biases, strict=True), strict=True)
+        )
 
     def set_servo_gains(self, gains: Mapping[int, tuple[float, float]]) -> None:
         """Set velocity servos' gain and bias (spec joint → values from :meth:`servo_gains`)."""
@@ -468,9 +472,9 @@ def robot_weights(spec: PlantSpec, layout: ModelLayout, model: mujoco.MjModel) -
     Returns:
         (N,) weights, by spec index.
     """
-    weights = np.bincount(
-        layout.dof_robot[layout.dof_robot >= 0], minlength=spec.n_robots
-    ).astype(np.float64)
+    weights = np.bincount(layout.dof_robot[layout.dof_robot >= 0], minlength=spec.n_robots).astype(
+        np.float64
+    )
     robot_of_root = np.full(model.nbody, -1, dtype=np.intp)
     robot_of_root[layout.root_body] = layout.robots
     body_robot = robot_of_root[model.body_rootid]
@@ -545,8 +549,9 @@ def partition_robots(
         axis = -axis  # one direction whatever the eigen solver's sign
     along = offset @ axis
     cluster_weight = np.bincount(label, weights=weights, minlength=n_clusters)
-    cluster_along = np.bincount(label, weights=weights * along, minlength=n_clusters)
-    cluster_along /= np.maximum(cluster_weight, 1e-300)
+    cluster_along = np.bincount(label, weights=weights * along, minlength=n_clusters) / np.maximum(
+        cluster_weight, 1e-300
+    )
     first_robot = np.full(n_clusters, n, dtype=np.intp)
     np.minimum.at(first_robot, label, np.arange(n, dtype=np.intp))
     order = np.lexsort((first_robot, cluster_along))
@@ -570,4 +575,3 @@ def partition_robots(
 def heaviest_part(parts: Sequence[IntArray], weights: FloatArray) -> float:
     """The weight of the heaviest of some parts (0 for none)."""
     return max((float(weights[part].sum()) for part in parts), default=0.0)
-

@@ -135,6 +135,27 @@ BACKEND_CASES.append(
 )
 
 
+# The same group split into two MuJoCo models stepped side by side (the robots stand 3 m
+# apart, so each model holds two of them): the contract holds whatever the split.
+
+
+def _mujoco_split_setup(spec: PlantSpec, seed: int, options: Mapping[str, Any]) -> PlantSetup:
+    return _mujoco_setup(spec, seed, {"parallel_models": 2, **options})
+
+
+BACKEND_CASES.append(
+    BackendCase(
+        name="mujoco-diff-drive-split",
+        backend="mujoco",
+        make_spec=_mujoco_spec,
+        make_setup=_mujoco_split_setup,
+        break_robot=_sim_break_robot,
+        tolerances=Tolerances(position_m=1e-3),
+        noise_options={"disturbance_force_std_n": 2.0},
+    )
+)
+
+
 def _emulated_hardware_case(
     name: str, layout_of: Callable[[PlantSpec], HardwareLayout]
 ) -> BackendCase:

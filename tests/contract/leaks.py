@@ -9,7 +9,8 @@ needs them; they are allowed by a rule, not by a warm-up run:
 
 * threads whose name starts with one of :data:`PROCESS_WIDE_THREAD_PREFIXES`: the
   navigation's single background worker, started at its first submission and kept for
-  the life of the process;
+  the life of the process, and the MuJoCo plant's workers that step a split group's
+  models side by side, started when first needed and kept likewise;
 * descriptors whose target matches one of :data:`PROCESS_WIDE_FD_TARGETS`: ones that a
   library opens once and keeps (each pattern says whose), such as the fonts matplotlib's
   font cache holds open after the first plot.
@@ -31,7 +32,7 @@ from typing import Final
 
 import pytest
 
-PROCESS_WIDE_THREAD_PREFIXES: Final = ("herdsman-nav",)
+PROCESS_WIDE_THREAD_PREFIXES: Final = ("herdsman-nav", "herdsman-physics")
 """Name prefixes of threads that live for the whole process once started."""
 
 PROCESS_WIDE_FD_TARGETS: Final[tuple[re.Pattern[str], ...]] = (
