@@ -893,12 +893,13 @@ class ArticulatedPlant(FaultingPlant):
             parts = self._cut(horizon_s)
         elif self._time_s >= self._next_balance_s:
             self._next_balance_s = self._time_s + BALANCE_PERIOD_S
-            candidate = self._cut(horizon_s)
-            now = [section.robots for section in self._sections]
-            if heaviest_part(candidate, self._weights) <= BALANCE_GAIN * heaviest_part(
-                now, self._weights
-            ):
-                parts = candidate
+            heaviest = heaviest_part([section.robots for section in self._sections], self._weights)
+            # No cut is lighter than an even share: only look when one could be enough so.
+            share = float(self._weights.sum()) / self._section_count
+            if BALANCE_GAIN * heaviest >= share:
+                candidate = self._cut(horizon_s)
+                if heaviest_part(candidate, self._weights) <= BALANCE_GAIN * heaviest:
+                    parts = candidate
         if parts is not None:
             self._rebuild(parts)
         # The steps will move the robots.
