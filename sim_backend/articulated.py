@@ -91,7 +91,10 @@ One MuJoCo model steps on one core. A group whose physics is large enough
 (:data:`AUTO_SPLIT_MIN_WEIGHT`: about 10 hoppers or 2 bicyclists) is split, with the
 default ``parallel_models = "auto"``, into two models (``parallel_models = k``: into k,
 ``1``: never), stepped at once on worker threads (MuJoCo's step runs without Python's
-global interpreter lock; :mod:`herdsman.sim_backend.articulated_threads`).
+global interpreter lock; :mod:`herdsman.sim_backend.articulated_threads`). While the
+machine's other core is busy with other work, stepping the models in turn on one thread
+is faster, and the plant does that instead (it times both ways as it goes); the results
+are the same either way.
 
 * **Who shares a model.** Robots of different models share no contact solver and cannot
   touch, so the group is cut only between robots that are apart: robots whose boxes
@@ -205,7 +208,7 @@ from herdsman.sim_backend.articulated_section import (
     partition_robots,
     robot_weights,
 )
-from herdsman.sim_backend.articulated_threads import run_side_by_side
+from herdsman.sim_backend.articulated_threads import SideBySideOrInTurn
 from herdsman.sim_backend.articulated_transfer import RobotPhysicsState
 from herdsman.sim_backend.characters.base import Character, CharacterFragment, load_character
 from herdsman.sim_backend.faults import (
@@ -372,6 +375,7 @@ class ArticulatedPlant(FaultingPlant):
         self._bounds: FloatArray = np.zeros((n, BOUNDS_COLUMNS))
         self._bounds_current = False
         self._next_balance_s = BALANCE_PERIOD_S
+        self._threads = SideBySideOrInTurn()
         self.contact_events = 0
         self.unstable_repairs = 0
         self.model_rebuilds = 0
@@ -864,7 +868,7 @@ class ArticulatedPlant(FaultingPlant):
             for section in self._sections
         ]
         start_s = time.perf_counter()
-        fell = run_side_by_side(tasks)
+        fell = self._threads.run(tasks, work=n_steps)
         self.physics_wall_s += time.perf_counter() - start_s
         if finish:
             self._prefetched = (root, joint)

@@ -13,6 +13,12 @@ back through another, a few microseconds each way. On a machine with one usable 
 (:func:`usable_cores`) the tasks run one after another on the calling thread instead:
 the results are the same either way, since the models share nothing.
 
+Side by side is faster only while a second core is free: on a machine busy with other
+work the models' threads wait for each other's core, and stepping the models in turn on
+one thread is faster. :class:`SideBySideOrInTurn` runs a plant's tasks whichever way has
+been faster lately, trying the other way now and then; the results are the same either
+way, so the choice changes how fast a run goes, never what it computes.
+
 A child process forked while work was running gets no worker (threads are not forked): it
 forgets the parent's and starts its own when it needs them.
 """
@@ -22,10 +28,11 @@ from __future__ import annotations
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, Final, TypeVar
 
-__all__ = ["THREAD_NAME_PREFIX", "run_side_by_side", "usable_cores"]
+__all__ = ["THREAD_NAME_PREFIX", "SideBySideOrInTurn", "run_side_by_side", "usable_cores"]
 
 THREAD_NAME_PREFIX: Final = "herdsman-physics"
 """Name prefix of the worker threads (process-wide, like the navigation's helper)."""
@@ -109,6 +116,51 @@ def run_side_by_side(tasks: Sequence[Callable[[], _Result]]) -> list[_Result]:
     if errors:
         raise errors[min(errors)]
     return results
+
+
+class SideBySideOrInTurn:
+    """Runs tasks side by side or one after another, whichever has been faster lately.
+
+    Each call is timed per unit of work (the caller says how much: physics steps); each
+    way keeps a running mean of its recent calls. The slower way is tried again every
+    :attr:`PROBE_EVERY` calls, so a change of the machine's load is noticed within a few
+    dozen calls. With one usable core the tasks always run in turn.
+    """
+
+    PROBE_EVERY: Final = 25
+    """Calls between two tries of the way that is slower now."""
+    _SMOOTHING: Final = 0.2
+    """Weight of the latest call in a way's running mean."""
+
+    def __init__(self) -> None:
+        # Seconds per unit of work, by way (True: side by side); None until timed.
+        self._mean_s: dict[bool, float | None] = {True: None, False: None}
+        self._calls = 0
+        self.side_by_side_calls = 0
+        """How many calls ran their tasks side by side."""
+
+    def run(self, tasks: Sequence[Callable[[], _Result]], work: float) -> list[_Result]:
+        """Run the tasks (see :func:`run_side_by_side`); ``work`` (> 0) is their size."""
+        side_by_side = self._choose() if len(tasks) > 1 and usable_cores() >= 2 else False
+        start_s = time.perf_counter()
+        results = run_side_by_side(tasks) if side_by_side else [task() for task in tasks]
+        elapsed_s = (time.perf_counter() - start_s) / work
+        last = self._mean_s[side_by_side]
+        self._mean_s[side_by_side] = (
+            elapsed_s if last is None else last + self._SMOOTHING * (elapsed_s - last)
+        )
+        self.side_by_side_calls += int(side_by_side)
+        return results
+
+    def _choose(self) -> bool:
+        self._calls += 1
+        together, in_turn = self._mean_s[True], self._mean_s[False]
+        if together is None:
+            return True
+        if in_turn is None:
+            return False
+        faster = together <= in_turn
+        return (not faster) if self._calls % self.PROBE_EVERY == 0 else faster
 
 
 def _after_fork_in_child() -> None:

@@ -436,3 +436,25 @@ def test_a_split_plant_keeps_the_options_of_the_whole_group() -> None:
         assert section.model.opt.solver == mujoco.mjtSolver.mjSOL_NEWTON
         assert section.model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     plant.shutdown()
+
+
+def test_tasks_run_side_by_side_or_in_turn_whichever_was_faster(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(articulated_threads, "usable_cores", lambda: 2)
+    runner = articulated_threads.SideBySideOrInTurn()
+    names: list[set[str]] = []
+
+    def task() -> str:
+        return threading.current_thread().name
+
+    for _ in range(2 * runner.PROBE_EVERY):
+        names.append(set(runner.run([task, task], work=1.0)))
+    # Both ways were tried; every call gave both tasks' results.
+    assert runner.side_by_side_calls >= 1
+    assert any(len(found) == 1 for found in names)  # in turn: both on this thread
+    assert any(len(found) == 2 for found in names)  # side by side: a worker too
+    monkeypatch.setattr(articulated_threads, "usable_cores", lambda: 1)
+    before = runner.side_by_side_calls
+    assert runner.run([task, task], work=1.0) == [threading.current_thread().name] * 2
+    assert runner.side_by_side_calls == before
