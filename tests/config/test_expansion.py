@@ -152,6 +152,8 @@ def test_a_third_party_backends_options_are_passed_through_read_only() -> None:
         ("sim", {"noise": 0.1}, "options.noise"),
         ("mujoco", {"solver_iterations": 0}, "options.solver_iterations"),
         ("mujoco", {"fall_tilt_rad": "steep"}, "options.fall_tilt_rad"),
+        ("mujoco", {"parallel_models": 0}, "options.parallel_models"),
+        ("mujoco", {"parallel_models": "many"}, "options.parallel_models"),
     ],
 )
 def test_a_shipped_backends_options_are_checked_when_the_file_loads(
