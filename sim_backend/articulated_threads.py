@@ -127,7 +127,7 @@ class SideBySideOrInTurn:
     dozen calls. With one usable core the tasks always run in turn.
     """
 
-    PROBE_EVERY: Final = 25
+    PROBE_EVERY: Final = 50
     """Calls between two tries of the way that is slower now."""
     _SMOOTHING: Final = 0.2
     """Weight of the latest call in a way's running mean."""
