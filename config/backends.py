@@ -91,7 +91,7 @@ class MujocoOptions(BackendOptions):
         default="auto",
         description="how many MuJoCo models the group is split into, stepped side by side "
         "on the machine's cores (robots that may touch always share one): 'auto' (two for "
-        "a group of about 10 hoppers or 2 bicyclists and more, else one), 1 (one model: "
+        "a group of about 20 hoppers or 4 bicyclists and more, else one), 1 (one model: "
         f"every robot in one contact solver) or up to {MAX_PARALLEL_MODELS}",
     )
 

@@ -89,7 +89,12 @@ def test_a_group_apart_is_split_into_models_of_neighbours() -> None:
 
 
 def test_auto_splits_a_large_group_and_keeps_a_small_one_whole() -> None:
-    for count, options, models in ((2, {}, 1), (10, {}, 2), (10, {"parallel_models": 1}, 1)):
+    for count, options, models in (
+        (2, {}, 1),
+        (19, {}, 1),
+        (20, {}, 2),
+        (20, {"parallel_models": 1}, 1),
+    ):
         plant = make_hoppers(count, **options).plant
         assert len(plant.sections) == models, (count, options)
         plant.shutdown()
