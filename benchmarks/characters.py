@@ -28,7 +28,8 @@ Targets: 105 hoppers ≥ 3× real time, 6 bicyclists ≥ 20× real time, on 2 co
 processes slow both variants alike and the split one more (it wants both cores): compare
 the same-run figures, and look at the load average printed with them.
 
-Run: ``python benchmarks/characters.py [--seconds 5] [--repeats 3] [--cases hoppers bicycles]``
+Run: ``python benchmarks/characters.py [--seconds 3] [--repeats 5] [--drift-seconds 10]
+[--cases hoppers bicycles]``
 """
 
 from __future__ import annotations
@@ -107,12 +108,16 @@ def _run_loop(team: Team, seconds: float, *, record: bool) -> tuple[dict[str, An
                 plant, navigation, team.locomotion(), rates=team.rates, observers=[recorder]
             )
         rebuilds_before = plant.model_rebuilds  # type: ignore[attr-defined]
+        split_before = plant.split_steps  # type: ignore[attr-defined]
+        together_before = plant.split_steps_side_by_side  # type: ignore[attr-defined]
         physics_before_s = plant.physics_wall_s  # type: ignore[attr-defined]
         start = time.perf_counter()
         result = loop.run(duration_s=seconds)
         wall_s = time.perf_counter() - start
         physics_s = plant.physics_wall_s - physics_before_s  # type: ignore[attr-defined]
         rebuilds = plant.model_rebuilds - rebuilds_before  # type: ignore[attr-defined]
+        split = plant.split_steps - split_before  # type: ignore[attr-defined]
+        together = plant.split_steps_side_by_side - together_before  # type: ignore[attr-defined]
         faulted = int((plant.read().health != 0).sum())
         replay = {
             "models": [copy.deepcopy(section.model) for section in sections],
@@ -132,6 +137,7 @@ def _run_loop(team: Team, seconds: float, *, record: bool) -> tuple[dict[str, An
             "robots_faulted": faulted,
             "models": [int(section.robots.size) for section in plant.sections],  # type: ignore[attr-defined]
             "model_rebuilds_in_run": rebuilds,
+            "side_by_side_share": round(together / split, 3) if split else None,
         }
     return figures, replay
 
@@ -311,8 +317,8 @@ def run_case(
 def main() -> None:
     """Parse arguments and run the cases."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=5.0, help="plant time per timed run")
-    parser.add_argument("--repeats", type=int, default=3, help="timed runs per variant")
+    parser.add_argument("--seconds", type=float, default=3.0, help="plant time per timed run")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per variant")
     parser.add_argument(
         "--drift-seconds", type=float, default=10.0, help="plant time of the drift runs (0: none)"
     )

@@ -314,6 +314,10 @@ class ArticulatedPlant(FaultingPlant):
             physics' share of a run from the controllers'.
         unstable_repairs: How many times the stability guard isolated a robot.
         model_rebuilds: How many times a split group was cut anew (models compiled again).
+        split_steps: How many times a split group's models were stepped (each ``advance``
+            steps them once, or more where a scheduled fault falls inside it).
+        split_steps_side_by_side: How many of those stepped them side by side (the others:
+            in turn on one thread, see "Models side by side").
 
     Example:
         >>> from herdsman.controller.hal import create_plant
@@ -380,6 +384,8 @@ class ArticulatedPlant(FaultingPlant):
         self.contact_events = 0
         self.unstable_repairs = 0
         self.model_rebuilds = 0
+        self.split_steps = 0
+        self.split_steps_side_by_side = 0
         self.physics_wall_s = 0.0
         self._rng = np.random.default_rng(setup.seed)
         self._cos_fall_tilt = math.cos(self._options.fall_tilt_rad)
@@ -871,6 +877,8 @@ class ArticulatedPlant(FaultingPlant):
         start_s = time.perf_counter()
         fell = self._threads.run(tasks, work=n_steps)
         self.physics_wall_s += time.perf_counter() - start_s
+        self.split_steps += 1
+        self.split_steps_side_by_side = self._threads.side_by_side_calls
         if finish:
             self._prefetched = (root, joint)
             self._bounds_current = True
