@@ -24,8 +24,10 @@ Prints one JSON object per line per measured case:
   ``real_time_factor`` the tick period over ``cycle_ms``. ``threads`` is how many threads
   the navigation kernels may split a pass over (``controller.navigation._split``: the
   default, every core, each kernel in whichever mode measures faster) and ``split`` which
-  kernels ended up split. ``nav_every_tick`` also runs serially (``threads`` 1) in the
-  same process: ``split_speedup`` is the serial cycle over the default one. With
+  kernels ended up split (``pool_spin_count``: how long the thread pool's threads
+  busy-wait, see ``controller.navigation._split``). ``nav_every_tick`` also runs
+  serially (``threads`` 1) in the same process: ``split_speedup`` is the serial cycle over
+  the default one. With
   ``--busy-core``, ``nav_every_tick`` at the largest N up to 10,000 runs again, both ways,
   beside a process that keeps one core busy (``navigation.busy_core``): what the
   measured choice gives when the other core is taken;
@@ -68,7 +70,12 @@ from machine import describe_machine
 from reduced_order import _scene, build_scene
 
 from herdsman.controller.navigation import _neighbour_kernels
-from herdsman.controller.navigation._split import set_threads, split_choices, split_threads
+from herdsman.controller.navigation._split import (
+    pool_spin_count,
+    set_threads,
+    split_choices,
+    split_threads,
+)
 from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
@@ -394,6 +401,7 @@ def bench_tick(
         "real_time_factor": round(period_s / cycle_s, 3),
         "threads": split_threads(),
         "split": {name: choice["split"] for name, choice in split_choices().items()},
+        "pool_spin_count": pool_spin_count(),
         "load_average": _load(),
         "machine": machine,
     }

@@ -30,8 +30,22 @@ When a call is split
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
   :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
 
-Either way the outputs are the same, so the choice changes the speed of a run and nothing
-else (the tests compare split and serial outputs bit for bit).
+How long the pool's threads wait
+--------------------------------
+At the end of a split pass the thread that finished first busy-waits for the other, and
+between passes the pool's thread busy-waits for the next one. GNU OpenMP (libgomp, the
+layer numba loads on Linux) spins 300,000 times before it sleeps: about 8 ms on an AMD
+EPYC (Zen 3) KVM guest, longer than the gap between two navigation updates. Its second
+thread then holds the second core all the time, so the helper thread building candidate
+lists, and any other program, compete with it for that core. And where another program
+does hold a core, both threads of a pass end up on the one left, each spinning while the
+other waits to run: a split pass then costs about twice the spin more than a serial one
+(a herding pass over 10,000 robots measured 2.5–8 ms split against 1 ms serial there;
+3,000 spins: 1.3 ms; 1,000 or fewer: 0.9–1.1 ms). So, unless the user set
+``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY``, the pool is started with
+:data:`OPENMP_SPIN_COUNT` spins (about 30 µs there), which on an idle core split that pass
+as well as the default did (0.7–0.8 ms). The environment is restored afterwards (libgomp
+reads it once, as it loads), so child processes do not inherit the setting.
 """
 
 from __future__ import annotations
@@ -65,6 +79,13 @@ _MEAN_WEIGHT: Final = 1.0 / 8.0
 _PROBE_WEIGHT: Final = 1.0
 """Weight of a probe in the running mean of the mode not in use: a probe asks how fast
 that mode is now, so its time replaces what was measured before."""
+
+OPENMP_SPIN_COUNT: Final = 1000
+"""Spins of a GNU OpenMP thread waiting at a barrier before it sleeps (``GOMP_SPINCOUNT``),
+set for numba's thread pool unless the environment chooses (see the module docstring)."""
+
+_SPIN_COUNT_VARIABLE: Final = "GOMP_SPINCOUNT"
+_WAIT_POLICY_VARIABLE: Final = "OMP_WAIT_POLICY"
 
 _SAFE_LAYERS: Final = frozenset({"omp", "tbb"})
 
@@ -141,6 +162,8 @@ class _Splitter:
     adaptive: bool = True  # False: split every large pass (benchmarks, tests)
     threads: int | None = None  # decided at the first call (1: never split)
     forked_from_pool: bool = False  # a forked child of a process whose pool ran
+    spin_count: str | None = None  # GOMP_SPINCOUNT the pool started with (None: its own)
+    spin_count_known: bool = False
     timings: dict[str, _Timing] = field(default_factory=dict)
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -217,12 +240,35 @@ def _safe_layer_loads() -> bool:
     configured = numba.config.THREADING_LAYER
     if configured == "default" and "NUMBA_THREADING_LAYER" not in os.environ:
         numba.config.THREADING_LAYER = "threadsafe"
+    short_spin = not (
+        {_SPIN_COUNT_VARIABLE, _WAIT_POLICY_VARIABLE} & os.environ.keys()
+        or _libgomp_loaded()  # too late: it read the environment as it loaded
+    )
+    if short_spin:
+        os.environ[_SPIN_COUNT_VARIABLE] = str(OPENMP_SPIN_COUNT)
     try:
         _split_kernels.split_probe(2)
     except ValueError:  # no layer of the kind asked for could be loaded
         numba.config.THREADING_LAYER = configured
         return False
+    finally:
+        if short_spin:  # read by libgomp as it loaded: children need not inherit it
+            os.environ.pop(_SPIN_COUNT_VARIABLE, None)
+    if not _SPLITTER.spin_count_known:  # what the pool started with, at its first start
+        _SPLITTER.spin_count_known = True
+        _SPLITTER.spin_count = (
+            str(OPENMP_SPIN_COUNT) if short_spin else os.environ.get(_SPIN_COUNT_VARIABLE)
+        )
     return numba.threading_layer() in _SAFE_LAYERS
+
+
+def _libgomp_loaded() -> bool:
+    """Whether GNU OpenMP is mapped into this process already (Linux; False elsewhere)."""
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+            return any("libgomp" in line for line in maps)
+    except OSError:
+        return False
 
 
 def set_threads(threads: int | None, *, adaptive: bool = True) -> None:
@@ -265,6 +311,15 @@ def helper_threads_allowed() -> bool:
 def split_threads() -> int:
     """Threads a large pass may be split over in this process (1: never split)."""
     return _SPLITTER.chunks()
+
+
+def pool_spin_count() -> str | None:
+    """The ``GOMP_SPINCOUNT`` numba's thread pool was started with, for benchmarks.
+
+    None before the pool started, and where the environment chose the wait policy
+    (``OMP_WAIT_POLICY``) or libgomp's own default applies.
+    """
+    return _SPLITTER.spin_count
 
 
 def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:

@@ -8,6 +8,8 @@ the choice between them must follow the measurements, switch off where it is uns
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -247,6 +249,45 @@ def test_a_bad_thread_count_is_refused_with_its_name(
         _split.requested_threads()
     with pytest.raises(ValueError, match="at least 1"):
         _split.set_threads(0)
+
+
+_SPIN_PROBE = """
+import os
+from herdsman.controller.navigation import _split
+threads = _split.split_threads()
+print(threads, _split.pool_spin_count(), os.environ.get("GOMP_SPINCOUNT"))
+"""
+
+
+@pytest.mark.parametrize(
+    ("environment", "pool_spins", "left"),
+    [
+        ({}, str(_split.OPENMP_SPIN_COUNT), "None"),  # set for the pool, then restored
+        ({"GOMP_SPINCOUNT": "5"}, "5", "5"),  # the user's choice
+        ({"OMP_WAIT_POLICY": "active"}, "None", "None"),  # the user's policy
+    ],
+)
+def test_the_thread_pool_spins_briefly_unless_the_environment_says(
+    environment: dict[str, str], pool_spins: str, left: str
+) -> None:
+    # A fresh process: libgomp reads the environment once, when it loads.
+    clean = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY", _split.THREADS_ENVIRONMENT_VARIABLE)
+    }
+    done = subprocess.run(
+        [sys.executable, "-c", _SPIN_PROBE],
+        env={**clean, **environment},
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    threads, spins, inherited = done.stdout.split()
+    if threads == "1":
+        pytest.skip("no thread-safe numba threading layer (OpenMP or TBB) on this machine")
+    assert (spins, inherited) == (pool_spins, left)
 
 
 def test_a_forked_child_navigates_serially() -> None:
