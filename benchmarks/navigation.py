@@ -238,8 +238,9 @@ def bench_neighbours(
     out_index = np.full((n, k), -1, dtype=np.intp)
     out_distance = np.full((n, k), np.inf)
 
+    no_hints = np.empty((0, 0), dtype=np.intp)
     arguments = (fx, fy, key, start, n_y, sx, sy, x, y, False, -1.0, active, radius, cell)
-    arguments += (out_index, out_distance)
+    arguments += (x, y, no_hints, out_index, out_distance)
 
     def serial() -> None:
         _neighbour_kernels.search_cells(0, n, order, *arguments)

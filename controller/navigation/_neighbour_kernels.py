@@ -363,6 +363,68 @@ def insert_nearest(
     return count
 
 
+@compiled(inline=True)
+def _visible_hints(
+    i: int,
+    xi: float,
+    yi: float,
+    fxi: float,
+    fyi: float,
+    x: FloatArray,
+    y: FloatArray,
+    hint: IntArray,
+    limited_view: bool,
+    cos_half_fov: float,
+    view_radius_m: float,
+    radius_sq: float,
+    loose: float,
+    best_distance: FloatArray,
+    best_index: IntArray,
+) -> tuple[int, float, int, float]:
+    """Robot i's best so far from its hinted robots, with the tests of :func:`search_cells`.
+
+    Hints (row i of ``hint``) are robot indices, any of them: −1, i itself and indices
+    outside ``[0, N)`` are skipped; repeated ones are taken once. Every hint passing the
+    visibility tests is a robot i sees now, at the distance the search computes.
+
+    Returns:
+        ``(count, worst, worst_index, limit_sq)``: how many of the best are held, the
+        k-th best distance and its robot (inf and −1 below k), and the squared-distance
+        screen that goes with it.
+    """
+    k = best_distance.size
+    n = x.size
+    count = 0
+    worst = np.inf
+    worst_index = -1
+    limit_sq = radius_sq
+    for h in range(hint.shape[1]):
+        j = hint[i, h]
+        if j < 0 or j >= n or j == i:
+            continue
+        dx = x[j] - xi
+        dy = y[j] - yi
+        d_sq = dx * dx + dy * dy
+        if d_sq > limit_sq:
+            continue
+        d = math.sqrt(d_sq)
+        if d > view_radius_m or d > worst or (d == worst and j > worst_index):
+            continue
+        if limited_view and dx * fxi + dy * fyi < cos_half_fov * d - 1e-12:
+            continue
+        held = False
+        for m in range(count):
+            held |= best_index[m] == j
+        if held:
+            continue
+        count = insert_nearest(d, j, count, best_distance, best_index)
+        if count == k:
+            worst = best_distance[k - 1]
+            worst_index = best_index[k - 1]
+            limit_sq = min(radius_sq, worst * worst * loose)
+    return count, worst, worst_index, limit_sq
+
+
 @compiled
 def search_cells(
     first: int,
@@ -382,6 +444,9 @@ def search_cells(
     active: BoolArray,
     view_radius_m: float,
     cell_m: float,
+    x: FloatArray,
+    y: FloatArray,
+    hint: IntArray,
     out_index: IntArray,
     out_distance: FloatArray,
 ) -> None:
@@ -394,6 +459,15 @@ def search_cells(
     own cell comes first and its members in increasing index order, so a crowd of
     coincident robots costs O(k) per robot, not O(N): once k neighbours at distance 0 are
     found, nothing can displace them (an equal distance loses to a lower index).
+
+    With hints (``hint``: a few robots per robot, typically its neighbours at the
+    previous update), a robot first tests its hinted robots. When k of them are visible
+    and the k-th is at a distance ``w > 0``, the robot's answer lies within ``w``: only
+    the cells the square of half-width ``w`` (plus the rounding slack) overlaps are
+    searched, in one run of cells per column, and robots already held are skipped. That
+    is a few cells instead of a ring walk's two or three rings (a robot's neighbours move
+    little between updates). Otherwise the ring walk runs as without hints. The answer
+    does not depend on the hints: they only bound where it is.
 
     The visibility tests are those of the O(N²) reference, operation for operation:
     ``d = sqrt(dx² + dy²) ≤ view_radius_m`` and, with a limited view,
@@ -420,6 +494,9 @@ def search_cells(
         active: (N,) robots that look, by robot index.
         view_radius_m: Largest visible distance, in metres.
         cell_m: Cell side, in metres.
+        x: (N,) positions x by robot index, in metres (``sorted_x`` is ``x[order]``).
+        y: (N,) likewise y.
+        hint: (N, h) robots to test first, by robot index (see above); h may be 0.
         out_index: (N, k) −1 prefilled; receives neighbour indices, nearest first.
         out_distance: (N, k) inf prefilled; receives their distances, in metres.
     """
@@ -436,6 +513,8 @@ def search_cells(
     # most candidates are rejected without a square root.
     loose = 1.0 + 1e-12
     radius_sq = view_radius_m * view_radius_m * loose
+    inverse_cell = 1.0 / cell_m
+    hinted = hint.shape[1] > 0 and hint.shape[0] == x.size
     best_distance = np.empty(k)
     best_index = np.empty(k, dtype=np.intp)
     finger, span_begin, span_stop = start_ring_walk(
@@ -451,62 +530,128 @@ def search_cells(
         fyi = forward_y[i]
         ci = math.floor(fraction_x[p])
         cj = math.floor(fraction_y[p])
-        advance_fingers(ci, cj, cell_key, n_y, max_ring, finger)
         count = 0
         worst = np.inf  # the k-th best distance so far (inf until k are found)
         worst_index = -1
         limit_sq = radius_sq
-        settled = False
-        for ring in range(max_ring + 1):
-            spans = ring_spans(
-                ring,
-                ci,
-                cj,
-                max_a,
-                max_b,
-                n_y,
-                cell_key,
-                cell_start,
-                finger,
-                max_ring,
-                span_begin,
-                span_stop,
+        if hinted:
+            count, worst, worst_index, limit_sq = _visible_hints(
+                i,
+                xi,
+                yi,
+                fxi,
+                fyi,
+                x,
+                y,
+                hint,
+                limited_view,
+                cos_half_fov,
+                view_radius_m,
+                radius_sq,
+                loose,
+                best_distance,
+                best_index,
             )
-            for span in range(spans):
-                for q in range(span_begin[span], span_stop[span]):
+        if count == k and worst > 0.0:
+            # Within `worst` of the robot (in cell units, widened by the slack): the
+            # columns and rows of cells that square overlaps, all within the fingers'
+            # reach (worst ≤ view radius).
+            reach = (worst + slack_m) * inverse_cell
+            first_b = max(math.floor(fraction_y[p] - reach), 0)
+            last_b = min(math.floor(fraction_y[p] + reach), max_b)
+            for a in range(
+                max(math.floor(fraction_x[p] - reach), 0),
+                min(math.floor(fraction_x[p] + reach), max_a) + 1,
+            ):
+                offset = a - ci + max_ring
+                target = a * n_y + cj - max_ring  # where advance_fingers would put it
+                while finger[offset] < cell_key.size and cell_key[finger[offset]] < target:
+                    finger[offset] += 1
+                begin, stop = cells_between(
+                    cell_key, cell_start, finger[offset], a * n_y + first_b, a * n_y + last_b
+                )
+                for q in range(begin, stop):
                     dx = sorted_x[q] - xi
                     dy = sorted_y[q] - yi
                     d_sq = dx * dx + dy * dy
                     if d_sq > limit_sq or q == p:
                         continue
                     d = math.sqrt(d_sq)
-                    if d > view_radius_m or d > worst:
+                    if d > worst:
                         continue
                     j = order[q]
                     if d == worst and j > worst_index:
                         continue
                     if limited_view and dx * fxi + dy * fyi < cos_half_fov * d - 1e-12:
                         continue
-                    count = insert_nearest(d, j, count, best_distance, best_index)
-                    if count == k:
-                        worst = best_distance[k - 1]
-                        worst_index = best_index[k - 1]
-                        limit_sq = min(radius_sq, worst * worst * loose)
-                        # k neighbours at distance 0: only coincident robots, all in this
-                        # (the robot's own, searched first) cell and met in increasing
-                        # index order, could compete; none can win.
-                        if worst == 0.0:
-                            settled = True
-                            break
+                    held = False
+                    for m in range(k):
+                        held |= best_index[m] == j
+                    if held:
+                        continue
+                    insert_nearest(d, j, k, best_distance, best_index)
+                    worst = best_distance[k - 1]
+                    worst_index = best_index[k - 1]
+                    limit_sq = min(radius_sq, worst * worst * loose)
+        else:
+            count = 0  # the hints did not bound the answer: the ring walk, from nothing
+            worst = np.inf
+            worst_index = -1
+            limit_sq = radius_sq
+            advance_fingers(ci, cj, cell_key, n_y, max_ring, finger)
+            settled = False
+            for ring in range(max_ring + 1):
+                spans = ring_spans(
+                    ring,
+                    ci,
+                    cj,
+                    max_a,
+                    max_b,
+                    n_y,
+                    cell_key,
+                    cell_start,
+                    finger,
+                    max_ring,
+                    span_begin,
+                    span_stop,
+                )
+                for span in range(spans):
+                    for q in range(span_begin[span], span_stop[span]):
+                        dx = sorted_x[q] - xi
+                        dy = sorted_y[q] - yi
+                        d_sq = dx * dx + dy * dy
+                        if d_sq > limit_sq or q == p:
+                            continue
+                        d = math.sqrt(d_sq)
+                        if d > view_radius_m or d > worst:
+                            continue
+                        j = order[q]
+                        if d == worst and j > worst_index:
+                            continue
+                        if limited_view and dx * fxi + dy * fyi < cos_half_fov * d - 1e-12:
+                            continue
+                        count = insert_nearest(d, j, count, best_distance, best_index)
+                        if count == k:
+                            worst = best_distance[k - 1]
+                            worst_index = best_index[k - 1]
+                            limit_sq = min(radius_sq, worst * worst * loose)
+                            # k neighbours at distance 0: only coincident robots, all in
+                            # this (the robot's own, searched first) cell and met in
+                            # increasing index order, could compete; none can win.
+                            if worst == 0.0:
+                                settled = True
+                                break
+                    if settled:
+                        break
                 if settled:
                     break
-            if settled:
-                break
-            outside_m = outside_rings_m(fraction_x[p], fraction_y[p], ci, cj, ring, cell_m, slack_m)
-            if outside_m > view_radius_m or worst < outside_m:
-                break
-            if rings_cover_all(ci, cj, ring, max_a, max_b):
-                break  # every occupied cell searched
+                outside_m = outside_rings_m(
+                    fraction_x[p], fraction_y[p], ci, cj, ring, cell_m, slack_m
+                )
+                if outside_m > view_radius_m or worst < outside_m:
+                    break
+                if rings_cover_all(ci, cj, ring, max_a, max_b):
+                    break  # every occupied cell searched
         for m in range(count):
             out_index[i, m] = best_index[m]
             out_distance[i, m] = best_distance[m]

@@ -211,11 +211,18 @@ def find_neighbours(
     return _search_afresh(query, query.empty())
 
 
-def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
+_NO_HINTS: Final = np.empty((0, 0), dtype=np.intp)
+
+
+def _search_afresh(
+    query: _Query, result: Neighbourhood, hint: IntArray = _NO_HINTS
+) -> Neighbourhood:
     """:func:`find_neighbours` into prefilled ``result``: a cell list, then its ring search.
 
-    The search (``_neighbour_kernels.search_cells``) may be split over
-    threads.
+    The search (``_neighbour_kernels.search_cells``) may be split over threads. ``hint``:
+    (N, h) robots for each robot to test first (its neighbours at an earlier call): the
+    answer is the same, found in fewer cells where they are still near (other shapes:
+    no hints).
     """
     n = query.n_robots
     if n < 2:
@@ -245,6 +252,9 @@ def _search_afresh(query: _Query, result: Neighbourhood) -> Neighbourhood:
         query.active,
         query.view_radius_m,
         cell_m,
+        query.x,
+        query.y,
+        hint,
         result.index,
         result.distance_m,
     )
@@ -324,6 +334,13 @@ class NeighbourTracker:
     ``_MAX_CANDIDATES_PER_ROBOT`` per robot (many robots nearly coincident) is searched
     afresh for the next ``_FRESH_UPDATES_AFTER_OVERFLOW`` calls.
 
+    A fresh search starts from the latest answer: each robot first tests the neighbours it
+    had then (``_neighbour_kernels.search_cells``'s hints) and, when k of them are still
+    visible, searches only the cells within the k-th of those distances, a few cells
+    instead of two or three rings of them. The answer is the same (hints only bound where
+    it lies); where robots changed rows between calls the hints are poor and the search
+    is the plain one.
+
     ``benchmarks/navigation.py`` measures the tracker against :func:`find_neighbours` on
     lanes of moving robots: at a 100 Hz call rate lists last many calls and a call costs a
     fraction of a fresh search; at 10 Hz they would last only a few calls, so the tracker
@@ -379,6 +396,8 @@ class NeighbourTracker:
         self._pending: _background.Pending[_CandidateLists | None] | None = None
         self._started_for: _CandidateLists | None = None  # lists a build was started from
         self._fresh_updates_left = 0
+        # The latest answer's neighbours: where a fresh search looks first.
+        self._hint: IntArray = _NO_HINTS
         self._builds = 0
         self._taken_from_background = 0
         self._moved = np.zeros(2)  # largest displacement, largest relative bound
@@ -394,9 +413,10 @@ class NeighbourTracker:
         return self._builds
 
     def reset(self) -> None:
-        """Drop the candidate lists (the next call builds them)."""
+        """Drop the candidate lists (the next call builds them) and the hints."""
         self._settle_pending()
         self._lists = None
+        self._hint = _NO_HINTS
 
     def find(
         self,
@@ -433,11 +453,11 @@ class NeighbourTracker:
         # needs no filling; the other paths get filled arrays.
         result = query.unfilled()
         if self._answer_from_lists(query, result):
-            return result
+            return self._remembered(result)
         if self._pending is not None:  # the next lists are on their way: wait for them
             self._take_pending()
             if self._answer_from_lists(query, result):
-                return result
+                return self._remembered(result)
         lists = self._lists
         result = query.empty()
         # How fast the bound grew over the list's life (the refused call included).
@@ -459,12 +479,18 @@ class NeighbourTracker:
             return self._fresh(query, result)
         if not lists.query(query, self._moved, result):  # cannot happen: nobody moved
             raise AssertionError("fresh candidate lists refused their own positions")
-        return result
+        return self._remembered(result)
 
     # --- helpers --------------------------------------------------------------------------
 
     def _fresh(self, query: _Query, result: Neighbourhood) -> Neighbourhood:
-        return _search_afresh(query, result)
+        hint = self._hint if self._hint.shape[0] == query.n_robots else _NO_HINTS
+        return self._remembered(_search_afresh(query, result, hint))
+
+    def _remembered(self, result: Neighbourhood) -> Neighbourhood:
+        """``result``, kept as the next fresh search's hints (a reference, no copy)."""
+        self._hint = result.index
+        return result
 
     def _answer_from_lists(self, query: _Query, result: Neighbourhood) -> bool:
         """Fill ``result`` from the current lists if they are still valid."""

@@ -285,3 +285,65 @@ def test_a_child_forked_during_a_background_build_answers_without_it(
     assert os.waitstatus_to_exitcode(status) == 0
     assert reported == "True"  # the child knew its build was lost, and built its own
     _run(tracker, positions[first:], reference=False)  # the parent still gets its build
+
+
+# --- fresh searches that start from the latest answer -------------------------------------
+
+
+def _fresh_search(position: FloatArray, hint: np.ndarray, **options: object) -> Neighbourhood:
+    """The fresh search of ``neighbours`` with the given hints (robot indices per robot)."""
+    from herdsman.controller.navigation.neighbours import _search_afresh, _validated
+
+    query = _validated(position, **options)  # type: ignore[arg-type]
+    return _search_afresh(query, query.empty(), np.ascontiguousarray(hint, dtype=np.intp))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 80),
+    k=st.integers(1, 7),
+    radius_m=st.floats(0.3, 8.0),
+    full_view=st.booleans(),
+    kind=st.sampled_from(["moved", "garbage", "coincident"]),
+)
+def test_hints_never_change_the_fresh_answer(
+    seed: int, n: int, k: int, radius_m: float, full_view: bool, kind: str
+) -> None:
+    # Hints are only where to look first: the neighbours a moment ago, robots that are
+    # nobody's neighbours, repeated robots, the robot itself, -1 and indices past the
+    # group (skipped); and a crowd of coincident robots, whose answer is the lowest indices.
+    rng = np.random.default_rng(seed)
+    spread_m = float(rng.uniform(1.0, 30.0))
+    position = rng.uniform(0.0, spread_m, (n, 2))
+    if kind == "coincident":
+        position[: n // 2] = position[0]
+    options = {
+        "k": k,
+        "view_radius_m": radius_m,
+        "heading_rad": rng.uniform(-math.pi, math.pi, n),
+        "fov_rad": 2.0 * math.pi if full_view else float(rng.uniform(0.2, 6.0)),
+        "active": rng.random(n) > 0.1,
+    }
+    if kind == "garbage":
+        hint = rng.integers(-2, n + 3, (n, int(rng.integers(1, 9))))
+    else:
+        before = position + rng.normal(0.0, 0.05 * radius_m, position.shape)
+        hint = find_neighbours(before, **options).index  # type: ignore[arg-type]
+    want = find_neighbours_reference(position, **options)  # type: ignore[arg-type]
+    _assert_same(_fresh_search(position, hint, **options), want)
+
+
+def test_a_tracker_searching_afresh_starts_from_its_latest_answer() -> None:
+    # Robots too fast for candidate lists: every call is a fresh search, hinted with the
+    # previous call's neighbours, and still the reference answer, also when the robots
+    # change rows between calls (the hints then point at other robots).
+    tracker = NeighbourTracker(k=4, view_radius_m=3.0)
+    start = np.random.default_rng(21).uniform(0.0, 25.0, (200, 2))
+    positions = _walk(start, 10, 0.5, seed=22)
+    positions.insert(6, positions[5][::-1].copy())
+    _run(tracker, positions, reference=True)
+    assert tracker._fresh_updates_left > 0
+    assert tracker._hint.shape == (200, 4)
+    tracker.reset()
+    assert tracker._hint.size == 0
