@@ -403,26 +403,48 @@ def herd_neighbourhood(
                 ry[j, r] = y
                 sq[j, r] = x * x + y * y
                 keep[j, r] = b >= 0
-        # The hidden test (_is_hidden) for every pair of slots, across the block.
+        # The hidden test (_is_hidden) for every pair of slots, across the block. The
+        # loops over the block's robots read one slot's row at a time (a 1-D view):
+        # indexed as [slot, robot] in the loop, numba's 2-D indexing kept LLVM from
+        # vectorising them on AVX2 (a third of the pass's time went to eq. 3's scalar
+        # square roots and divisions).
         for j in range(k):
+            keep_j = keep[j]
+            rx_j = rx[j]
+            ry_j = ry[j]
             for i in range(k):
+                rx_i = rx[i]
+                ry_i = ry[i]
+                sq_i = sq[i]
                 for r in range(m):
-                    keep[j, r] &= not (rx[i, r] * rx[j, r] + ry[i, r] * ry[j, r] > sq[i, r])
-        # Eq. 3 per slot (_herd_target where the square is in range and d ≥ floor_m).
-        usual = True
+                    keep_j[r] &= not (rx_i[r] * rx_j[r] + ry_i[r] * ry_j[r] > sq_i[r])
+        # Eq. 3 per slot (_herd_target where the square is in range and d ≥ floor_m),
+        # with & and | rather than and/or: no branch in the loop.
+        unusual = False
         for j in range(k):
+            sq_j = sq[j]
+            rx_j = rx[j]
+            ry_j = ry[j]
+            bx_j = bx[j]
+            by_j = by[j]
+            keep_j = keep[j]
+            raw_j = raw[j]
+            target_x_j = target_x[j]
+            target_y_j = target_y[j]
             for r in range(m):
-                square = sq[j, r]
+                square = sq_j[r]
                 distance = math.sqrt(square)
                 inverse = 1.0 / distance
                 # 1 / max(d, floor_m) is 1 / d wherever it is read: a block in which a kept
                 # neighbour is nearer than floor_m is computed by the per-robot code.
-                raw[j, r] = inverse
-                target_x[j, r] = bx[j, r] + spacing_m * (-rx[j, r] * inverse)
-                target_y[j, r] = by[j, r] + spacing_m * (-ry[j, r] * inverse)
-                fits = SMALLEST_SQUARE < square < LARGEST_SQUARE and distance >= floor_m
-                usual &= fits or not keep[j, r]
-        if not (usual and floor_m >= _COINCIDENT_M):
+                raw_j[r] = inverse
+                target_x_j[r] = bx_j[r] + spacing_m * (-rx_j[r] * inverse)
+                target_y_j[r] = by_j[r] + spacing_m * (-ry_j[r] * inverse)
+                fits = (
+                    (square > SMALLEST_SQUARE) & (square < LARGEST_SQUARE) & (distance >= floor_m)
+                )
+                unusual |= keep_j[r] & ~fits
+        if unusual or not floor_m >= _COINCIDENT_M:
             herd_neighbourhood_rows(
                 first,
                 end,
@@ -444,9 +466,11 @@ def herd_neighbourhood(
             total[r] = 0.0
             count[r] = 0.0
         for j in range(k):
+            keep_j = keep[j]
+            raw_j = raw[j]
             for r in range(m):
-                total[r] += raw[j, r] if keep[j, r] else -0.0
-                count[r] += 1.0 if keep[j, r] else 0.0
+                total[r] += raw_j[r] if keep_j[r] else -0.0
+                count[r] += 1.0 if keep_j[r] else 0.0
         for r in range(m):
             a = first + r
             for j in range(k):
@@ -463,15 +487,21 @@ def herd_neighbourhood(
             mean_vx[r] = 0.0
             mean_vy[r] = 0.0
         for j in range(k):
+            keep_j = keep[j]
+            raw_j = raw[j]
+            target_x_j = target_x[j]
+            target_y_j = target_y[j]
+            bvx_j = bvx[j]
+            bvy_j = bvy[j]
             for r in range(m):
-                kept = keep[j, r]
-                weight = raw[j, r] / divisor[r]
-                herd_x[r] += weight * target_x[j, r] if kept else -0.0
-                herd_y[r] += weight * target_y[j, r] if kept else -0.0
-                herd_vx[r] += weight * bvx[j, r] if kept else -0.0
-                herd_vy[r] += weight * bvy[j, r] if kept else -0.0
-                mean_vx[r] += share[r] * bvx[j, r] if kept else -0.0
-                mean_vy[r] += share[r] * bvy[j, r] if kept else -0.0
+                kept = keep_j[r]
+                weight = raw_j[r] / divisor[r]
+                herd_x[r] += weight * target_x_j[r] if kept else -0.0
+                herd_y[r] += weight * target_y_j[r] if kept else -0.0
+                herd_vx[r] += weight * bvx_j[r] if kept else -0.0
+                herd_vy[r] += weight * bvy_j[r] if kept else -0.0
+                mean_vx[r] += share[r] * bvx_j[r] if kept else -0.0
+                mean_vy[r] += share[r] * bvy_j[r] if kept else -0.0
         for r in range(m):
             a = first + r
             has = total[r] > 0.0
