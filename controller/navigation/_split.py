@@ -19,12 +19,15 @@ When a call is split
   more than a small pass saves.
 * Not when measuring says serial is faster. Splitting nearly halves a pass on a 2-core
   machine while the other core is idle, but when another process holds that core the pass
-  waits for a thread that is not running, and a split pass is then often slower on
-  average, and far slower in its tail, than a serial one. So each kernel
-  keeps a running mean of its time per row in both modes, runs in the faster one, and
-  now and then tries the other once to follow a change of load (every
-  :data:`PROBE_EVERY` calls after a switch, up to :data:`MAX_PROBE_EVERY` while the
-  tries lose).
+  waits for a thread that is not running, and a split pass is then slower than a serial
+  one. So each kernel keeps its latest times per row in both modes, runs in the one whose
+  median is lower, and now and then tries the other for :data:`PROBE_CALLS` calls in a
+  row to follow a change of load (every :data:`PROBE_EVERY` calls after a switch, up to
+  :data:`MAX_PROBE_EVERY` while the tries lose; at once when the mode in use has become
+  markedly slower than the other was). A try takes the median of its calls, so one call
+  that a preemption stalled decides nothing; and a kernel that switches has every other
+  kernel try its other mode at its next call, since what changed (the load on the other
+  core) changed for all of them.
 * Not while the helper thread builds (:mod:`herdsman.controller.navigation._background`): the
   other core is then the helper's, and a split pass would wait for its second thread.
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
@@ -52,8 +55,10 @@ from __future__ import annotations
 
 import importlib
 import os
+import statistics
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Final
@@ -67,18 +72,21 @@ number of threads (``1``: never split)."""
 MIN_ROWS_TO_SPLIT: Final = 2048
 """Passes over fewer rows always run serially."""
 
-PROBE_EVERY: Final = 64
+PROBE_EVERY: Final = 32
 """Calls of a kernel between two tries of the mode it is not using, after a switch."""
 
-MAX_PROBE_EVERY: Final = 1024
+MAX_PROBE_EVERY: Final = 256
 """The longest interval between two tries, reached after tries that lost."""
 
-_MEAN_WEIGHT: Final = 1.0 / 8.0
-"""Weight of the newest call in the running mean of the mode in use (per row)."""
+PROBE_CALLS: Final = 3
+"""Consecutive calls a try runs the other mode for; their median is that mode's figure."""
 
-_PROBE_WEIGHT: Final = 1.0
-"""Weight of a probe in the running mean of the mode not in use: a probe asks how fast
-that mode is now, so its time replaces what was measured before."""
+_SAMPLES: Final = 8
+"""Latest calls of a mode whose median is its figure."""
+
+_DRIFT: Final = 1.25
+"""A mode in use whose median has become this many times the other's figure tries the
+other at the next call."""
 
 OPENMP_SPIN_COUNT: Final = 1000
 """Spins of a GNU OpenMP thread waiting at a barrier before it sleeps (``GOMP_SPINCOUNT``),
@@ -95,63 +103,94 @@ SplitKernel = Callable[..., Any]
 """``K_split(chunks, n, *args)``: the same pass over rows ``[0, n)`` in ``chunks`` chunks."""
 
 
-def _folded(mean: float | None, sample: float, weight: float) -> float:
-    return sample if mean is None else mean + weight * (sample - mean)
+def _median(samples: deque[float]) -> float | None:
+    return statistics.median(samples) if samples else None
 
 
 @dataclass
 class _Timing:
-    """Running means of one kernel's wall time per row, serial and split, and the probing.
+    """One kernel's latest times per row, serial and split, and when to try the other mode.
 
-    The mode in use gets every call's time with weight :data:`_MEAN_WEIGHT`; a probe of
-    the other mode (one call) sets that mode's estimate (:data:`_PROBE_WEIGHT`). A probe
-    that loses doubles the calls to the next one, up to :data:`MAX_PROBE_EVERY` (under a
-    busy core a split probe may stall for a scheduler time slice, so losing probes must
-    stay rare); one that wins switches modes and resets the interval to
+    The mode in use adds every call's time to its :data:`_SAMPLES` latest; a try of the
+    other mode (:data:`PROBE_CALLS` calls in a row) replaces that mode's. A try that loses
+    doubles the calls to the next one, up to :data:`MAX_PROBE_EVERY` (a try on a busy core
+    costs a few slow passes); one that wins switches modes and resets the interval to
     :data:`PROBE_EVERY`.
     """
 
-    serial_s_per_row: float | None = None
-    split_s_per_row: float | None = None
+    serial_s_per_row: deque[float] = field(default_factory=lambda: deque(maxlen=_SAMPLES))
+    split_s_per_row: deque[float] = field(default_factory=lambda: deque(maxlen=_SAMPLES))
     warm_split: bool = False
     probe_every: int = PROBE_EVERY
     calls_to_probe: int = PROBE_EVERY
     split_in_use: bool = True
-    probing: bool = False
+    probe_left: int = 0  # calls of the try under way
 
     def prefers_split(self) -> bool:
         """Whether the next call should be split; measures each mode once first."""
-        if not self.warm_split or self.split_s_per_row is None:
+        if not self.warm_split or not self.split_s_per_row:
             return True
-        if self.serial_s_per_row is None:
+        if not self.serial_s_per_row:
             return False
-        self.calls_to_probe -= 1
-        self.probing = self.calls_to_probe <= 0
-        return self.split_in_use != self.probing
+        if self.probe_left == 0:
+            self.calls_to_probe -= 1
+            if self.calls_to_probe <= 0:
+                self.probe_left = PROBE_CALLS
+                self._samples(not self.split_in_use).clear()
+        return self.split_in_use != (self.probe_left > 0)
 
-    def record(self, split: bool, seconds_per_row: float) -> None:
-        """Fold one call's time into its mode's running mean, and choose the mode.
+    def record(self, split: bool, seconds_per_row: float) -> bool:
+        """Add one call's time to its mode's, and choose the mode.
 
         The first split call is not counted: it compiles the split form (or loads it from
         the cache) and may start the thread pool.
+
+        Returns:
+            Whether the kernel switched modes (after a try, or the first measurements).
         """
         if split and not self.warm_split:
             self.warm_split = True
-            return
-        weight = _PROBE_WEIGHT if self.probing else _MEAN_WEIGHT
-        if split:
-            self.split_s_per_row = _folded(self.split_s_per_row, seconds_per_row, weight)
+            return False
+        self._samples(split).append(seconds_per_row)
+        if self.probe_left > 0 and split != self.split_in_use:
+            self.probe_left -= 1
+            return self.probe_left == 0 and self._choose()
+        serial = _median(self.serial_s_per_row)
+        parallel = _median(self.split_s_per_row)
+        if serial is None or parallel is None:
+            return False
+        if not split and len(self.serial_s_per_row) == 1 and len(self.split_s_per_row) == 1:
+            return self._choose(first=True)  # both measured once
+        in_use, other = (parallel, serial) if self.split_in_use else (serial, parallel)
+        if in_use > _DRIFT * other and len(self._samples(self.split_in_use)) >= PROBE_CALLS:
+            self.nudge()
+        return False
+
+    def nudge(self) -> None:
+        """Try the other mode at the next call (unless a try is under way)."""
+        self.calls_to_probe = min(self.calls_to_probe, 1)
+
+    def _samples(self, split: bool) -> deque[float]:
+        return self.split_s_per_row if split else self.serial_s_per_row
+
+    def _choose(self, *, first: bool = False) -> bool:
+        """Run in the mode of the lower median from now on; whether that is a switch.
+
+        ``first``: the first choice, which is no try (the interval stays as it is).
+        """
+        serial = _median(self.serial_s_per_row)
+        parallel = _median(self.split_s_per_row)
+        if serial is None or parallel is None:  # not reached: both measured before a choice
+            return False
+        faster_split = parallel < serial
+        switched = faster_split != self.split_in_use
+        if switched or first:
+            self.probe_every = PROBE_EVERY
         else:
-            self.serial_s_per_row = _folded(self.serial_s_per_row, seconds_per_row, weight)
-        if self.split_s_per_row is None or self.serial_s_per_row is None:
-            return
-        faster_split = self.split_s_per_row < self.serial_s_per_row
-        if self.probing:
-            self.probing = False
-            won = faster_split != self.split_in_use
-            self.probe_every = PROBE_EVERY if won else min(2 * self.probe_every, MAX_PROBE_EVERY)
-            self.calls_to_probe = self.probe_every
+            self.probe_every = min(2 * self.probe_every, MAX_PROBE_EVERY)
+        self.calls_to_probe = self.probe_every
         self.split_in_use = faster_split
+        return switched
 
 
 @dataclass
@@ -347,7 +386,12 @@ def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:
     split_now = timing.prefers_split()
     start = time.perf_counter()
     result = split(chunks, n, *args) if split_now else kernel(0, n, *args)
-    timing.record(split_now, (time.perf_counter() - start) / n)
+    if timing.record(split_now, (time.perf_counter() - start) / n):
+        # What made this kernel switch (the other core taken, or free again) holds for
+        # the others too: each tries its other mode at its next call.
+        for other in list(_SPLITTER.timings.values()):
+            if other is not timing:
+                other.nudge()
     return result
 
 
@@ -356,10 +400,12 @@ def split_choices() -> dict[str, dict[str, Any]]:
 
     Returns:
         ``{kernel name: {"serial_us_per_1000_rows", "split_us_per_1000_rows", "split"}}``,
-        the times None where a mode was not measured yet (benchmarks report this).
+        the medians of the latest times, None where a mode was not measured yet
+        (benchmarks report this).
     """
 
-    def per_thousand_us(seconds_per_row: float | None) -> float | None:
+    def per_thousand_us(samples: deque[float]) -> float | None:
+        seconds_per_row = _median(samples)
         return None if seconds_per_row is None else round(seconds_per_row * 1e9, 2)
 
     return {

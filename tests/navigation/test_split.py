@@ -139,24 +139,85 @@ def test_the_faster_mode_is_chosen_and_the_other_probed() -> None:
     # Split twice (the first, compiling, not timed), serial once, then the faster.
     assert _calls(timing, 4, split_s=1.0, serial_s=2.0) == [True, True, False, True]
     modes = _calls(timing, 10 * _split.PROBE_EVERY, split_s=1.0, serial_s=2.0)
-    # Losing probes of serial come ever rarer: 64, 128, 256, … calls apart.
-    probes = [i for i, split in enumerate(modes) if not split]
-    assert np.all(np.diff(probes) > _split.PROBE_EVERY)
-    assert 2 <= len(probes) <= 5
+    # Losing tries of serial, PROBE_CALLS calls each, come ever rarer: 64, 128, … apart.
+    tries = [i for i, split in enumerate(modes) if not split and (i == 0 or modes[i - 1])]
+    assert all(modes[i : i + _split.PROBE_CALLS] == [False] * _split.PROBE_CALLS for i in tries)
+    assert np.all(np.diff(tries) > _split.PROBE_EVERY)
+    assert 2 <= len(tries) <= 4
     assert timing.probe_every > _split.PROBE_EVERY
-    # The other core gets busy: split calls stall. Serial takes over within a few calls,
-    # and split is tried now and then, at most every MAX_PROBE_EVERY once it keeps losing.
+    # The other core gets busy: split calls stall. The mode in use is now far slower than
+    # serial was: serial is tried at once, and takes over.
     modes = _calls(timing, 10, split_s=10.0, serial_s=2.0)
+    assert modes[:2] == [True, True]
     assert modes[-5:] == [False] * 5
+    # Split is tried now and then, at most every MAX_PROBE_EVERY calls once it keeps losing.
     modes = _calls(timing, 6 * _split.MAX_PROBE_EVERY, split_s=10.0, serial_s=2.0)
-    assert 6 <= modes.count(True) <= 12
+    assert 6 * _split.PROBE_CALLS <= modes.count(True) <= 12 * _split.PROBE_CALLS
     assert timing.probe_every == _split.MAX_PROBE_EVERY
-    # The core is free again: a probe wins, and split is back in use.
-    modes = _calls(timing, _split.MAX_PROBE_EVERY + 10, split_s=1.0, serial_s=2.0)
-    assert modes[-5:] == [True] * 5
-    back = modes.index(True)  # the winning probe; then serial is probed 64 calls later
-    assert modes[back : back + _split.PROBE_EVERY + 1].count(False) == 1
-    assert not modes[back + _split.PROBE_EVERY]
+    # The core is free again: a try wins, and split is back in use; serial is tried
+    # PROBE_EVERY calls later.
+    modes = _calls(
+        timing, _split.MAX_PROBE_EVERY + 2 * _split.PROBE_EVERY, split_s=1.0, serial_s=2.0
+    )
+    back = modes.index(True)
+    assert modes[back : back + _split.PROBE_EVERY] == [True] * _split.PROBE_EVERY
+    assert modes[back : back + _split.PROBE_CALLS + _split.PROBE_EVERY - 1].count(False) == 0
+    assert modes[back + _split.PROBE_CALLS + _split.PROBE_EVERY - 1] is False
+
+
+def test_one_call_out_of_line_does_not_switch_modes() -> None:
+    timing = _split._Timing()
+    _calls(timing, 4, split_s=1.0, serial_s=2.0)
+    serial_s = iter([2.0, 0.1, 2.0])  # one call of serial's try far faster than the others
+    modes = []
+    for _ in range(2 * _split.PROBE_EVERY):
+        split = timing.prefers_split()
+        timing.record(split, 1.0 if split else next(serial_s, 2.0))
+        modes.append(split)
+    assert modes.count(False) == _split.PROBE_CALLS  # one try, lost on its median
+    assert timing.split_in_use
+    assert timing.probe_every == 2 * _split.PROBE_EVERY
+
+
+def test_a_kernel_that_switches_has_the_others_try_their_other_mode(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    _split.set_threads(2)
+    monkeypatch.setattr(_split._SPLITTER, "threads", 2)
+    cost = {"split": 1.0, "serial": 2.0}
+    clock = [0.0]
+    monkeypatch.setattr(_split.time, "perf_counter", lambda: clock[0])
+
+    def kernel(lo: int, hi: int) -> None:
+        clock[0] += cost["serial"]
+
+    def split(chunks: int, n: int) -> None:
+        clock[0] += cost["split"]
+
+    def other(lo: int, hi: int) -> None:
+        clock[0] += cost["serial"]
+
+    def other_split(chunks: int, n: int) -> None:
+        clock[0] += cost["split"]
+
+    n = _split.MIN_ROWS_TO_SPLIT
+    for _ in range(10):
+        _split.run_rows(kernel, split, n)
+        _split.run_rows(other, other_split, n)
+    assert _split.split_choices()["kernel"]["split"]
+    assert _split.split_choices()["other"]["split"]
+    cost.update(split=10.0)  # the other core is taken
+    # Once the median of its latest split calls is far above what serial took, the first
+    # kernel tries serial at once, and switches.
+    calls = 0
+    while _split.split_choices()["kernel"]["split"] and calls < 2 * _split._SAMPLES:
+        _split.run_rows(kernel, split, n)
+        calls += 1
+    assert calls <= _split._SAMPLES // 2 + 1 + _split.PROBE_CALLS
+    assert not _split.split_choices()["kernel"]["split"]
+    # The other kernel tries serial at its next call, before its own split times tell it.
+    _split.run_rows(other, other_split, n)
+    assert _split._SPLITTER.timings["other"].probe_left == _split.PROBE_CALLS - 1
 
 
 def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
