@@ -42,6 +42,7 @@ from herdsman.controller.navigation import (
     _path_following_kernels,
     _path_kernels,
     _steering_kernels,
+    _trig,
 )
 from herdsman.controller.navigation._split import set_threads, split_threads
 from herdsman.controller.navigation.herding import HerdingParameters, herding_terms
@@ -57,6 +58,7 @@ KERNEL_MODULES = (
     _herding_kernels,
     _steering_kernels,
     _obstacle_kernels,
+    _trig,
 )
 
 

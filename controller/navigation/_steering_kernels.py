@@ -2,8 +2,8 @@
 
 The reading checks and projection hints before the terms run (:func:`usable_readings`,
 :func:`advance_hints`), and after them the vote combination and the mobility clamp
-(:func:`accumulate_vote`, :func:`steer_and_clamp`), the compiled form of
-:mod:`~herdsman.controller.navigation.limits`.
+(:func:`accumulate_vote`, :func:`wanted_headings`, :func:`steer_and_clamp`), the compiled
+form of :mod:`~herdsman.controller.navigation.limits`.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from herdsman.controller.compiled import (
 from herdsman.controller.hal.types import BoolArray, FloatArray
 from herdsman.controller.navigation._path_kernels import bring_onto_path
 from herdsman.controller.navigation._split_kernels import chunk_rows
+from herdsman.controller.navigation._trig import atan2_rows, sin_cos_rows
 from herdsman.controller.navigation.desired import MIN_VECTOR_NORM
 
 
@@ -200,6 +201,51 @@ def accumulate_vote(
 
 
 @compiled
+def wanted_headings(
+    lo: int,
+    hi: int,
+    x: FloatArray,
+    y: FloatArray,
+    yaw_rad: FloatArray,
+    out_wanted_rad: FloatArray,
+    out_error_rad: FloatArray,
+    out_sin_error: FloatArray,
+    out_cos_error: FloatArray,
+) -> None:
+    """The heading of ``(x, y)`` and the cosine of its difference from the yaw, rows ``[lo, hi)``.
+
+    ``out_wanted_rad = atan2(y, x)`` (``_trig.atan2_rows``, within three ulps of libm),
+    ``out_error_rad = out_wanted_rad − yaw_rad`` and its sine and cosine
+    (``_trig.sin_cos_rows``, within two ulps): SIMD loops, for :func:`steer_and_clamp`'s
+    ``wanted_rad`` and ``wanted_cos_error``. NaN where ``(x, y)`` is not finite (the pass
+    does not read it there).
+
+    Args:
+        lo: First row computed.
+        hi: One past the last.
+        x: (N,) abscissae (any strides).
+        y: (N,) ordinates.
+        yaw_rad: (N,) current headings, in rad.
+        out_wanted_rad: (N,) receives the headings, in rad.
+        out_error_rad: (N,) receives their differences from the yaw, in rad.
+        out_sin_error: (N,) receives the sines of those.
+        out_cos_error: (N,) receives their cosines.
+    """
+    atan2_rows(lo, hi, y, x, out_wanted_rad)
+    for i in range(lo, hi):
+        out_error_rad[i] = out_wanted_rad[i] - yaw_rad[i]
+    sin_cos_rows(lo, hi, out_error_rad, out_sin_error, out_cos_error)
+
+
+@compiled(parallel=True)
+def wanted_headings_split(chunks: int, n: int, *args: Any) -> None:
+    """:func:`wanted_headings` over rows ``[0, n)`` in ``chunks`` chunks."""
+    for chunk in prange(chunks):
+        lo, hi = chunk_rows(chunk, chunks, n, 1)
+        wanted_headings(lo, hi, *args)
+
+
+@compiled
 def steer_and_clamp(
     lo: int,
     hi: int,
@@ -241,11 +287,11 @@ def steer_and_clamp(
         speed_sum: (N,) weighted sum of speeds; read only when ``has_terms``.
         speed_weight: (N,) sum of speed weights; read only when ``has_terms``.
         has_terms: Whether any term besides path following voted.
-        wanted_rad: (N,) numpy's ``arctan2`` of ``(dy, dx)`` with terms, else of the path
-            direction: its SIMD loop is many times as fast as libm's ``atan2`` and
-            differs from it by at most an ulp. Where ``d`` has no direction the pass takes
-            libm's ``atan2`` of the path direction itself.
-        wanted_cos_error: (N,) ``cos(wanted_rad − yaw_rad)`` (``_trig.sin_cos_into``), the
+        wanted_rad: (N,) the ``atan2`` of ``(dy, dx)`` with terms, else of the path
+            direction (:func:`wanted_headings`: a SIMD loop, many times as fast as libm's
+            ``atan2`` and within three ulps of it). Where ``d`` has no direction the pass
+            takes libm's ``atan2`` of the path direction itself.
+        wanted_cos_error: (N,) ``cos(wanted_rad − yaw_rad)`` (:func:`wanted_headings`), the
             factor on the requested speed; where ``d`` has no direction the pass takes
             libm's cosine of its own heading error.
         path_speed_m_s: (N,) the path term's speeds (used without terms).

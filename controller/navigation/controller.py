@@ -54,7 +54,7 @@ import numpy.typing as npt
 
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.types import BoolArray, FloatArray, PlantSpec, PlantState
-from herdsman.controller.navigation import _steering_kernels, _trig
+from herdsman.controller.navigation import _steering_kernels
 from herdsman.controller.navigation._split import run_rows
 from herdsman.controller.navigation.desired import DesiredVelocity
 from herdsman.controller.navigation.herding import HerdingTerm, VelocityMatchingTerm
@@ -128,12 +128,13 @@ def wanted_heading(
     Returns ``(wanted_rad, cos_error)``, (N,) each: the heading of ``d`` (else of the path
     direction), in rad, and the cosine of its difference from the current yaw.
 
-    For ``_steering_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``: numpy's
-    ``arctan2`` (a SIMD loop, many times as fast as libm's ``atan2`` that a compiled
-    pass calls, and within an ulp of it) and
-    :func:`~herdsman.controller.navigation._trig.sin_cos_into`
-    (SIMD, within two ulps of libm's cosine). Where ``d`` is not finite the angle is NaN,
-    and the pass does not read it.
+    For ``_steering_kernels.steer_and_clamp``'s ``wanted_rad`` and ``wanted_cos_error``, in
+    SIMD loops (``_steering_kernels.wanted_headings``, split over threads where that pays):
+    an arctangent within three ulps of libm's ``atan2``, and a cosine within two ulps of
+    libm's. numpy's ``arctan2`` is a SIMD loop only on CPUs with AVX-512; elsewhere it calls
+    libm for every robot (0.25 ms for 10,000 robots on an AVX2 EPYC, a tenth of a
+    navigation update there). Where ``d`` is not finite the angle is NaN, and the pass
+    does not read it.
 
     Args:
         path_direction_xy: (N, 2) the path term's unit directions.
@@ -144,12 +145,23 @@ def wanted_heading(
         x, y = path_direction_xy[:, 0], path_direction_xy[:, 1]
     else:
         x, y = sums[0], sums[1]
-    with np.errstate(invalid="ignore"):
-        wanted: FloatArray = np.arctan2(y, x)
-        error = wanted - yaw_rad
-    sine = np.empty(error.shape[0])
-    cosine = np.empty(error.shape[0])
-    _trig.sin_cos_into(error, sine, cosine)
+    n = yaw_rad.shape[0]
+    wanted = np.empty(n)
+    error = np.empty(n)
+    sine = np.empty(n)
+    cosine = np.empty(n)
+    run_rows(
+        _steering_kernels.wanted_headings,
+        _steering_kernels.wanted_headings_split,
+        n,
+        x,
+        y,
+        yaw_rad,
+        wanted,
+        error,
+        sine,
+        cosine,
+    )
     return wanted, cosine
 
 

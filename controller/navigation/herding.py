@@ -446,12 +446,20 @@ def _per_robot(values: npt.ArrayLike, n: int) -> FloatArray:
 def _heading_sin_cos(context: NavigationContext, n: int) -> tuple[FloatArray, FloatArray]:
     """(N,) sines and cosines of the headings, for the herding speed's ``e · f``.
 
-    In one SIMD pass (:func:`herdsman.controller.navigation._trig.sin_cos_into`, within two ulps of
-    libm): libm's pair was three quarters of the vote pass.
+    In one SIMD pass (:func:`herdsman.controller.navigation._trig.sin_cos_rows`, within two ulps of
+    libm, split over threads where that pays): libm's pair was three quarters of the vote
+    pass.
     """
     sine = np.empty(n)
     cosine = np.empty(n)
-    _trig.sin_cos_into(_per_robot(context.heading_rad, n), sine, cosine)
+    run_rows(
+        _trig.sin_cos_rows,
+        _trig.sin_cos_rows_split,
+        n,
+        _per_robot(context.heading_rad, n),
+        sine,
+        cosine,
+    )
     return sine, cosine
 
 

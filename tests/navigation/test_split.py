@@ -92,6 +92,8 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
         "steer_and_clamp",
         "project",
         "follow_path",
+        "wanted_headings",
+        "sin_cos_rows",
     }
     # Each ran split at least once (the first split call of a kernel is not timed).
     assert all(timing.warm_split for timing in _split._SPLITTER.timings.values())

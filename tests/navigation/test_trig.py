@@ -51,3 +51,59 @@ def test_the_split_of_half_pi_adds_up_and_its_first_parts_are_short() -> None:
     for part in (_trig._P1, _trig._P2):
         mantissa, _ = math.frexp(part)
         assert (mantissa * 2**33).is_integer()  # 33 significant bits: n·P exact, |n| < 2²⁰
+
+
+def _libm_atan2(y: FloatArray, x: FloatArray) -> FloatArray:
+    return np.array([math.atan2(a, b) for a, b in zip(y, x, strict=True)])
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-7, 1e7, 1e-300, 1e300])
+def test_arctangents_are_within_three_ulps_of_libm(scale: float) -> None:
+    rng = np.random.default_rng(2)
+    y, x = rng.normal(0.0, scale, 200_000), rng.normal(0.0, scale, 200_000)
+    got = np.empty_like(x)
+    _trig.atan2_into(y, x, got)
+    assert _ulps(got, _libm_atan2(y, x)).max() <= 3.0
+
+
+def test_arctangents_along_the_octant_edges_and_axes() -> None:
+    # Directions around every multiple of π/12 (where the reduction switches), the
+    # diagonals and the axes, one side of them and the other.
+    angle = np.concatenate(
+        [np.arange(-12, 13) * math.pi / 12, np.linspace(-math.pi, math.pi, 20_001)]
+    )
+    angle = np.concatenate([angle, np.nextafter(angle, np.inf), np.nextafter(angle, -np.inf)])
+    y, x = np.sin(angle), np.cos(angle)
+    y = np.concatenate([y, [1.0, -1.0, 0.0, 0.0, 1e-310, 1.0, 3.0]])
+    x = np.concatenate([x, [0.0, 0.0, 1.0, -1.0, 1.0, 1e-310, 3.0]])
+    got = np.empty_like(x)
+    _trig.atan2_into(y, x, got)
+    assert _ulps(got, _libm_atan2(y, x)).max() <= 3.0
+    assert ((got >= -math.pi) & (got <= math.pi)).all()
+
+
+def test_zeros_infinities_and_nan_take_libm_with_their_signs() -> None:
+    y = np.array([0.0, -0.0, 0.0, -0.0, 1.0, -1.0, math.inf, -math.inf, math.nan, 1.0, math.inf])
+    x = np.array([0.0, 0.0, -0.0, -0.0, math.inf, -math.inf, math.inf, 1.0, 1.0, math.nan, -5.0])
+    got = np.empty_like(x)
+    _trig.atan2_into(y, x, got)
+    want = _libm_atan2(y, x)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_rows_and_the_split_form_give_the_whole_pass_to_the_bit() -> None:
+    rng = np.random.default_rng(4)
+    y, x = rng.normal(size=5003), rng.normal(size=5003)
+    whole = np.empty_like(x)
+    _trig.atan2_into(y, x, whole)
+    parts = np.full_like(x, np.nan)
+    for lo, hi in ((0, 1000), (1000, 4321), (4321, 5003)):
+        _trig.atan2_rows(lo, hi, y, x, parts)
+    np.testing.assert_array_equal(parts, whole)
+    sine, cosine = np.empty_like(x), np.empty_like(x)
+    _trig.sin_cos_into(x, sine, cosine)
+    split_sine, split_cosine = np.empty_like(x), np.empty_like(x)
+    _trig.sin_cos_rows_split(3, x.size, x, split_sine, split_cosine)
+    np.testing.assert_array_equal(split_sine, sine)
+    np.testing.assert_array_equal(split_cosine, cosine)
