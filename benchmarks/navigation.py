@@ -12,7 +12,9 @@ Prints one JSON object per line per measured case:
   give the same answer (``agree``, exact equality, also with a limited field of view;
   ``compiled_ms`` with the library's choice of threads), and its ring search alone, serial
   and forced split over the threads the library may use (``parallel_speedup``,
-  ``search_threads``; see ``controller.navigation._split``); and ``tracker``: the neighbour
+  ``search_threads``; see ``controller.navigation._split``), and serial again, hinted with
+  the neighbours of 0.12 m earlier as the tracker's fresh searches are (``hint_speedup``,
+  the plain serial search's time over the hinted one's); and ``tracker``: the neighbour
   tracker the herding term uses (candidate lists reused between updates), over a moving
   scene at 100 Hz and at 10 Hz, against the fresh search on the same positions, with its own
   agreement check (see :func:`bench_tracker`);
@@ -25,7 +27,7 @@ Prints one JSON object per line per measured case:
   the navigation kernels may split a pass over (``controller.navigation._split``: the
   default, every core, each kernel in whichever mode measures faster) and ``split`` which
   kernels ended up split (``pool_spin_count``: how long the thread pool's threads
-  busy-wait, see ``controller.navigation._split``). ``nav_every_tick`` also runs
+  busy-wait, see ``controller.navigation._split``). Each configuration also runs
   serially (``threads`` 1) in the same process: ``split_speedup`` is the serial cycle over
   the default one. With
   ``--busy-core``, ``nav_every_tick`` at the largest N up to 10,000 runs again, both ways,
@@ -91,7 +93,7 @@ DEFAULT_K = 6
 DEFAULT_VIEW_RADIUS_M = 5.0
 TARGETS = {
     "nav_every_tick_10000_real_time_factor": 3.0,
-    "all_10hz_100000_real_time_factor": 1.0,
+    "all_10hz_100000_real_time_factor": 1.5,
     "max_scaling_exponent": 1.15,
 }
 # Run in a child process with an empty numba cache: the first call of every kernel.
@@ -250,15 +252,28 @@ def bench_neighbours(
     def threaded() -> None:
         _neighbour_kernels.search_cells_split(threads, n, order, *arguments)
 
+    # The same serial search hinted with the neighbours of a moment before (robots moved
+    # along their heading by 0.12 m, as between two updates at 10 Hz), as the tracker's
+    # fresh searches are: the same answer, from fewer cells.
+    earlier = position - 0.12 * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    hints = find_neighbours(earlier, **options).index
+    hinted_arguments = (*arguments[:-3], hints, out_index, out_distance)
+
+    def hinted() -> None:
+        _neighbour_kernels.search_cells(0, n, order, *hinted_arguments)
+
     threaded()
     serial_s = float(np.median(_timed(serial, seconds=seconds / 2)))
     threaded_s = float(np.median(_timed(threaded, seconds=seconds / 2)))
+    hinted_s = float(np.median(_timed(hinted, seconds=seconds / 2)))
     result.update(
         cell_m=round(cell, 4),
         search_serial_ms=round(serial_s * 1e3, 4),
         search_split_ms=round(threaded_s * 1e3, 4),
         search_threads=threads,
         parallel_speedup=round(serial_s / threaded_s, 2),
+        search_hinted_ms=round(hinted_s * 1e3, 4),
+        hint_speedup=round(serial_s / hinted_s, 2),
         load_average=_load(),
         machine=machine,
     )
@@ -428,6 +443,7 @@ def bench_busy_core(
         "split": default["split"],
         "serial_cycle_ms": serial["cycle_ms"],
         "serial_cycle_p95_ms": serial["cycle_p95_ms"],
+        "split_speedup": round(serial["cycle_ms"] / default["cycle_ms"], 3),
         "real_time_factor": default["real_time_factor"],
         "load_average": _load(),
         "machine": machine,
@@ -476,10 +492,9 @@ def main() -> None:
         for configuration in ("nav_every_tick", "nav_10hz", "all_10hz"):
             tick = bench_tick(n, configuration, terms, args.seconds, machine)
             tick["herding_source"] = found
-            if configuration == "nav_every_tick":
-                serial = bench_tick(n, configuration, terms, args.seconds, machine, threads=1)
-                tick["serial_cycle_ms"] = serial["cycle_ms"]
-                tick["split_speedup"] = round(serial["cycle_ms"] / tick["cycle_ms"], 3)
+            serial = bench_tick(n, configuration, terms, args.seconds, machine, threads=1)
+            tick["serial_cycle_ms"] = serial["cycle_ms"]
+            tick["split_speedup"] = round(serial["cycle_ms"] / tick["cycle_ms"], 3)
             print(json.dumps(tick), flush=True)
             costs.setdefault(configuration, []).append(tick["cycle_ms"])
     busy_sizes = [n for n in args.sizes if n <= 10_000]
