@@ -33,6 +33,9 @@ When a call is split
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
   :data:`THREADS_ENVIRONMENT_VARIABLE` set to ``1`` before the first call.
 
+Either way the outputs are the same, so the choice changes the speed of a run and nothing
+else (the tests compare split and serial outputs bit for bit).
+
 How long the pool's threads wait
 --------------------------------
 At the end of a split pass the thread that finished first busy-waits for the other, and
