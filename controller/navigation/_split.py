@@ -26,8 +26,8 @@ When a call is split
   :data:`MAX_PROBE_EVERY` while the tries lose; at once when the mode in use has become
   markedly slower than the other was). A try takes the median of its calls, so one call
   that a preemption stalled decides nothing; and a kernel that switches has every other
-  kernel try its other mode at its next call, since what changed (the load on the other
-  core) changed for all of them.
+  kernel still in the mode it left try the other at its next call, since what changed
+  (the load on the other core) changed for all of them.
 * Not while the helper thread builds (:mod:`herdsman.controller.navigation._background`): the
   other core is then the helper's, and a split pass would wait for its second thread.
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
@@ -391,9 +391,9 @@ def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:
     result = split(chunks, n, *args) if split_now else kernel(0, n, *args)
     if timing.record(split_now, (time.perf_counter() - start) / n):
         # What made this kernel switch (the other core taken, or free again) holds for
-        # the others too: each tries its other mode at its next call.
+        # the others too: each still in the mode it left tries the other at its next call.
         for other in list(_SPLITTER.timings.values()):
-            if other is not timing:
+            if other.split_in_use != timing.split_in_use:
                 other.nudge()
     return result
 
