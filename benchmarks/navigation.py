@@ -12,7 +12,9 @@ Prints one JSON object per line per measured case:
   give the same answer (``agree``, exact equality, also with a limited field of view;
   ``compiled_ms`` with the library's choice of threads), and its ring search alone, serial
   and forced split over the threads the library may use (``parallel_speedup``,
-  ``search_threads``; see ``controller.navigation._split``); and ``tracker``: the neighbour
+  ``search_threads``; see ``controller.navigation._split``), and serial again, hinted with
+  the neighbours of 0.12 m earlier as the tracker's fresh searches are (``hint_speedup``,
+  the plain serial search's time over the hinted one's); and ``tracker``: the neighbour
   tracker the herding term uses (candidate lists reused between updates), over a moving
   scene at 100 Hz and at 10 Hz, against the fresh search on the same positions, with its own
   agreement check (see :func:`bench_tracker`);
@@ -24,8 +26,10 @@ Prints one JSON object per line per measured case:
   ``real_time_factor`` the tick period over ``cycle_ms``. ``threads`` is how many threads
   the navigation kernels may split a pass over (``controller.navigation._split``: the
   default, every core, each kernel in whichever mode measures faster) and ``split`` which
-  kernels ended up split. ``nav_every_tick`` also runs serially (``threads`` 1) in the
-  same process: ``split_speedup`` is the serial cycle over the default one. With
+  kernels ended up split (``pool_spin_count``: how long the thread pool's threads
+  busy-wait, see ``controller.navigation._split``). Each configuration also runs
+  serially (``threads`` 1) in the same process: ``split_speedup`` is the serial cycle over
+  the default one. With
   ``--busy-core``, ``nav_every_tick`` at the largest N up to 10,000 runs again, both ways,
   beside a process that keeps one core busy (``navigation.busy_core``): what the
   measured choice gives when the other core is taken;
@@ -68,7 +72,12 @@ from machine import describe_machine
 from reduced_order import _scene, build_scene
 
 from herdsman.controller.navigation import _neighbour_kernels
-from herdsman.controller.navigation._split import set_threads, split_choices, split_threads
+from herdsman.controller.navigation._split import (
+    pool_spin_count,
+    set_threads,
+    split_choices,
+    split_threads,
+)
 from herdsman.controller.navigation.neighbours import (
     Neighbourhood,
     NeighbourTracker,
@@ -84,7 +93,7 @@ DEFAULT_K = 6
 DEFAULT_VIEW_RADIUS_M = 5.0
 TARGETS = {
     "nav_every_tick_10000_real_time_factor": 3.0,
-    "all_10hz_100000_real_time_factor": 1.0,
+    "all_10hz_100000_real_time_factor": 1.5,
     "max_scaling_exponent": 1.15,
 }
 # Run in a child process with an empty numba cache: the first call of every kernel.
@@ -231,8 +240,9 @@ def bench_neighbours(
     out_index = np.full((n, k), -1, dtype=np.intp)
     out_distance = np.full((n, k), np.inf)
 
+    no_hints = np.empty((0, 0), dtype=np.intp)
     arguments = (fx, fy, key, start, n_y, sx, sy, x, y, False, -1.0, active, radius, cell)
-    arguments += (out_index, out_distance)
+    arguments += (x, y, no_hints, out_index, out_distance)
 
     def serial() -> None:
         _neighbour_kernels.search_cells(0, n, order, *arguments)
@@ -242,15 +252,28 @@ def bench_neighbours(
     def threaded() -> None:
         _neighbour_kernels.search_cells_split(threads, n, order, *arguments)
 
+    # The same serial search hinted with the neighbours of a moment before (robots moved
+    # along their heading by 0.12 m, as between two updates at 10 Hz), as the tracker's
+    # fresh searches are: the same answer, from fewer cells.
+    earlier = position - 0.12 * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    hints = find_neighbours(earlier, **options).index
+    hinted_arguments = (*arguments[:-3], hints, out_index, out_distance)
+
+    def hinted() -> None:
+        _neighbour_kernels.search_cells(0, n, order, *hinted_arguments)
+
     threaded()
     serial_s = float(np.median(_timed(serial, seconds=seconds / 2)))
     threaded_s = float(np.median(_timed(threaded, seconds=seconds / 2)))
+    hinted_s = float(np.median(_timed(hinted, seconds=seconds / 2)))
     result.update(
         cell_m=round(cell, 4),
         search_serial_ms=round(serial_s * 1e3, 4),
         search_split_ms=round(threaded_s * 1e3, 4),
         search_threads=threads,
         parallel_speedup=round(serial_s / threaded_s, 2),
+        search_hinted_ms=round(hinted_s * 1e3, 4),
+        hint_speedup=round(serial_s / hinted_s, 2),
         load_average=_load(),
         machine=machine,
     )
@@ -394,6 +417,7 @@ def bench_tick(
         "real_time_factor": round(period_s / cycle_s, 3),
         "threads": split_threads(),
         "split": {name: choice["split"] for name, choice in split_choices().items()},
+        "pool_spin_count": pool_spin_count(),
         "load_average": _load(),
         "machine": machine,
     }
@@ -419,6 +443,7 @@ def bench_busy_core(
         "split": default["split"],
         "serial_cycle_ms": serial["cycle_ms"],
         "serial_cycle_p95_ms": serial["cycle_p95_ms"],
+        "split_speedup": round(serial["cycle_ms"] / default["cycle_ms"], 3),
         "real_time_factor": default["real_time_factor"],
         "load_average": _load(),
         "machine": machine,
@@ -467,10 +492,9 @@ def main() -> None:
         for configuration in ("nav_every_tick", "nav_10hz", "all_10hz"):
             tick = bench_tick(n, configuration, terms, args.seconds, machine)
             tick["herding_source"] = found
-            if configuration == "nav_every_tick":
-                serial = bench_tick(n, configuration, terms, args.seconds, machine, threads=1)
-                tick["serial_cycle_ms"] = serial["cycle_ms"]
-                tick["split_speedup"] = round(serial["cycle_ms"] / tick["cycle_ms"], 3)
+            serial = bench_tick(n, configuration, terms, args.seconds, machine, threads=1)
+            tick["serial_cycle_ms"] = serial["cycle_ms"]
+            tick["split_speedup"] = round(serial["cycle_ms"] / tick["cycle_ms"], 3)
             print(json.dumps(tick), flush=True)
             costs.setdefault(configuration, []).append(tick["cycle_ms"])
     busy_sizes = [n for n in args.sizes if n <= 10_000]

@@ -8,6 +8,8 @@ the choice between them must follow the measurements, switch off where it is uns
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -90,6 +92,8 @@ def test_every_split_kernel_runs_in_the_group_update() -> None:
         "steer_and_clamp",
         "project",
         "follow_path",
+        "wanted_headings",
+        "sin_cos_rows",
     }
     # Each ran split at least once (the first split call of a kernel is not timed).
     assert all(timing.warm_split for timing in _split._SPLITTER.timings.values())
@@ -137,24 +141,85 @@ def test_the_faster_mode_is_chosen_and_the_other_probed() -> None:
     # Split twice (the first, compiling, not timed), serial once, then the faster.
     assert _calls(timing, 4, split_s=1.0, serial_s=2.0) == [True, True, False, True]
     modes = _calls(timing, 10 * _split.PROBE_EVERY, split_s=1.0, serial_s=2.0)
-    # Losing probes of serial come ever rarer: 64, 128, 256, … calls apart.
-    probes = [i for i, split in enumerate(modes) if not split]
-    assert np.all(np.diff(probes) > _split.PROBE_EVERY)
-    assert 2 <= len(probes) <= 5
+    # Losing tries of serial, PROBE_CALLS calls each, come ever rarer: 64, 128, … apart.
+    tries = [i for i, split in enumerate(modes) if not split and (i == 0 or modes[i - 1])]
+    assert all(modes[i : i + _split.PROBE_CALLS] == [False] * _split.PROBE_CALLS for i in tries)
+    assert np.all(np.diff(tries) > _split.PROBE_EVERY)
+    assert 2 <= len(tries) <= 4
     assert timing.probe_every > _split.PROBE_EVERY
-    # The other core gets busy: split calls stall. Serial takes over within a few calls,
-    # and split is tried now and then, at most every MAX_PROBE_EVERY once it keeps losing.
+    # The other core gets busy: split calls stall. The mode in use is now far slower than
+    # serial was: serial is tried at once, and takes over.
     modes = _calls(timing, 10, split_s=10.0, serial_s=2.0)
+    assert modes[:2] == [True, True]
     assert modes[-5:] == [False] * 5
+    # Split is tried now and then, at most every MAX_PROBE_EVERY calls once it keeps losing.
     modes = _calls(timing, 6 * _split.MAX_PROBE_EVERY, split_s=10.0, serial_s=2.0)
-    assert 6 <= modes.count(True) <= 12
+    assert 6 * _split.PROBE_CALLS <= modes.count(True) <= 12 * _split.PROBE_CALLS
     assert timing.probe_every == _split.MAX_PROBE_EVERY
-    # The core is free again: a probe wins, and split is back in use.
-    modes = _calls(timing, _split.MAX_PROBE_EVERY + 10, split_s=1.0, serial_s=2.0)
-    assert modes[-5:] == [True] * 5
-    back = modes.index(True)  # the winning probe; then serial is probed 64 calls later
-    assert modes[back : back + _split.PROBE_EVERY + 1].count(False) == 1
-    assert not modes[back + _split.PROBE_EVERY]
+    # The core is free again: a try wins, and split is back in use; serial is tried
+    # PROBE_EVERY calls later.
+    modes = _calls(
+        timing, _split.MAX_PROBE_EVERY + 2 * _split.PROBE_EVERY, split_s=1.0, serial_s=2.0
+    )
+    back = modes.index(True)
+    assert modes[back : back + _split.PROBE_EVERY] == [True] * _split.PROBE_EVERY
+    assert modes[back : back + _split.PROBE_CALLS + _split.PROBE_EVERY - 1].count(False) == 0
+    assert modes[back + _split.PROBE_CALLS + _split.PROBE_EVERY - 1] is False
+
+
+def test_one_call_out_of_line_does_not_switch_modes() -> None:
+    timing = _split._Timing()
+    _calls(timing, 4, split_s=1.0, serial_s=2.0)
+    serial_s = iter([2.0, 0.1, 2.0])  # one call of serial's try far faster than the others
+    modes = []
+    for _ in range(2 * _split.PROBE_EVERY):
+        split = timing.prefers_split()
+        timing.record(split, 1.0 if split else next(serial_s, 2.0))
+        modes.append(split)
+    assert modes.count(False) == _split.PROBE_CALLS  # one try, lost on its median
+    assert timing.split_in_use
+    assert timing.probe_every == 2 * _split.PROBE_EVERY
+
+
+def test_a_kernel_that_switches_has_the_others_try_their_other_mode(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    _split.set_threads(2)
+    monkeypatch.setattr(_split._SPLITTER, "threads", 2)
+    cost = {"split": 1.0, "serial": 2.0}
+    clock = [0.0]
+    monkeypatch.setattr(_split.time, "perf_counter", lambda: clock[0])
+
+    def kernel(lo: int, hi: int) -> None:
+        clock[0] += cost["serial"]
+
+    def split(chunks: int, n: int) -> None:
+        clock[0] += cost["split"]
+
+    def other(lo: int, hi: int) -> None:
+        clock[0] += cost["serial"]
+
+    def other_split(chunks: int, n: int) -> None:
+        clock[0] += cost["split"]
+
+    n = _split.MIN_ROWS_TO_SPLIT
+    for _ in range(10):
+        _split.run_rows(kernel, split, n)
+        _split.run_rows(other, other_split, n)
+    assert _split.split_choices()["kernel"]["split"]
+    assert _split.split_choices()["other"]["split"]
+    cost.update(split=10.0)  # the other core is taken
+    # Once the median of its latest split calls is far above what serial took, the first
+    # kernel tries serial at once, and switches.
+    calls = 0
+    while _split.split_choices()["kernel"]["split"] and calls < 2 * _split._SAMPLES:
+        _split.run_rows(kernel, split, n)
+        calls += 1
+    assert calls <= _split._SAMPLES // 2 + 1 + _split.PROBE_CALLS
+    assert not _split.split_choices()["kernel"]["split"]
+    # The other kernel tries serial at its next call, before its own split times tell it.
+    _split.run_rows(other, other_split, n)
+    assert _split._SPLITTER.timings["other"].probe_left == _split.PROBE_CALLS - 1
 
 
 def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -247,6 +312,45 @@ def test_a_bad_thread_count_is_refused_with_its_name(
         _split.requested_threads()
     with pytest.raises(ValueError, match="at least 1"):
         _split.set_threads(0)
+
+
+_SPIN_PROBE = """
+import os
+from herdsman.controller.navigation import _split
+threads = _split.split_threads()
+print(threads, _split.pool_spin_count(), os.environ.get("GOMP_SPINCOUNT"))
+"""
+
+
+@pytest.mark.parametrize(
+    ("environment", "pool_spins", "left"),
+    [
+        ({}, str(_split.OPENMP_SPIN_COUNT), "None"),  # set for the pool, then restored
+        ({"GOMP_SPINCOUNT": "5"}, "5", "5"),  # the user's choice
+        ({"OMP_WAIT_POLICY": "active"}, "None", "None"),  # the user's policy
+    ],
+)
+def test_the_thread_pool_spins_briefly_unless_the_environment_says(
+    environment: dict[str, str], pool_spins: str, left: str
+) -> None:
+    # A fresh process: libgomp reads the environment once, when it loads.
+    clean = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY", _split.THREADS_ENVIRONMENT_VARIABLE)
+    }
+    done = subprocess.run(
+        [sys.executable, "-c", _SPIN_PROBE],
+        env={**clean, **environment},
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    threads, spins, inherited = done.stdout.split()
+    if threads == "1":
+        pytest.skip("no thread-safe numba threading layer (OpenMP or TBB) on this machine")
+    assert (spins, inherited) == (pool_spins, left)
 
 
 def test_a_forked_child_navigates_serially() -> None:
