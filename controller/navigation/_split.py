@@ -25,9 +25,10 @@ When a call is split
   row to follow a change of load (every :data:`PROBE_EVERY` calls after a switch, up to
   :data:`MAX_PROBE_EVERY` while the tries lose; at once when the mode in use has become
   markedly slower than the other was). A try takes the median of its calls, so one call
-  that a preemption stalled decides nothing; and a kernel that switches has every other
-  kernel still in the mode it left try the other at its next call, since what changed
-  (the load on the other core) changed for all of them.
+  that a preemption stalled decides nothing, and it must beat the mode in use by a margin
+  (:data:`_SWITCH_MARGIN`). A kernel that goes serial has every kernel still splitting
+  try serial at its next call, since what changed (the load on the other core) changed
+  for all of them.
 * Not while the helper thread builds (:mod:`herdsman.controller.navigation._background`): the
   other core is then the helper's, and a split pass would wait for its second thread.
 * Never when switched off: :func:`set_threads` (``1``), or the environment variable
@@ -86,6 +87,9 @@ PROBE_CALLS: Final = 3
 
 _SAMPLES: Final = 8
 """Latest calls of a mode whose median is its figure."""
+
+_SWITCH_MARGIN: Final = 0.9
+"""A try switches modes only when its median is below this fraction of the mode in use's."""
 
 _DRIFT: Final = 1.25
 """A mode in use whose median has become this many times the other's figure tries the
@@ -185,7 +189,12 @@ class _Timing:
         parallel = _median(self.split_s_per_row)
         if serial is None or parallel is None:  # not reached: both measured before a choice
             return False
-        faster_split = parallel < serial
+        if first:
+            faster_split = parallel < serial
+        elif self.split_in_use:  # the other mode must win by a margin: no flapping on noise
+            faster_split = not serial < _SWITCH_MARGIN * parallel
+        else:
+            faster_split = parallel < _SWITCH_MARGIN * serial
         switched = faster_split != self.split_in_use
         if switched or first:
             self.probe_every = PROBE_EVERY
@@ -389,11 +398,13 @@ def run_rows(kernel: RowKernel, split: SplitKernel, n: int, *args: Any) -> Any:
     split_now = timing.prefers_split()
     start = time.perf_counter()
     result = split(chunks, n, *args) if split_now else kernel(0, n, *args)
-    if timing.record(split_now, (time.perf_counter() - start) / n):
-        # What made this kernel switch (the other core taken, or free again) holds for
-        # the others too: each still in the mode it left tries the other at its next call.
+    if timing.record(split_now, (time.perf_counter() - start) / n) and not timing.split_in_use:
+        # What made this kernel go serial (the other core taken) holds for the others too:
+        # each still splitting tries serial at its next call. A switch back to split is
+        # not passed on: a split try on a busy core costs a few slow passes, and each
+        # kernel finds out by its own tries.
         for other in list(_SPLITTER.timings.values()):
-            if other.split_in_use != timing.split_in_use:
+            if other.split_in_use:
                 other.nudge()
     return result
 

@@ -181,7 +181,7 @@ def test_one_call_out_of_line_does_not_switch_modes() -> None:
     assert timing.probe_every == 2 * _split.PROBE_EVERY
 
 
-def test_a_kernel_that_switches_has_the_others_try_their_other_mode(
+def test_a_kernel_going_serial_has_the_splitting_ones_try_serial(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     _split.set_threads(2)
@@ -220,6 +220,31 @@ def test_a_kernel_that_switches_has_the_others_try_their_other_mode(
     # The other kernel tries serial at its next call, before its own split times tell it.
     _split.run_rows(other, other_split, n)
     assert _split._SPLITTER.timings["other"].probe_left == _split.PROBE_CALLS - 1
+    calls = 0
+    while _split.split_choices()["other"]["split"] and calls < 4 * _split._SAMPLES:
+        _split.run_rows(other, other_split, n)  # its own split calls stall: serial next
+        calls += 1
+    assert not _split.split_choices()["other"]["split"]
+    # The core is free again: the first kernel finds out by its own tries, and going back
+    # to split tells the other nothing.
+    cost.update(split=1.0)
+    waiting = _split._SPLITTER.timings["other"].calls_to_probe
+    calls = 0
+    while not _split.split_choices()["kernel"]["split"] and calls < 4 * _split.MAX_PROBE_EVERY:
+        _split.run_rows(kernel, split, n)
+        calls += 1
+    assert _split.split_choices()["kernel"]["split"]
+    assert _split._SPLITTER.timings["other"].calls_to_probe == waiting
+
+
+def test_a_try_must_beat_the_mode_in_use_by_a_margin() -> None:
+    timing = _split._Timing()
+    _calls(timing, 4, split_s=1.0, serial_s=2.0)
+    modes = _calls(timing, 4 * _split.PROBE_EVERY, split_s=1.0, serial_s=0.95)  # 5 % faster
+    assert modes[-5:] == [True] * 5
+    assert timing.split_in_use
+    modes = _calls(timing, 4 * _split.PROBE_EVERY, split_s=1.0, serial_s=0.8)  # 20 % faster
+    assert not timing.split_in_use
 
 
 def test_small_passes_stay_serial(monkeypatch: pytest.MonkeyPatch) -> None:
