@@ -823,40 +823,50 @@ class ArticulatedPlant(FaultingPlant):
             chunk_end = due
             if self._next_fault < self._fault_steps.size:
                 chunk_end = min(due, max(int(self._fault_steps[self._next_fault]), self._steps + 1))
-            repair_time_s = self._fault_time_now_s()
-            fell = self._step_sections(chunk_end - self._steps, finish=chunk_end == due)
-            self._steps = chunk_end
-            for section in self._sections:
-                if section.repaired:
-                    self.unstable_repairs += len(section.repaired)
-                    for robot in section.repaired:
-                        self._set_fault(robot, UNSTABLE_REASON, repair_time_s)
-                    section.repaired.clear()
-            for section, any_fell in zip(self._sections, fell, strict=True):
-                if any_fell:
-                    for robot, reason in section.fall_reasons():
-                        self._set_fault(robot, reason, self._fault_time_now_s())
+            # Repairs are faulted at the time the chunk started from, falls at its end.
+            repair_time_s = max(self._time_s, self._steps * self.physics_step_s)
+            sections = self._sections
+            if len(sections) == 1:
+                # One model: stepped here, with no list of outcomes (the usual group).
+                section = sections[0]
+                before_s = section.physics_wall_s
+                any_fell = section.step(chunk_end - self._steps, self._health, self._cos_fall_tilt)
+                self.physics_wall_s += section.physics_wall_s - before_s
+                if chunk_end == due:
+                    section.finish_advance()
+                self._steps = chunk_end
+                if section.repaired or any_fell:
+                    self._fault_stepped(section, any_fell, repair_time_s)
+            else:
+                fell = self._step_side_by_side(chunk_end - self._steps, finish=chunk_end == due)
+                self._steps = chunk_end
+                for section, any_fell in zip(sections, fell, strict=True):
+                    if section.repaired or any_fell:
+                        self._fault_stepped(section, any_fell, repair_time_s)
             stepped = True
         self._time_s = float(until_s)
         self._fire_due_faults()
         if stepped:
             self._merge_contacts()
 
-    def _step_sections(self, n_steps: int, *, finish: bool) -> list[bool]:
-        """Step every model ``n_steps`` under its guard, side by side; whether any fell in each.
+    def _fault_stepped(self, section: ModelSection, any_fell: bool, repair_time_s: float) -> None:
+        """Fault the robots a model's last steps isolated (at ``repair_time_s``) or saw fall."""
+        if section.repaired:
+            self.unstable_repairs += len(section.repaired)
+            for robot in section.repaired:
+                self._set_fault(robot, UNSTABLE_REASON, repair_time_s)
+            section.repaired.clear()
+        if any_fell:
+            for robot, reason in section.fall_reasons():
+                self._set_fault(robot, reason, self._fault_time_now_s())
+
+    def _step_side_by_side(self, n_steps: int, *, finish: bool) -> list[bool]:
+        """Step a split group's models ``n_steps`` under their guards; whether any fell in each.
 
         ``finish``: the last steps of the advance, after which each model scans its
-        contacts (and, for a split group, reads its robots' state and bounds).
+        contacts and reads its robots' state and bounds.
         """
         health, cos_fall_tilt = self._health, self._cos_fall_tilt
-        if len(self._sections) == 1:
-            section = self._sections[0]
-            before_s = section.physics_wall_s
-            any_fell = section.step(n_steps, health, cos_fall_tilt)
-            self.physics_wall_s += section.physics_wall_s - before_s
-            if finish:
-                section.finish_advance()
-            return [any_fell]
         n = self.spec.n_robots
         root = np.empty((4, n, 3))
         joint = np.empty((3, self.spec.n_joints))

@@ -95,7 +95,6 @@ class ModelSection:
         joints: (K,) spec indices of its robots' joints.
         repaired: Robots (spec indices) the last :meth:`step` isolated as unstable, in the
             order it did; the plant faults them and clears the list.
-        repairs: How many robot repairs the guard made in all (a robot each time).
         fallen: (R,) the robots the last :meth:`step` found fallen (not yet faulted).
         contact_keys: Sorted ``low · N + high`` keys of the robot pairs touching after the
             last :meth:`finish_advance`.
@@ -113,11 +112,12 @@ class ModelSection:
         self._n_group = spec.n_robots
         self._prefixes = prefixes
         self.repaired: list[int] = []
-        self.repairs = 0
         self.fallen: BoolArray = np.zeros(self.robots.size, dtype=np.bool_)
         # The guard's copy of its robots' health: it marks the robots it isolates there,
         # so a fall check in the same call skips them, without touching the plant's.
         self._health: Int8Array = np.zeros(self.robots.size, dtype=np.int8)
+        self._step_health: Int8Array = self._health
+        self._holds_group = self.robots.size == spec.n_robots
         self.contact_keys: IntArray = _NO_KEYS
         self.physics_wall_s = 0.0
         self._last_good: Snapshot | None = None
@@ -187,8 +187,11 @@ class ModelSection:
             Whether any robot fell.
         """
         model, data, layout = self.model, self.data, self.layout
-        local_health = self._health
-        np.take(health, self.robots, out=local_health)
+        if self._holds_group:
+            # Read as it is, until a repair has to mark a robot in a copy.
+            self._step_health = health
+        else:
+            self._step_health = np.take(health, self.robots, out=self._health)
         before = self._spare
         assert before is not None
         # Fast path: the check and the copy of the state from before the step in one pass.
@@ -221,7 +224,7 @@ class ModelSection:
                 data.qacc_warmstart,
                 RUNAWAY_SPEED,
                 layout.root_qpos,
-                local_health,
+                self._step_health,
                 cos_fall_tilt,
                 self.fallen,
             )
@@ -244,7 +247,7 @@ class ModelSection:
         mujoco.mj_kinematics(model, data)
         return bool(
             kernels.find_falls(
-                data.qpos, layout.root_qpos, local_health, cos_fall_tilt, self.fallen
+                data.qpos, layout.root_qpos, self._step_health, cos_fall_tilt, self.fallen
             )
         )
 
@@ -268,19 +271,12 @@ class ModelSection:
         data.qacc_warmstart[dof_mask] = 0.0
         # Anything else non-finite (a solver warm start fed by the bad robot) restarts cold.
         data.qacc_warmstart[~np.isfinite(data.qacc_warmstart)] = 0.0
-        self.repairs += int(robots.size)
         self.disable(robots)
+        if self._step_health is not self._health:
+            self._health[:] = self._step_health
+            self._step_health = self._health
         self._health[np.isin(self.robots, robots)] = Health.FAULT
         self.repaired.extend(int(robot) for robot in robots.tolist())
-
-    def check_falls(self, health: Int8Array, cos_fall_tilt: float) -> bool:
-        """Mark in :attr:`fallen` the robots not faulted in ``health`` that fell; any?"""
-        np.take(health, self.robots, out=self._health)
-        return bool(
-            kernels.find_falls(
-                self.data.qpos, self.layout.root_qpos, self._health, cos_fall_tilt, self.fallen
-            )
-        )
 
     def fall_reasons(self) -> list[tuple[int, str]]:
         """The robots marked in :attr:`fallen` (spec indices), each with its tilt as reason."""
