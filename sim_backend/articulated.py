@@ -114,14 +114,18 @@ are the same either way.
   group that starts as one cluster splits once it spreads). All of this depends on the
   state only: a seed gives the same run, on any number of cores (with one core the models
   are stepped one after another).
-* **The same physics?** A robot's step in its own model is the step it has in a model
-  of the whole group when the solver treats the robots apart: the PGS solver on
-  constraint islands (hoppers, wheeled robots) gives the same trajectories to the bit.
-  Newton without islands (any group with closed loops: the bicyclists) solves the whole
-  model's constraints as one system with one convergence test, so a robot's result
-  depends on the others' to within the solver's tolerance: the trajectories of a split
-  group differ from those of one model at rounding level at first, then as a chaotic
-  system's do (``benchmarks/characters.py`` prints the drift of the group figures).
+* **The same physics?** Not to the bit. A robot in a model of its own solves the same
+  constraints as in the model of the whole group, but MuJoCo's solvers do not treat a
+  model's parts wholly apart: PGS on constraint islands (hoppers, wheeled robots) gives
+  results that differ in the last bits depending on the model around them, and where it
+  stops before converging (the wheels' frictional contacts) a model of one island takes
+  another path through it; Newton without islands (any group with closed loops: the
+  bicyclists) solves a model's constraints as one system with one convergence test. So
+  a split group's trajectories differ from those of one model at rounding level at first,
+  then as a chaotic system's do (``benchmarks/characters.py`` prints the drift of the
+  group figures; in 10 s the 105 hoppers end some millimetres from where they do in one
+  model). A group in one cluster is one model, the model of ``parallel_models = 1``, and
+  runs as it does to the bit.
 * ``model``, ``data`` are those of a group in one model (a split group raises
   :class:`~herdsman.controller.hal.SpecError`; :attr:`ArticulatedPlant.sections` gives
   every model); names (``robot_prefix``), ``robot_physics_state``,
