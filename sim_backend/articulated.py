@@ -114,14 +114,18 @@ are the same either way.
   group that starts as one cluster splits once it spreads). All of this depends on the
   state only: a seed gives the same run, on any number of cores (with one core the models
   are stepped one after another).
-* **The same physics?** A robot's step in its own model is the step it has in a model
-  of the whole group when the solver treats the robots apart: the PGS solver on
-  constraint islands (hoppers, wheeled robots) gives the same trajectories to the bit.
-  Newton without islands (any group with closed loops: the bicyclists) solves the whole
-  model's constraints as one system with one convergence test, so a robot's result
-  depends on the others' to within the solver's tolerance: the trajectories of a split
-  group differ from those of one model at rounding level at first, then as a chaotic
-  system's do (``benchmarks/characters.py`` prints the drift of the group figures).
+* **The same physics?** Not to the bit. A robot in a model of its own solves the same
+  constraints as in the model of the whole group, but MuJoCo's solvers do not treat a
+  model's parts wholly apart: PGS on constraint islands (hoppers, wheeled robots) gives
+  results that differ in the last bits depending on the model around them, and where it
+  stops before converging (the wheels' frictional contacts) a model of one island takes
+  another path through it; Newton without islands (any group with closed loops: the
+  bicyclists) solves a model's constraints as one system with one convergence test. So
+  a split group's trajectories differ from those of one model at rounding level at first,
+  then as a chaotic system's do (``benchmarks/characters.py`` prints the drift of the
+  group figures; in 10 s the 105 hoppers end some millimetres from where they do in one
+  model). A group in one cluster is one model, the model of ``parallel_models = 1``, and
+  runs as it does to the bit.
 * ``model``, ``data`` are those of a group in one model (a split group raises
   :class:`~herdsman.controller.hal.SpecError`; :attr:`ArticulatedPlant.sections` gives
   every model); names (``robot_prefix``), ``robot_physics_state``,
@@ -823,40 +827,50 @@ class ArticulatedPlant(FaultingPlant):
             chunk_end = due
             if self._next_fault < self._fault_steps.size:
                 chunk_end = min(due, max(int(self._fault_steps[self._next_fault]), self._steps + 1))
-            repair_time_s = self._fault_time_now_s()
-            fell = self._step_sections(chunk_end - self._steps, finish=chunk_end == due)
-            self._steps = chunk_end
-            for section in self._sections:
-                if section.repaired:
-                    self.unstable_repairs += len(section.repaired)
-                    for robot in section.repaired:
-                        self._set_fault(robot, UNSTABLE_REASON, repair_time_s)
-                    section.repaired.clear()
-            for section, any_fell in zip(self._sections, fell, strict=True):
-                if any_fell:
-                    for robot, reason in section.fall_reasons():
-                        self._set_fault(robot, reason, self._fault_time_now_s())
+            # Repairs are faulted at the time the chunk started from, falls at its end.
+            repair_time_s = max(self._time_s, self._steps * self.physics_step_s)
+            sections = self._sections
+            if len(sections) == 1:
+                # One model: stepped here, with no list of outcomes (the usual group).
+                section = sections[0]
+                before_s = section.physics_wall_s
+                any_fell = section.step(chunk_end - self._steps, self._health, self._cos_fall_tilt)
+                self.physics_wall_s += section.physics_wall_s - before_s
+                if chunk_end == due:
+                    section.finish_advance()
+                self._steps = chunk_end
+                if section.repaired or any_fell:
+                    self._fault_stepped(section, any_fell, repair_time_s)
+            else:
+                fell = self._step_side_by_side(chunk_end - self._steps, finish=chunk_end == due)
+                self._steps = chunk_end
+                for section, any_fell in zip(sections, fell, strict=True):
+                    if section.repaired or any_fell:
+                        self._fault_stepped(section, any_fell, repair_time_s)
             stepped = True
         self._time_s = float(until_s)
         self._fire_due_faults()
         if stepped:
             self._merge_contacts()
 
-    def _step_sections(self, n_steps: int, *, finish: bool) -> list[bool]:
-        """Step every model ``n_steps`` under its guard, side by side; whether any fell in each.
+    def _fault_stepped(self, section: ModelSection, any_fell: bool, repair_time_s: float) -> None:
+        """Fault the robots a model's last steps isolated (at ``repair_time_s``) or saw fall."""
+        if section.repaired:
+            self.unstable_repairs += len(section.repaired)
+            for robot in section.repaired:
+                self._set_fault(robot, UNSTABLE_REASON, repair_time_s)
+            section.repaired.clear()
+        if any_fell:
+            for robot, reason in section.fall_reasons():
+                self._set_fault(robot, reason, self._fault_time_now_s())
+
+    def _step_side_by_side(self, n_steps: int, *, finish: bool) -> list[bool]:
+        """Step a split group's models ``n_steps`` under their guards; whether any fell in each.
 
         ``finish``: the last steps of the advance, after which each model scans its
-        contacts (and, for a split group, reads its robots' state and bounds).
+        contacts and reads its robots' state and bounds.
         """
         health, cos_fall_tilt = self._health, self._cos_fall_tilt
-        if len(self._sections) == 1:
-            section = self._sections[0]
-            before_s = section.physics_wall_s
-            any_fell = section.step(n_steps, health, cos_fall_tilt)
-            self.physics_wall_s += section.physics_wall_s - before_s
-            if finish:
-                section.finish_advance()
-            return [any_fell]
         n = self.spec.n_robots
         root = np.empty((4, n, 3))
         joint = np.empty((3, self.spec.n_joints))
