@@ -201,6 +201,8 @@ from herdsman.sim_backend import _articulated_kernels as kernels
 from herdsman.sim_backend.articulated_mjcf import PhysicsOptions, group_mjcf
 from herdsman.sim_backend.articulated_model import (
     _STEP_TOLERANCE,
+    checked_start_velocities,
+    dof_of,
     explicit_damping_is_accurate,
     physics_step_for,
 )
@@ -343,7 +345,7 @@ class ArticulatedPlant(FaultingPlant):
         super().__init__(spec)
         setup.check(spec)
         self._setup = setup
-        self._initial_velocity = self._checked_velocities(spec, initial_velocity_world_m_s)
+        self._initial_velocity = checked_start_velocities(spec, initial_velocity_world_m_s)
         self._options = setup.options_as(MujocoOptions)
         self._scheduled_faults = resolve_scheduled_faults(spec, setup.scheduled_faults)
         self.physics_step_s = physics_step_for(setup.physics_step_s)
@@ -503,7 +505,7 @@ class ArticulatedPlant(FaultingPlant):
         whole = ModelSection(spec, self._prefixes, everyone, model)
         for fragment in self._fragments:
             for name, speed in fragment.initial_qvel.items():
-                whole.data.qvel[self._dof_of(model, name)] = speed
+                whole.data.qvel[dof_of(model, name)] = speed
         self._sections = [whole]
         self._section_of = np.zeros(n, dtype=np.intp)
         self._time_s = 0.0
@@ -686,31 +688,6 @@ class ArticulatedPlant(FaultingPlant):
             kernels.any_near_across(self._bounds, self._section_of, 0.0, SAFETY_MARGIN_M)
             kernels.near_pairs(self._bounds[:0], 0.0, PARTITION_MARGIN_M)
 
-    @staticmethod
-    def _checked_velocities(spec: PlantSpec, velocity: FloatArray | None) -> FloatArray | None:
-        """The start velocities as a finite (N, 2) array, or None."""
-        if velocity is None:
-            return None
-        checked = np.array(velocity, dtype=np.float64)
-        if checked.shape != (spec.n_robots, 2) or not np.isfinite(checked).all():
-            raise SpecError(
-                f"initial velocities must be a finite ({spec.n_robots}, 2) array, "
-                f"got shape {checked.shape}"
-            )
-        return checked
-
-    @staticmethod
-    def _dof_of(model: mujoco.MjModel, name: str) -> int:
-        joint_name, _, component = name.partition(":")
-        joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
-        if joint_id < 0 and component:
-            body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, joint_name)
-            joint_id = int(model.body_jntadr[body]) if body >= 0 else -1
-        if joint_id < 0:
-            raise SpecError(f"initial_qvel names {name!r}, which is not a joint of the model")
-        offset = int(component) if component else 0
-        return int(model.jnt_dofadr[joint_id]) + offset
-
     def _on_activate(self) -> None:
         # Zero goals: reactivation never jumps to targets written before a deactivate.
         self._disable_all()
@@ -765,11 +742,7 @@ class ArticulatedPlant(FaultingPlant):
             for section in self._sections:
                 section.read_into(root, joint)
         health = self._health.copy()
-        if self._n_faulted:
-            last_good = np.where(health == Health.OK, self._time_s, self._fault_time_s)
-        else:
-            last_good = np.empty(n)
-            last_good.fill(self._time_s)
+        last_good = self._last_good_times_s(self._time_s)
         return PlantState.assemble(
             time_s=float(self._time_s),
             position_world_m=root[0],

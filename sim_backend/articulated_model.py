@@ -27,6 +27,8 @@ __all__ = [
     "MAX_PHYSICS_STEP_S",
     "ModelLayout",
     "Snapshot",
+    "checked_start_velocities",
+    "dof_of",
     "explicit_damping_is_accurate",
     "physics_step_for",
     "rpy_from_quaternion",
@@ -250,3 +252,40 @@ class ModelLayout:
         geom_local = local_of_root[model.body_rootid[model.geom_bodyid]]
         self.reach_geom: IntArray = np.flatnonzero(colliding & (geom_local >= 0)).astype(np.intp)
         self.reach_geom_robot: IntArray = geom_local[self.reach_geom]
+
+
+def checked_start_velocities(spec: PlantSpec, velocity: FloatArray | None) -> FloatArray | None:
+    """The robots' start velocities as a finite (N, 2) array, or None.
+
+    Raises:
+        SpecError: not a finite (N, 2) array.
+    """
+    if velocity is None:
+        return None
+    checked = np.array(velocity, dtype=np.float64)
+    if checked.shape != (spec.n_robots, 2) or not np.isfinite(checked).all():
+        raise SpecError(
+            f"initial velocities must be a finite ({spec.n_robots}, 2) array, "
+            f"got shape {checked.shape}"
+        )
+    return checked
+
+
+def dof_of(model: mujoco.MjModel, name: str) -> int:
+    """The dof address of a character's ``initial_qvel`` name.
+
+    ``name`` is a joint's full name, or ``f"{body}:{k}"`` for component k of the free
+    joint of a body.
+
+    Raises:
+        SpecError: no such joint in the model.
+    """
+    joint_name, _, component = name.partition(":")
+    joint_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
+    if joint_id < 0 and component:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, joint_name)
+        joint_id = int(model.body_jntadr[body]) if body >= 0 else -1
+    if joint_id < 0:
+        raise SpecError(f"initial_qvel names {name!r}, which is not a joint of the model")
+    offset = int(component) if component else 0
+    return int(model.jnt_dofadr[joint_id]) + offset

@@ -14,11 +14,13 @@ import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from herdsman.config.backends import ScheduledFault as ScheduledFaultConfig
 from herdsman.controller.hal.errors import SpecError
 from herdsman.controller.hal.health import RobotHealth
 from herdsman.controller.hal.plant import LifecyclePlant, LifecycleState
-from herdsman.controller.hal.types import PlantSpec
+from herdsman.controller.hal.types import FloatArray, Health, PlantSpec
 
 __all__ = [
     "FaultingPlant",
@@ -166,6 +168,17 @@ class FaultingPlant(LifecyclePlant):
         index = checked_robot_index(self.spec, robot_index)
         if self._robot_health.clear(index, self._fault_time_now_s()):
             self._on_health_changed(index)
+
+    def _last_good_times_s(self, time_s: float) -> FloatArray:
+        """(N,) each robot's ``last_good_time_s`` at plant time ``time_s`` (a fresh array).
+
+        Now for a robot that is not faulted, its fault time for one that is.
+        """
+        if self._n_faulted:
+            return np.where(self._health == Health.OK, time_s, self._fault_time_s)
+        last_good = np.empty(self.spec.n_robots)
+        last_good.fill(time_s)
+        return last_good
 
     def _set_fault(self, robot_index: int, reason: str, time_s: float) -> None:
         """Record that a robot failed at plant time ``time_s`` (once), and stop it."""

@@ -144,10 +144,7 @@ def _leg_inertials() -> tuple[str, str]:
     rod_z = UPPER_LEG_LENGTH_M / 2.0
     centre_z = rod_kg * rod_z / LOWER_LEG_MASS_KG
     across = (
-        rod_across
-        + rod_kg * (rod_z - centre_z) ** 2
-        + foot_moment
-        + FOOT_MASS_KG * centre_z**2
+        rod_across + rod_kg * (rod_z - centre_z) ** 2 + foot_moment + FOOT_MASS_KG * centre_z**2
     )
     lower = (
         f'<inertial pos="0 0 {centre_z!r}" mass="{LOWER_LEG_MASS_KG!r}" '
@@ -254,6 +251,4 @@ class Hopper:
             # The free joint's first two velocities: the body's horizontal world velocity.
             qvel = {f"{prefix}root:0": float(velocity_world_m_s[0])}
             qvel[f"{prefix}root:1"] = float(velocity_world_m_s[1])
-        return CharacterFragment(
-            worldbody_xml=worldbody, actuator_xml=actuators, initial_qvel=qvel
-        )
+        return CharacterFragment(worldbody_xml=worldbody, actuator_xml=actuators, initial_qvel=qvel)

@@ -307,10 +307,7 @@ class LevelOfDetailPlant(FaultingPlant):
             joint_velocity[joints] = inner.joint_velocity
             joint_effort[joints] = inner.joint_effort
         health = self._health.copy()
-        if self._n_faulted:
-            last_good = np.where(health == Health.OK, self._time_s, self._fault_time_s)
-        else:
-            last_good = np.full(n, self._time_s)
+        last_good = self._last_good_times_s(self._time_s)
         return PlantState(
             time_s=float(self._time_s),
             position_world_m=position,
