@@ -308,7 +308,7 @@ class LevelOfDetailPlant(FaultingPlant):
             joint_effort[joints] = inner.joint_effort
         health = self._health.copy()
         last_good = self._last_good_times_s(self._time_s)
-        return PlantState(
+        return PlantState.assemble(
             time_s=float(self._time_s),
             position_world_m=position,
             attitude_rpy_rad=attitude,
